@@ -1,0 +1,1 @@
+"""The digital twin: XPBD cloth, garment library, simulated arm and overhead camera."""

@@ -1,0 +1,26 @@
+"""DESIGN.md's package table, enforced: the import-linter contracts in pyproject.toml, and ruff."""
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_import_contracts_hold():
+    lint_imports = shutil.which("lint-imports")
+    assert lint_imports, "import-linter is a test dependency: pip install -e '.[test]'"
+    result = subprocess.run([lint_imports], cwd=ROOT, capture_output=True, text=True)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "0 broken" in result.stdout
+
+
+def test_ruff_is_clean():
+    result = subprocess.run([sys.executable, "-m", "ruff", "check", "."], cwd=ROOT, capture_output=True,
+                            text=True)
+    if "No module named ruff" in result.stderr:
+        pytest.fail("ruff is a test dependency: pip install -e '.[test]'")
+    assert result.returncode == 0, result.stdout + result.stderr

@@ -1,0 +1,1 @@
+"""Camera sources, table region, HSV calibration and coverage measurement."""
