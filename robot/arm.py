@@ -1,8 +1,8 @@
 """The arm interface shared by the UR5 driver (``robot.ur5``) and the digital twin (``robot.sim.world``).
 
 A fling cycle is planned once (``robot.primitives``) as a :class:`CyclePlan`: an ordered list of
-segments, each a joint trajectory sampled at the controller's period.  Every segment passes the safety
-checker (``robot.safety``) before an arm sees it; an arm then executes the segments in order and
+segments, each a joint trajectory sampled at the controller's period.  Every plan passes the safety
+checker (``robot.safety``), which wraps it in a :class:`CheckedPlan`, before an arm sees it; an arm then executes the segments in order and
 reports how it went as an :class:`ArmResult`.  Joint order is the UR's: base, shoulder, elbow,
 wrist 1, wrist 2, wrist 3 (0-based); "joint 3" of the paper is wrist 1, ``q[3]``.
 """
@@ -73,6 +73,16 @@ class CyclePlan:
 
 
 @dataclass(frozen=True)
+class CheckedPlan:
+    """A plan that ``robot.safety.SafetyChecker`` approved from ``start_q_rad``.  Only the checker
+    creates these; arms accept nothing else, so no unchecked command can reach an arm."""
+
+    plan: CyclePlan
+    start_q_rad: np.ndarray
+    limits_name: str
+
+
+@dataclass(frozen=True)
 class ArmResult:
     failure: FailureCode | None = None
     message: str = ""
@@ -96,8 +106,10 @@ class Arm(Protocol):
     def joint_positions_rad(self) -> np.ndarray:
         ...
 
-    def execute(self, plan: CyclePlan) -> ArmResult:
-        """Run an already safety-checked plan; faults come back as an ``ArmResult``, not exceptions."""
+    def execute(self, checked: CheckedPlan) -> ArmResult:
+        """Run a safety-checked plan; faults come back as an ``ArmResult``, not exceptions.  An arm
+        whose joints are no longer at ``checked.start_q_rad`` (within the continuity tolerance)
+        refuses the plan with ``FailureCode.SAFETY_REJECTED`` and sends nothing."""
         ...
 
     def request_stop(self) -> None:

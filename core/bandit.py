@@ -1,0 +1,199 @@
+"""Gaussian Thompson sampling over the grid arms, the paper's analytic EI, and the training stop rule.
+
+Paper, section "Multi-Armed Bandit Algorithm": a Gaussian prior and posterior on each arm's reward,
+uninformed prior N(0.5, 1^2); each iteration draws one sample per arm and pulls the arm with the
+highest draw.  Section "Stopping Rule during Learning": stop when the largest analytic EI over the arms,
+against the best posterior mean, falls below a threshold (1.5 % coverage), or at an iteration cap.
+
+Noise model (the paper leaves it open).  Each arm's mean coverage ``m_k`` has the Normal prior
+``N(mu0_k, s0_k^2)``; a trial's coverage is ``N(m_k, sigma^2)`` with one noise variance ``sigma^2``
+shared by all arms, estimated by pooling the within-arm residuals of every arm and shrunk towards a
+prior guess ``noise_std0`` worth ``noise_dof0`` pseudo-observations::
+
+    sigma^2 = (noise_dof0 * noise_std0^2 + sum_k sum_i (r_ki - rbar_k)^2) / (noise_dof0 + N - K_seen)
+
+Given sigma, the posterior of ``m_k`` is the conjugate Normal: precision ``1/s0_k^2 + n_k/sigma^2``.
+Why pooled rather than per-arm Normal-Inverse-Gamma: with the paper's budgets (10-50 trials over 16
+arms) most arms are pulled once or twice, where a per-arm variance is either undefined or wildly
+optimistic; fling noise is mostly aleatoric garment state, of similar size across arms (the paper saw
+per-action std up to 7 points), so pooling shares strength where it is honest to.  The posterior std
+reported and used by EI and by Thompson draws is that of the arm *mean*; ``predictive_std`` adds the
+noise for statements about a single future trial (the execution-time stop rules).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from core.ei import expected_improvement
+from core.learner import Proposal
+from core.params import Arm, Params, ParamSpace
+
+
+@dataclass(frozen=True)
+class ArmPrior:
+    """Per-arm prior mean and std of the arm's mean coverage."""
+
+    mean: tuple[float, ...]
+    std: tuple[float, ...]
+    kind: str = "uninformed"  # "uninformed", "all", "category"; informational
+
+    def __post_init__(self) -> None:
+        if len(self.mean) != len(self.std) or not self.mean:
+            raise ValueError(f"prior needs one mean and one std per arm, got {len(self.mean)} and "
+                             f"{len(self.std)}")
+        for k, (m, s) in enumerate(zip(self.mean, self.std, strict=True)):
+            if not np.isfinite(m):
+                raise ValueError(f"prior mean of arm {k} is not finite: {m}")
+            if not (np.isfinite(s) and s > 0):
+                raise ValueError(f"prior std of arm {k} must be finite and > 0, got {s}")
+
+    @classmethod
+    def uninformed(cls, n_arms: int, mean: float = 0.5, std: float = 1.0) -> ArmPrior:
+        return cls((float(mean),) * n_arms, (float(std),) * n_arms, "uninformed")
+
+    @property
+    def n_arms(self) -> int:
+        return len(self.mean)
+
+    def to_dict(self) -> dict:
+        return {"mean": list(self.mean), "std": list(self.std), "kind": self.kind}
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> ArmPrior:
+        return cls(tuple(float(v) for v in d["mean"]), tuple(float(v) for v in d["std"]),
+                   str(d.get("kind", "uninformed")))
+
+
+@dataclass(frozen=True)
+class TrainingStopRule:
+    """Stop MAB training when max EI < ``ei_threshold`` (after ``min_trials``) or at ``max_trials``."""
+
+    ei_threshold: float = 0.015
+    max_trials: int = 50
+    min_trials: int = 1
+
+    def __post_init__(self) -> None:
+        if not self.ei_threshold > 0:
+            raise ValueError(f"ei_threshold must be > 0, got {self.ei_threshold}")
+        if self.max_trials < 1 or self.min_trials < 0:
+            raise ValueError(f"max_trials must be >= 1 and min_trials >= 0, got {self.max_trials}, "
+                             f"{self.min_trials}")
+
+    def reason(self, n_trials: int, max_ei: float) -> str | None:
+        """Why to stop now, or None to go on."""
+        if n_trials >= self.max_trials:
+            return f"iteration cap {self.max_trials} reached"
+        if n_trials >= self.min_trials and max_ei < self.ei_threshold:
+            return f"max EI {max_ei:.4f} < threshold {self.ei_threshold:.4f}"
+        return None
+
+
+class ThompsonBandit:
+    """Gaussian Thompson sampling over ``space.arms()``; follows :class:`core.learner.Learner`."""
+
+    def __init__(self, space: ParamSpace, prior: ArmPrior | None = None, *,
+                 noise_std0: float = 0.1, noise_dof0: float = 2.0) -> None:
+        self.space = space
+        self.arms: list[Arm] = space.arms()
+        self.prior = prior or ArmPrior.uninformed(len(self.arms))
+        if self.prior.n_arms != len(self.arms):
+            raise ValueError(f"prior has {self.prior.n_arms} arms, the grid has {len(self.arms)}")
+        if not (noise_std0 > 0 and noise_dof0 > 0):
+            raise ValueError("noise_std0 and noise_dof0 must be > 0")
+        self.noise_std0 = float(noise_std0)
+        self.noise_dof0 = float(noise_dof0)
+        k = len(self.arms)
+        self.n = np.zeros(k, dtype=np.int64)
+        self.total = np.zeros(k)
+        self.total_sq = np.zeros(k)
+        self._pending: int | None = None
+
+    # -- Learner protocol -------------------------------------------------------------------------
+    def propose(self, rng: np.random.Generator) -> Proposal:
+        mean, std = self.posterior()
+        draws = rng.normal(mean, std)
+        arm = int(np.argmax(draws))
+        self._pending = arm
+        return Proposal(self.arms[arm].centre, arm)
+
+    def observe(self, coverage: float) -> None:
+        if self._pending is None:
+            raise RuntimeError("observe() without a pending propose()")
+        self.observe_arm(self._pending, coverage)
+
+    def best(self) -> Params:
+        return self.arms[self.best_arm()].centre
+
+    # -- model ------------------------------------------------------------------------------------
+    def observe_arm(self, arm: int, coverage: float) -> None:
+        if not np.isfinite(coverage):
+            raise ValueError(f"coverage must be finite, got {coverage}")
+        if not 0 <= arm < len(self.arms):
+            raise ValueError(f"arm {arm} out of range 0..{len(self.arms) - 1}")
+        self.n[arm] += 1
+        self.total[arm] += coverage
+        self.total_sq[arm] += coverage * coverage
+        self._pending = None
+
+    def noise_var(self) -> float:
+        """Pooled, prior-shrunk estimate of the per-trial noise variance (see the module docstring)."""
+        seen = self.n > 0
+        with np.errstate(invalid="ignore", divide="ignore"):
+            means = np.where(seen, self.total / np.maximum(self.n, 1), 0.0)
+        within_ss = float(np.sum(np.where(seen, self.total_sq - self.n * means**2, 0.0)))
+        dof = float(self.n.sum() - seen.sum())
+        return (self.noise_dof0 * self.noise_std0**2 + max(within_ss, 0.0)) / (self.noise_dof0 + dof)
+
+    def posterior(self) -> tuple[np.ndarray, np.ndarray]:
+        """Posterior mean and std of each arm's mean coverage."""
+        mu0 = np.asarray(self.prior.mean)
+        prec0 = 1.0 / np.asarray(self.prior.std) ** 2
+        noise_prec = 1.0 / self.noise_var()
+        prec = prec0 + self.n * noise_prec
+        mean = (mu0 * prec0 + self.total * noise_prec) / prec
+        return mean, 1.0 / np.sqrt(prec)
+
+    def predictive_std(self) -> np.ndarray:
+        """Std of one future trial's coverage on each arm: posterior-mean std and noise together."""
+        _, std = self.posterior()
+        return np.sqrt(std**2 + self.noise_var())
+
+    def best_arm(self) -> int:
+        mean, _ = self.posterior()
+        return int(np.argmax(mean))
+
+    def expected_improvement(self) -> np.ndarray:
+        """The paper's analytic EI of every arm against the highest posterior mean."""
+        mean, std = self.posterior()
+        return expected_improvement(mean, std, float(mean.max()))
+
+    @property
+    def n_trials(self) -> int:
+        return int(self.n.sum())
+
+    # -- plain data -------------------------------------------------------------------------------
+    def to_state(self) -> dict:
+        return {
+            "kind": "thompson",
+            "prior": self.prior.to_dict(),
+            "noise_std0": self.noise_std0,
+            "noise_dof0": self.noise_dof0,
+            "n": self.n.tolist(),
+            "total": self.total.tolist(),
+            "total_sq": self.total_sq.tolist(),
+            "pending": self._pending,
+        }
+
+    @classmethod
+    def from_state(cls, state: Mapping, space: ParamSpace) -> ThompsonBandit:
+        bandit = cls(space, ArmPrior.from_dict(state["prior"]), noise_std0=state["noise_std0"],
+                     noise_dof0=state["noise_dof0"])
+        bandit.n = np.asarray(state["n"], dtype=np.int64)
+        bandit.total = np.asarray(state["total"], dtype=float)
+        bandit.total_sq = np.asarray(state["total_sq"], dtype=float)
+        bandit._pending = state["pending"]
+        return bandit
