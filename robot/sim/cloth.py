@@ -1,0 +1,543 @@
+"""XPBD cloth on triangle meshes, jitted with numba: the garment of the digital twin.
+
+Model (one Gauss–Seidel pass per step by default, "small steps" XPBD, Macklin et al. 2019):
+
+- **Stretch**: a distance constraint per mesh edge.  Its stiffness comes from the fabric's in-plane
+  tensile rigidity ``E_s`` (N/m): ``k_e = E_s * sum(adjacent triangle areas) / L_e**2``, which makes a
+  regular triangle lattice reproduce the sheet modulus and does not depend on the mesh spacing.
+- **Bending**: Bergou et al. 2006 isometric bending, one 4-vertex hinge per interior edge.  Its
+  constraint ``C = sum_k K_k x_k`` is linear in the positions; ``0.5 * k_b |C|**2`` with
+  ``k_b = 3 B / (A0 + A1)`` is the discrete ``B/2 * integral(kappa**2)`` of a plate with bending
+  rigidity ``B`` (N m).  The rest shape is the flat pattern.
+- **Damping**: stiffness-proportional (Rayleigh) constraint damping with a time constant ``tau``
+  (s), Macklin et al. 2016 eq. 26: ``gamma = tau / h``.  It is specified per second, so halving the
+  step changes nothing physical (tested).  DESIGN.md's third probe: the near-rigid stretch of the first
+  probes made the effective stiffness scale with 1/h**2; a resolvable compliance plus this damping gave
+  a step-independent outcome.
+- **Air drag** per triangle, relative to still air: ``F = -0.5 rho A (Cd_n |v_n| v_n + Cd_t |v_t| v_t)``
+  at the triangle's mean velocity, split over its vertices, limited so that one step never reverses
+  the relative velocity (the explicit step would otherwise overshoot on the lightest vertices).
+- **Table** at z = 0 with a contact offset (half the fabric thickness) and Coulomb friction in the
+  position-based form of Macklin et al. 2014 (static when the tangential slip of the step is below
+  ``mu`` times the penetration depth, otherwise kinetic).
+- **Grasp patch**: a few vertices (the gripper's jaws) are kinematic: they get infinite mass and
+  follow targets given per step by the caller (the TCP pose applied to their jaw-frame offsets).
+- **Self-collision** (optional, off by default): vertex–vertex repulsion to a minimum distance on a
+  spatial hash.  Without it the two layers of a garment may pass through each other; coverage is a
+  top-down projection, which that barely changes, and it costs ~40 % of a step.
+
+Everything is deterministic: no random numbers are drawn here (the world's reset does that with a
+``numpy.random.Generator``), and the Gauss–Seidel order is the constraint order.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+# -- parameters ---------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ClothMaterial:
+    """The fabric.  Values per garment live in ``robot.sim.garments``."""
+
+    mass_per_area_kg_m2: float  # one layer; cotton jersey ~0.15, terry towel ~0.4, denim ~0.4
+    stretch_rigidity_n_m: float  # in-plane tensile rigidity E*t (see ClothConfig note on its scale)
+    bend_rigidity_n_m: float  # B; shirting ~5e-6, terry ~3e-5, denim ~1e-4 (Kawabata 0.05–1 gf cm^2/cm)
+
+    def __post_init__(self) -> None:
+        for name in ("mass_per_area_kg_m2", "stretch_rigidity_n_m", "bend_rigidity_n_m"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"ClothMaterial.{name} must be finite and > 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class ClothConfig:
+    """Simulation and environment settings shared by all garments.
+
+    The stretch rigidity of real woven cloth (~1e3–1e4 N/m) is far above what one Gauss–Seidel pass
+    resolves at a millisecond step; the garments use 60–150 N/m, the range of loose knits at small
+    strain, so that the simulated stiffness is the specified one at every step tested (DESIGN.md).
+    """
+
+    dt_s: float = 0.001
+    iterations: int = 1
+    gravity_m_s2: float = 9.81
+    air_density_kg_m3: float = 1.2
+    drag_normal_cd: float = 0.75  # DESIGN.md probe 2: light drag; a flat plate face-on is ~1.1
+    drag_tangential_cd: float = 0.02  # skin friction of a rough plate, both faces
+    damping_tau_s: float = 0.002  # stiffness-proportional damping time constant (probe 3)
+    friction_mu: float = 0.3  # cotton on a laminate table top, ~0.2–0.4
+    contact_offset_m: float = 0.0015  # half the fabric thickness
+    self_collision: bool = False
+    self_collision_radius_m: float = 0.006
+
+    def __post_init__(self) -> None:
+        for name in ("dt_s", "air_density_kg_m3", "contact_offset_m", "self_collision_radius_m"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"ClothConfig.{name} must be finite and > 0, got {value!r}")
+        for name in ("drag_normal_cd", "drag_tangential_cd", "damping_tau_s", "friction_mu", "gravity_m_s2"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"ClothConfig.{name} must be finite and >= 0, got {value!r}")
+        if not isinstance(self.iterations, int) or self.iterations < 1:
+            raise ValueError(f"ClothConfig.iterations must be a whole number >= 1, got {self.iterations!r}")
+
+
+# -- mesh topology ------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ClothTopology:
+    """Constraints derived once from the rest (flat pattern) mesh."""
+
+    edges: np.ndarray  # (E, 2) int
+    edge_rest_m: np.ndarray  # (E,)
+    edge_compliance: np.ndarray  # (E,) m/N
+    hinges: np.ndarray  # (H, 4) int: edge vertices 0, 1; opposite vertices 2, 3
+    hinge_k: np.ndarray  # (H, 4) Bergou weights
+    hinge_compliance: np.ndarray  # (H,)
+    drag_triangles: np.ndarray  # (M, 3) the triangles in colour order, for the drag sweep
+    tri_rest_area_m2: np.ndarray  # (M,)
+    vertex_mass_kg: np.ndarray  # (N,)
+
+
+def triangle_areas(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    a, b, c = (vertices[triangles[:, k]] for k in range(3))
+    return 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+
+
+def _cot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    cross = np.linalg.norm(np.cross(u, v), axis=1)
+    return np.einsum("ij,ij->i", u, v) / np.maximum(cross, 1e-12)
+
+
+def colour_order(constraints: np.ndarray) -> np.ndarray:
+    """An order of the constraints (rows of vertex indices) by greedy colour: consecutive constraints
+    then rarely share a vertex, so the Gauss–Seidel sweep does not wait on its own stores (about 1.5x
+    faster here).  It is still a deterministic sweep in a fixed order."""
+    n_vertices = int(constraints.max()) + 1 if len(constraints) else 0
+    used: list[set[int]] = [set() for _ in range(n_vertices)]
+    colours = np.zeros(len(constraints), dtype=np.int64)
+    for k, row in enumerate(constraints.tolist()):
+        taken = set().union(*(used[v] for v in row))
+        col = 0
+        while col in taken:
+            col += 1
+        colours[k] = col
+        for v in row:
+            used[v].add(col)
+    return np.argsort(colours, kind="stable")
+
+
+def build_topology(rest_m: np.ndarray, triangles: np.ndarray, material: ClothMaterial) -> ClothTopology:
+    """Edges, hinges, masses and compliances for a mesh whose rest shape is ``rest_m`` (flat)."""
+    rest_m = np.asarray(rest_m, dtype=np.float64)
+    tris = np.asarray(triangles, dtype=np.int64)
+    if rest_m.ndim != 2 or rest_m.shape[1] != 3:
+        raise ValueError(f"rest vertices must have shape (N, 3), got {rest_m.shape}")
+    if tris.ndim != 2 or tris.shape[1] != 3 or tris.min() < 0 or tris.max() >= len(rest_m):
+        raise ValueError("triangles must be (M, 3) indices into the vertices")
+    area = triangle_areas(rest_m, tris)
+    if np.any(area <= 1e-12):
+        raise ValueError(f"{int(np.sum(area <= 1e-12))} degenerate triangle(s) in the rest mesh")
+    n = len(rest_m)
+    mass = np.zeros(n)
+    np.add.at(mass, tris.ravel(), np.repeat(area / 3.0, 3) * material.mass_per_area_kg_m2)
+
+    # Edge -> adjacent triangles (and each triangle's vertex opposite that edge).
+    half = np.concatenate([tris[:, [0, 1, 2]], tris[:, [1, 2, 0]], tris[:, [2, 0, 1]]])  # (a, b, opp)
+    tri_of = np.tile(np.arange(len(tris)), 3)
+    key = np.sort(half[:, :2], axis=1)
+    order = np.lexsort((key[:, 1], key[:, 0]))
+    key, half, tri_of = key[order], half[order], tri_of[order]
+    first = np.ones(len(key), dtype=bool)
+    first[1:] = np.any(key[1:] != key[:-1], axis=1)
+    edge_id = np.cumsum(first) - 1
+    edges = key[first]
+    adj_area = np.zeros(len(edges))
+    np.add.at(adj_area, edge_id, area[tri_of])
+    rest_len = np.linalg.norm(rest_m[edges[:, 0]] - rest_m[edges[:, 1]], axis=1)
+    k_edge = material.stretch_rigidity_n_m * adj_area / rest_len**2
+    counts = np.bincount(edge_id, minlength=len(edges))
+
+    # Hinges: edges shared by exactly two triangles whose opposite vertices are distinct in the rest
+    # shape (a seam where front and back layers meet folds flat: it gets no hinge).
+    pair_start = np.flatnonzero(first)[counts == 2]
+    e0, e1 = half[pair_start, 0], half[pair_start, 1]
+    o2, o3 = half[pair_start, 2], half[pair_start + 1, 2]
+    apart = np.linalg.norm(rest_m[o2] - rest_m[o3], axis=1) > 1e-9
+    e0, e1, o2, o3 = e0[apart], e1[apart], o2[apart], o3[apart]
+    a_sum = area[tri_of[pair_start]][apart] + area[tri_of[pair_start + 1]][apart]
+    x0, x1, x2, x3 = rest_m[e0], rest_m[e1], rest_m[o2], rest_m[o3]
+    c01 = _cot(x1 - x0, x2 - x0)
+    c02 = _cot(x1 - x0, x3 - x0)
+    c03 = _cot(x0 - x1, x2 - x1)
+    c04 = _cot(x0 - x1, x3 - x1)
+    hinge_k = np.stack([c03 + c04, c01 + c02, -c01 - c03, -c02 - c04], axis=1)
+    k_hinge = 3.0 * material.bend_rigidity_n_m / a_sum
+    hinges = np.stack([e0, e1, o2, o3], axis=1).astype(np.int64)
+    oe, oh = colour_order(edges), colour_order(hinges)
+    return ClothTopology(
+        edges=edges[oe].astype(np.int64), edge_rest_m=rest_len[oe], edge_compliance=1.0 / k_edge[oe],
+        hinges=hinges[oh], hinge_k=hinge_k[oh], hinge_compliance=1.0 / k_hinge[oh],
+        drag_triangles=tris[colour_order(tris)], tri_rest_area_m2=area, vertex_mass_kg=mass,
+    )
+
+
+# -- the jitted step ----------------------------------------------------------------------------------
+
+
+@numba.njit(cache=True, fastmath=True)
+def _drag(x, v, tris, rho, cd_n, cd_t, h, inv_mass, dv):
+    """Add one step's drag velocity change to ``dv`` (zeroed by the caller)."""
+    for t in range(tris.shape[0]):
+        a, b, c = tris[t, 0], tris[t, 1], tris[t, 2]
+        ux = x[b, 0] - x[a, 0]
+        uy = x[b, 1] - x[a, 1]
+        uz = x[b, 2] - x[a, 2]
+        wx = x[c, 0] - x[a, 0]
+        wy = x[c, 1] - x[a, 1]
+        wz = x[c, 2] - x[a, 2]
+        nx = uy * wz - uz * wy
+        ny = uz * wx - ux * wz
+        nz = ux * wy - uy * wx
+        twice = math.sqrt(nx * nx + ny * ny + nz * nz)
+        if twice < 1e-14:
+            continue
+        nx /= twice
+        ny /= twice
+        nz /= twice
+        area = 0.5 * twice
+        vx = (v[a, 0] + v[b, 0] + v[c, 0]) / 3.0
+        vy = (v[a, 1] + v[b, 1] + v[c, 1]) / 3.0
+        vz = (v[a, 2] + v[b, 2] + v[c, 2]) / 3.0
+        vn = vx * nx + vy * ny + vz * nz
+        tx = vx - vn * nx
+        ty = vy - vn * ny
+        tz = vz - vn * nz
+        vt = math.sqrt(tx * tx + ty * ty + tz * tz)
+        an = 0.5 * rho * area * cd_n * abs(vn)  # force per unit normal velocity, N s/m
+        at = 0.5 * rho * area * cd_t * vt
+        fx = -(an * vn * nx + at * tx) / 3.0
+        fy = -(an * vn * ny + at * ty) / 3.0
+        fz = -(an * vn * nz + at * tz) / 3.0
+        # Limit: a step's drag may at most stop the triangle relative to the air, never reverse it.
+        wsum = inv_mass[a] + inv_mass[b] + inv_mass[c]
+        k_max = wsum * h * (an + at) / 3.0
+        scale = 1.0 if k_max <= 1.0 else 1.0 / k_max
+        for i in (a, b, c):
+            s = h * inv_mass[i] * scale
+            dv[i, 0] += s * fx
+            dv[i, 1] += s * fy
+            dv[i, 2] += s * fz
+
+
+@numba.njit(cache=True, fastmath=True)
+def _self_collide(p, layer, rest, radius, cell_start, cell_items, cell_of, order_tmp):
+    """Push apart vertex pairs closer than ``radius`` (spatial hash, 27 neighbouring cells).
+
+    Pairs of the same layer that are within ``2 * radius`` in the rest pattern are skipped: their
+    distance is the stretch constraints' business.
+    """
+    n = p.shape[0]
+    table = cell_start.shape[0] - 1
+    inv = 1.0 / radius
+    for i in range(table + 1):
+        cell_start[i] = 0
+    for i in range(n):
+        cx = int(math.floor(p[i, 0] * inv))
+        cy = int(math.floor(p[i, 1] * inv))
+        cz = int(math.floor(p[i, 2] * inv))
+        hsh = ((cx * 92837111) ^ (cy * 689287499) ^ (cz * 283923481)) % table
+        if hsh < 0:
+            hsh += table
+        cell_of[i] = hsh
+        cell_start[hsh + 1] += 1
+    for i in range(table):
+        cell_start[i + 1] += cell_start[i]
+    for i in range(table):
+        order_tmp[i] = cell_start[i]
+    for i in range(n):
+        c = cell_of[i]
+        cell_items[order_tmp[c]] = i
+        order_tmp[c] += 1
+    r2 = radius * radius
+    skip2 = 4.0 * r2
+    for i in range(n):
+        cx = int(math.floor(p[i, 0] * inv))
+        cy = int(math.floor(p[i, 1] * inv))
+        cz = int(math.floor(p[i, 2] * inv))
+        for dx in (-1, 0, 1):
+            for dy in (-1, 0, 1):
+                for dz in (-1, 0, 1):
+                    hsh = (((cx + dx) * 92837111) ^ ((cy + dy) * 689287499) ^ ((cz + dz) * 283923481)) % table
+                    if hsh < 0:
+                        hsh += table
+                    for s in range(cell_start[hsh], cell_start[hsh + 1]):
+                        j = cell_items[s]
+                        if j <= i:
+                            continue
+                        ex = p[i, 0] - p[j, 0]
+                        ey = p[i, 1] - p[j, 1]
+                        ez = p[i, 2] - p[j, 2]
+                        d2 = ex * ex + ey * ey + ez * ez
+                        if d2 >= r2 or d2 < 1e-18:
+                            continue
+                        if layer[i] == layer[j]:
+                            rx = rest[i, 0] - rest[j, 0]
+                            ry = rest[i, 1] - rest[j, 1]
+                            if rx * rx + ry * ry < skip2:
+                                continue
+                        d = math.sqrt(d2)
+                        corr = 0.5 * (radius - d) / d
+                        p[i, 0] += corr * ex
+                        p[i, 1] += corr * ey
+                        p[i, 2] += corr * ez
+                        p[j, 0] -= corr * ex
+                        p[j, 1] -= corr * ey
+                        p[j, 2] -= corr * ez
+
+
+@numba.njit(cache=True, fastmath=True)
+def simulate(x, v, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k, hinge_compl, tris,
+             grasp_idx, grasp_targets, h, iterations, gravity, rho, cd_n, cd_t, tau, mu, offset,
+             self_collision, sc_radius, layer, rest):
+    """Advance ``x``, ``v`` (in place) by ``grasp_targets.shape[0]`` steps of ``h`` seconds.
+
+    ``grasp_targets[s]`` holds the positions of the kinematic vertices ``grasp_idx`` at the end of
+    step ``s``.  Returns the number of steps done (all of them) — the caller checks finiteness.
+    """
+    n = x.shape[0]
+    n_edges = edges.shape[0]
+    n_hinges = hinges.shape[0]
+    p = np.empty_like(x)
+    dv = np.empty_like(x)
+    lam_e = np.empty(n_edges)
+    lam_h = np.empty((n_hinges, 3))
+    gamma = tau / h
+    inv_h2 = 1.0 / (h * h)
+    # Per-constraint XPBD terms that do not change during a call: alpha~ = alpha / h^2 and the
+    # reciprocal of the denominator (1 + gamma) * sum(w |grad C|^2) + alpha~ (0 when nothing moves).
+    edge_alpha = edge_compl * inv_h2
+    edge_den = np.zeros(n_edges)
+    for e in range(n_edges):
+        wsum = inv_mass[edges[e, 0]] + inv_mass[edges[e, 1]]
+        if wsum > 0.0:
+            edge_den[e] = 1.0 / ((1.0 + gamma) * wsum + edge_alpha[e])
+    hinge_alpha = hinge_compl * inv_h2
+    hinge_den = np.zeros(n_hinges)
+    for b in range(n_hinges):
+        wsum = 0.0
+        for k in range(4):
+            wsum += inv_mass[hinges[b, k]] * hinge_k[b, k] ** 2
+        if wsum > 0.0:
+            hinge_den[b] = 1.0 / ((1.0 + gamma) * wsum + hinge_alpha[b])
+    table = 2 * n + 1
+    cell_start = np.zeros(table + 1, dtype=np.int64)
+    cell_items = np.zeros(n, dtype=np.int64)
+    cell_of = np.zeros(n, dtype=np.int64)
+    order_tmp = np.zeros(table, dtype=np.int64)
+    n_steps = grasp_targets.shape[0]
+    for s in range(n_steps):
+        dv[:, :] = 0.0
+        _drag(x, v, tris, rho, cd_n, cd_t, h, inv_mass, dv)
+        for i in range(n):
+            if inv_mass[i] > 0.0:
+                v[i, 0] += dv[i, 0]
+                v[i, 1] += dv[i, 1]
+                v[i, 2] += dv[i, 2] - h * gravity
+            p[i, 0] = x[i, 0] + h * v[i, 0]
+            p[i, 1] = x[i, 1] + h * v[i, 1]
+            p[i, 2] = x[i, 2] + h * v[i, 2]
+        for g in range(grasp_idx.shape[0]):
+            gi = grasp_idx[g]
+            p[gi, 0] = grasp_targets[s, g, 0]
+            p[gi, 1] = grasp_targets[s, g, 1]
+            p[gi, 2] = grasp_targets[s, g, 2]
+        lam_e[:] = 0.0
+        lam_h[:, :] = 0.0
+        for _it in range(iterations):
+            for e in range(n_edges):
+                i = edges[e, 0]
+                j = edges[e, 1]
+                wi = inv_mass[i]
+                wj = inv_mass[j]
+                dx = p[i, 0] - p[j, 0]
+                dy = p[i, 1] - p[j, 1]
+                dz = p[i, 2] - p[j, 2]
+                length = math.sqrt(dx * dx + dy * dy + dz * dz)
+                if length < 1e-12 or edge_den[e] == 0.0:
+                    continue
+                inv_len = 1.0 / length
+                # Damping term: the constraint's rate over the step, grad C . (p - x).
+                rate = (dx * (p[i, 0] - x[i, 0] - p[j, 0] + x[j, 0])
+                        + dy * (p[i, 1] - x[i, 1] - p[j, 1] + x[j, 1])
+                        + dz * (p[i, 2] - x[i, 2] - p[j, 2] + x[j, 2])) * inv_len
+                dlam = (edge_rest[e] - length - edge_alpha[e] * lam_e[e] - gamma * rate) * edge_den[e]
+                lam_e[e] += dlam
+                s_i = wi * dlam * inv_len
+                s_j = wj * dlam * inv_len
+                p[i, 0] += s_i * dx
+                p[i, 1] += s_i * dy
+                p[i, 2] += s_i * dz
+                p[j, 0] -= s_j * dx
+                p[j, 1] -= s_j * dy
+                p[j, 2] -= s_j * dz
+            for b in range(n_hinges):
+                if hinge_den[b] == 0.0:
+                    continue
+                cx = 0.0
+                cy = 0.0
+                cz = 0.0
+                rx = 0.0
+                ry = 0.0
+                rz = 0.0
+                for k in range(4):
+                    vi = hinges[b, k]
+                    kk = hinge_k[b, k]
+                    cx += kk * p[vi, 0]
+                    cy += kk * p[vi, 1]
+                    cz += kk * p[vi, 2]
+                    rx += kk * (p[vi, 0] - x[vi, 0])
+                    ry += kk * (p[vi, 1] - x[vi, 1])
+                    rz += kk * (p[vi, 2] - x[vi, 2])
+                alpha = hinge_alpha[b]
+                d = hinge_den[b]
+                lx = (-cx - alpha * lam_h[b, 0] - gamma * rx) * d
+                ly = (-cy - alpha * lam_h[b, 1] - gamma * ry) * d
+                lz = (-cz - alpha * lam_h[b, 2] - gamma * rz) * d
+                lam_h[b, 0] += lx
+                lam_h[b, 1] += ly
+                lam_h[b, 2] += lz
+                for k in range(4):
+                    vi = hinges[b, k]
+                    s_k = inv_mass[vi] * hinge_k[b, k]
+                    p[vi, 0] += s_k * lx
+                    p[vi, 1] += s_k * ly
+                    p[vi, 2] += s_k * lz
+        if self_collision:
+            _self_collide(p, layer, rest, sc_radius, cell_start, cell_items, cell_of, order_tmp)
+            for g in range(grasp_idx.shape[0]):
+                gi = grasp_idx[g]
+                p[gi, 0] = grasp_targets[s, g, 0]
+                p[gi, 1] = grasp_targets[s, g, 1]
+                p[gi, 2] = grasp_targets[s, g, 2]
+        # Table contact with Coulomb friction (position level, Macklin et al. 2014).
+        for i in range(n):
+            if inv_mass[i] == 0.0 or p[i, 2] >= offset:
+                continue
+            depth = offset - p[i, 2]
+            p[i, 2] = offset
+            sx = p[i, 0] - x[i, 0]
+            sy = p[i, 1] - x[i, 1]
+            slip = math.sqrt(sx * sx + sy * sy)
+            limit = mu * depth
+            if slip <= limit:
+                p[i, 0] = x[i, 0]
+                p[i, 1] = x[i, 1]
+            else:
+                f = limit / slip
+                p[i, 0] -= f * sx
+                p[i, 1] -= f * sy
+        inv_h = 1.0 / h
+        for i in range(n):
+            v[i, 0] = (p[i, 0] - x[i, 0]) * inv_h
+            v[i, 1] = (p[i, 1] - x[i, 1]) * inv_h
+            v[i, 2] = (p[i, 2] - x[i, 2]) * inv_h
+            x[i, 0] = p[i, 0]
+            x[i, 1] = p[i, 1]
+            x[i, 2] = p[i, 2]
+    return n_steps
+
+
+# -- the Python-facing object -------------------------------------------------------------------------
+
+
+class Cloth:
+    """A cloth mesh with its state (positions ``x_m``, velocities ``v_m_s``) and kinematic vertices.
+
+    ``rest_m`` is the flat pattern (z = 0 for every vertex; two layers of a garment share positions
+    there), ``layer`` the layer index of each vertex (for self-collision), ``grasp_idx`` the jaw
+    vertices.  ``step(targets)`` runs ``len(targets)`` steps of ``config.dt_s``.
+    """
+
+    def __init__(self, rest_m: np.ndarray, triangles: np.ndarray, material: ClothMaterial,
+                 config: ClothConfig | None = None, grasp_idx: np.ndarray | None = None,
+                 layer: np.ndarray | None = None) -> None:
+        self.config = config or ClothConfig()
+        self.material = material
+        self.rest_m = np.ascontiguousarray(rest_m, dtype=np.float64)
+        self.triangles = np.ascontiguousarray(triangles, dtype=np.int64)
+        self.topology = build_topology(self.rest_m, self.triangles, material)
+        n = len(self.rest_m)
+        self.layer = (np.zeros(n, dtype=np.int64) if layer is None
+                      else np.ascontiguousarray(layer, dtype=np.int64))
+        self.grasp_idx = (np.zeros(0, dtype=np.int64) if grasp_idx is None
+                          else np.ascontiguousarray(grasp_idx, dtype=np.int64))
+        self.inv_mass = 1.0 / self.topology.vertex_mass_kg
+        self.inv_mass[self.grasp_idx] = 0.0
+        self.x_m = self.rest_m.copy()
+        self.v_m_s = np.zeros_like(self.x_m)
+
+    @property
+    def n_vertices(self) -> int:
+        return len(self.x_m)
+
+    @property
+    def mass_kg(self) -> float:
+        return float(self.topology.vertex_mass_kg.sum())
+
+    def set_state(self, x_m: np.ndarray, v_m_s: np.ndarray | None = None) -> None:
+        x_m = np.asarray(x_m, dtype=np.float64)
+        if x_m.shape != self.x_m.shape:
+            raise ValueError(f"state shape {x_m.shape} != mesh shape {self.x_m.shape}")
+        self.x_m = np.ascontiguousarray(x_m).copy()
+        self.v_m_s = np.zeros_like(self.x_m) if v_m_s is None else np.ascontiguousarray(v_m_s).copy()
+
+    def step(self, grasp_targets_m: np.ndarray) -> None:
+        """Run one step per row of ``grasp_targets_m`` (shape (S, len(grasp_idx), 3))."""
+        targets = np.ascontiguousarray(grasp_targets_m, dtype=np.float64)
+        if targets.ndim != 3 or targets.shape[1:] != (len(self.grasp_idx), 3):
+            raise ValueError(f"grasp targets must have shape (S, {len(self.grasp_idx)}, 3), "
+                             f"got {targets.shape}")
+        c, t = self.config, self.topology
+        simulate(self.x_m, self.v_m_s, self.inv_mass, t.edges, t.edge_rest_m, t.edge_compliance,
+                 t.hinges, t.hinge_k, t.hinge_compliance, t.drag_triangles, self.grasp_idx, targets,
+                 c.dt_s, c.iterations, c.gravity_m_s2, c.air_density_kg_m3, c.drag_normal_cd,
+                 c.drag_tangential_cd, c.damping_tau_s, c.friction_mu, c.contact_offset_m,
+                 c.self_collision, c.self_collision_radius_m, self.layer, self.rest_m)
+
+    def hold(self, n_steps: int) -> None:
+        """Run ``n_steps`` with the jaws where they are."""
+        here = self.x_m[self.grasp_idx]
+        self.step(np.broadcast_to(here, (n_steps, *here.shape)))
+
+    def is_finite(self) -> bool:
+        return bool(np.isfinite(self.x_m).all() and np.isfinite(self.v_m_s).all())
+
+    def kinetic_energy_j(self) -> float:
+        free = self.inv_mass > 0
+        m = self.topology.vertex_mass_kg[free]
+        return float(0.5 * np.sum(m * np.sum(self.v_m_s[free] ** 2, axis=1)))
+
+    def potential_energy_j(self) -> float:
+        """Gravity (height above the table) plus stretch and bending energy."""
+        t = self.topology
+        grav = float(np.sum(t.vertex_mass_kg * self.config.gravity_m_s2 * self.x_m[:, 2]))
+        d = np.linalg.norm(self.x_m[t.edges[:, 0]] - self.x_m[t.edges[:, 1]], axis=1) - t.edge_rest_m
+        stretch = float(0.5 * np.sum(d**2 / t.edge_compliance))
+        c = np.einsum("hk,hkd->hd", t.hinge_k, self.x_m[t.hinges])
+        bend = float(0.5 * np.sum(np.sum(c**2, axis=1) / t.hinge_compliance))
+        return grav + stretch + bend
+
+    def max_strain(self) -> float:
+        t = self.topology
+        d = np.linalg.norm(self.x_m[t.edges[:, 0]] - self.x_m[t.edges[:, 1]], axis=1)
+        return float(np.max(d / t.edge_rest_m - 1.0))

@@ -1,0 +1,147 @@
+"""The single-writer lock on a session: one console (or headless run) at a time may append trials.
+
+Two layers, for two jobs:
+
+- an OS lock, ``fcntl.flock`` on a sidecar file ``<data dir>/locks/session-<id>.lock``.  The kernel
+  drops it when the holder dies in any way (kill -9, crash, power cut), so "is the holder alive" is
+  answered by trying to take it, not by guessing from a pid that may have been reused;
+- a row in ``session_locks`` (and the same facts in the sidecar file) saying who holds it — host, pid,
+  since when — so that a refused opener can be told whom to ask.
+
+A row whose OS lock is free was left by a process that died: the lock is *stale*.  It is not taken
+over silently (the operator should know the last trial was interrupted); ``take_over=True`` does it.
+flock is per open file description, so a second writer inside the same process is refused too.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import socket
+import time
+import uuid
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+
+import sqlite_utils
+
+from sessions.errors import StoreError, translated
+
+
+@dataclass(frozen=True)
+class LockHolder:
+    host: str
+    pid: int
+    since: float  # seconds since the epoch
+
+    def describe(self, now: float | None = None) -> str:
+        when = datetime.fromtimestamp(self.since, UTC).strftime("%Y-%m-%d %H:%M:%S UTC")
+        ago = max(0.0, (now if now is not None else time.time()) - self.since)
+        return f"pid {self.pid} on host {self.host} since {when} ({_ago(ago)} ago)"
+
+
+class SessionLocked(StoreError):
+    """The session is held for writing by someone else (``stale`` false), or was left locked by a
+    process that is gone (``stale`` true: pass ``take_over=True`` to take it deliberately)."""
+
+    def __init__(self, message: str, path: Path, session_id: int, holder: LockHolder | None,
+                 stale: bool) -> None:
+        super().__init__(message, path)
+        self.session_id = session_id
+        self.holder = holder
+        self.stale = stale
+
+
+def lock_file_path(data_dir: Path, session_id: int) -> Path:
+    return data_dir / "locks" / f"session-{session_id}.lock"
+
+
+class SessionLock:
+    """A held lock; :meth:`release` (or closing the trial log) gives it up."""
+
+    def __init__(self, db_path: Path, session_id: int, fd: int, holder: LockHolder, token: str) -> None:
+        self.db_path = db_path
+        self.session_id = session_id
+        self.holder = holder
+        self._fd: int | None = fd
+        self._token = token
+
+    @classmethod
+    def acquire(cls, db: sqlite_utils.Database, db_path: Path, data_dir: Path, session_id: int, *,
+                take_over: bool = False) -> SessionLock:
+        sidecar = lock_file_path(data_dir, session_id)
+        with translated(sidecar, "create lock file"):
+            sidecar.parent.mkdir(parents=True, exist_ok=True)
+            fd = os.open(sidecar, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = read_holder(db, session_id) or _sidecar_holder(fd)
+                who = holder.describe() if holder else "another process (it has not written its name yet)"
+                raise SessionLocked(f"session {session_id} in {db_path} is open for writing by {who}; "
+                                    "close that console or run first", db_path, session_id, holder,
+                                    stale=False) from None
+            left = read_holder(db, session_id)
+            if left is not None and not take_over:
+                same_host = left.host == socket.gethostname()
+                gone = ("that process is no longer running (its OS lock is free)" if same_host else
+                        "its OS lock is free, but it was taken on another host: make sure nothing runs there")
+                raise SessionLocked(f"session {session_id} in {db_path} was left locked by "
+                                    f"{left.describe()}; {gone}. Its last trial may have been interrupted. "
+                                    "Take the lock over deliberately (take_over=True) to resume.",
+                                    db_path, session_id, left, stale=True)
+            holder = LockHolder(socket.gethostname(), os.getpid(), time.time())
+            token = uuid.uuid4().hex
+            with translated(db_path, "record the session lock in"), db.atomic():
+                db["session_locks"].upsert({"session_id": session_id, "host": holder.host, "pid": holder.pid,
+                                            "since": holder.since, "token": token}, pk="session_id")
+            os.ftruncate(fd, 0)
+            facts = {"host": holder.host, "pid": holder.pid, "since": holder.since}
+            os.pwrite(fd, json.dumps(facts).encode(), 0)
+        except BaseException:
+            os.close(fd)  # closing the descriptor releases the flock, if we took it
+            raise
+        return cls(db_path, session_id, fd, holder, token)
+
+    @property
+    def held(self) -> bool:
+        return self._fd is not None
+
+    def release(self, db: sqlite_utils.Database) -> None:
+        """Delete our lock row, then drop the OS lock.  Idempotent."""
+        if self._fd is None:
+            return
+        try:
+            with translated(self.db_path, "release the session lock in"), db.atomic():
+                db.execute("DELETE FROM session_locks WHERE session_id = ? AND token = ?",
+                           [self.session_id, self._token])
+        finally:
+            fd, self._fd = self._fd, None
+            os.close(fd)
+
+
+def read_holder(db: sqlite_utils.Database, session_id: int) -> LockHolder | None:
+    row = db.execute("SELECT host, pid, since FROM session_locks WHERE session_id = ?",
+                     [session_id]).fetchone()
+    return LockHolder(row[0], int(row[1]), float(row[2])) if row else None
+
+
+def _sidecar_holder(fd: int) -> LockHolder | None:
+    try:
+        d = json.loads(os.pread(fd, 4096, 0) or b"null")
+        return LockHolder(str(d["host"]), int(d["pid"]), float(d["since"])) if d else None
+    except (ValueError, KeyError, TypeError):
+        return None
+
+
+def _ago(seconds: float) -> str:
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.0f} min"
+    if seconds < 172800:
+        return f"{seconds / 3600:.1f} h"
+    return f"{seconds / 86400:.1f} days"
