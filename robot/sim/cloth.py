@@ -252,9 +252,9 @@ def _self_collide(p, layer, rest, radius, cell_start, cell_items, cell_of, order
     for i in range(table + 1):
         cell_start[i] = 0
     for i in range(n):
-        cx = int(math.floor(p[i, 0] * inv))
-        cy = int(math.floor(p[i, 1] * inv))
-        cz = int(math.floor(p[i, 2] * inv))
+        cx = math.floor(p[i, 0] * inv)
+        cy = math.floor(p[i, 1] * inv)
+        cz = math.floor(p[i, 2] * inv)
         hsh = ((cx * 92837111) ^ (cy * 689287499) ^ (cz * 283923481)) % table
         if hsh < 0:
             hsh += table
@@ -271,9 +271,9 @@ def _self_collide(p, layer, rest, radius, cell_start, cell_items, cell_of, order
     r2 = radius * radius
     skip2 = 4.0 * r2
     for i in range(n):
-        cx = int(math.floor(p[i, 0] * inv))
-        cy = int(math.floor(p[i, 1] * inv))
-        cz = int(math.floor(p[i, 2] * inv))
+        cx = math.floor(p[i, 0] * inv)
+        cy = math.floor(p[i, 1] * inv)
+        cz = math.floor(p[i, 2] * inv)
         for dx in (-1, 0, 1):
             for dy in (-1, 0, 1):
                 for dz in (-1, 0, 1):
