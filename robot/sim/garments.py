@@ -1,0 +1,336 @@
+"""The twin's garment library: 2-D sewing patterns, their triangle meshes, fabrics and grasp points.
+
+Paper, "Experiments": 36 garments in six categories (towels, T-shirts, long-sleeve shirts, dresses,
+sweat pants, jeans), 5 training + 1 test garment per category; grasp points from "Workspace
+Definition" (back collar of shirts and dresses, centre back of the waistband of pants and jeans,
+centre top of a towel) and the eight T-shirt points of "Results for Different Grasp Points".
+
+Construction (the paper leaves all of it open):
+
+- Each garment is one flat outline polygon in pattern coordinates ``(u, v)`` metres: ``u`` across
+  (x on the table), ``v`` up the garment (towards collar or waistband).  It is triangulated with a
+  near-equilateral lattice whose rows hit the bottom and the top edge exactly; a triangle is kept when
+  its centroid lies inside the outline (the outline is resolved to the lattice spacing).
+- Towels are one layer.  Every other garment is a front and a back layer cut from the same outline and
+  **sewn at the outline except its openings** (neck, hem, cuffs, waistband, leg hems): a boundary vertex
+  on a seam is one shared vertex, a boundary vertex on an opening is two.  The layers are not kept
+  apart unless the cloth's optional self-collision is on (coverage is a top-down projection, which
+  inter-penetrating layers hardly change).
+- The flat area (``flat_area_m2``) is the area of one layer of the mesh, i.e. the garment laid flat.
+- Fabrics: mass per area of one layer, tensile rigidity (see ``robot.sim.cloth.ClothConfig`` for why
+  it is that of a loose knit), bending rigidity from Kawabata-style ranges.  Variation within a
+  category: size ±12 %, mass ±15 %, stiffness ×/÷ 1.5, drawn from a generator seeded by the garment's
+  name so the library is the same on every machine.
+"""
+
+from __future__ import annotations
+
+import math
+import zlib
+from dataclasses import dataclass, field, replace
+from functools import cache
+
+import numpy as np
+
+from robot.sim.cloth import ClothMaterial, triangle_areas
+
+CATEGORIES: tuple[str, ...] = ("towel", "tshirt", "longsleeve", "dress", "sweatpants", "jeans")
+N_TRAIN = 5
+
+# The paper's default grasp per category (section "Workspace Definition").
+DEFAULT_GRASP = {"towel": "centre_top", "tshirt": "back_collar", "longsleeve": "back_collar",
+                 "dress": "back_collar", "sweatpants": "waist_back_centre", "jeans": "waist_back_centre"}
+# The T-shirt grasp study (section "Results for Different Grasp Points"), in the paper's order.
+TSHIRT_GRASP_STUDY = ("back_collar", "sleeve_hem", "sleeve_joint", "shoulder", "side_seam",
+                      "bottom_centre_1layer", "bottom_centre_2layer", "bottom_corner")
+
+JAW_RADIUS_M = 0.02  # the jaws hold the cloth within this distance of the grasp point (2F-85 pads)
+
+
+@dataclass(frozen=True)
+class GraspPoint:
+    """A point of the pattern and which layer(s) the jaws take: "back", "front" or "both"."""
+
+    u_m: float
+    v_m: float
+    layers: str = "back"
+
+
+@dataclass(frozen=True)
+class GarmentMesh:
+    rest_m: np.ndarray  # (N, 3): pattern (u, v, 0); both layers at the same place
+    triangles: np.ndarray  # (M, 3)
+    layer: np.ndarray  # (N,) 0 front (or the only layer), 1 back; shared seam vertices count as 0
+    flat_area_m2: float
+    grasp_idx: dict[str, np.ndarray]  # grasp name -> jaw vertex indices
+
+    @property
+    def n_vertices(self) -> int:
+        return len(self.rest_m)
+
+
+@dataclass(frozen=True)
+class GarmentSpec:
+    name: str
+    category: str
+    role: str  # "train" or "test"
+    outline_m: tuple[tuple[float, float], ...]  # counter-clockwise polygon (u, v)
+    openings: tuple[tuple[tuple[float, float], tuple[float, float]], ...]  # unsewn outline segments
+    two_layers: bool
+    material: ClothMaterial
+    rgb: tuple[float, float, float]
+    spacing_m: float  # mesh edge length at refine = 1
+    grasp_points: dict[str, GraspPoint] = field(default_factory=dict, hash=False, compare=False)
+    default_grasp: str = ""
+
+    @property
+    def size_m(self) -> tuple[float, float]:
+        uv = np.array(self.outline_m)
+        return float(np.ptp(uv[:, 0])), float(np.ptp(uv[:, 1]))
+
+    def mesh(self, refine: float = 1.0) -> GarmentMesh:
+        """The triangle mesh; ``refine`` divides the edge length (1.5 = 1.5x finer per side)."""
+        if not (math.isfinite(refine) and refine > 0):
+            raise ValueError(f"refine must be finite and > 0, got {refine!r}")
+        return _mesh(self.outline_m, self.openings, self.two_layers, self.spacing_m,
+                     tuple(self.grasp_points.items()), float(refine))
+
+    def with_material(self, **changes: float) -> GarmentSpec:
+        return replace(self, material=replace(self.material, **changes))
+
+
+# -- triangulation ------------------------------------------------------------------------------------
+
+
+def _inside(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Even–odd ray casting for many points against one polygon."""
+    x, y = points[:, 0][:, None], points[:, 1][:, None]
+    x0, y0 = poly[:, 0][None, :], poly[:, 1][None, :]
+    x1, y1 = np.roll(poly[:, 0], -1)[None, :], np.roll(poly[:, 1], -1)[None, :]
+    crosses = ((y0 > y) != (y1 > y)) & (x < x0 + (y - y0) * (x1 - x0) / np.where(y1 == y0, 1e-30, y1 - y0))
+    return np.count_nonzero(crosses, axis=1) % 2 == 1
+
+
+def _near_segment(points: np.ndarray, a: np.ndarray, b: np.ndarray, tol: float) -> np.ndarray:
+    ab = b - a
+    t = np.clip(((points - a) @ ab) / max(float(ab @ ab), 1e-30), 0.0, 1.0)
+    return np.linalg.norm(points - (a + t[:, None] * ab), axis=1) <= tol
+
+
+def _lattice(outline: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """Near-equilateral lattice over the outline's bounding box, rows exactly at its bottom and top."""
+    u_lo, v_lo = outline.min(axis=0)
+    u_hi, v_hi = outline.max(axis=0)
+    n_rows = max(2, round((v_hi - v_lo) / (spacing * math.sqrt(3) / 2)) + 1)
+    vs = np.linspace(v_lo, v_hi, n_rows)
+    half_cols = math.ceil(max(abs(u_lo), abs(u_hi)) / spacing) + 1
+    cols = np.arange(-half_cols, half_cols + 1)
+    pts, index = [], {}
+    for r, v in enumerate(vs):
+        shift = 0.0 if (n_rows - 1 - r) % 2 == 0 else 0.5  # the top row has a point at u = 0
+        for c in cols:
+            index[(r, int(c))] = len(pts)
+            pts.append(((c + shift) * spacing, v))
+    tris = []
+    for r in range(n_rows - 1):
+        upper_shifted = (n_rows - 1 - (r + 1)) % 2 == 1
+        lower_shifted = not upper_shifted
+        for c in cols[:-1]:
+            c = int(c)
+            a, b = index[(r, c)], index[(r, c + 1)]
+            ua, ub = index[(r + 1, c)], index[(r + 1, c + 1)]
+            if lower_shifted:  # lower row sits half a step right of the upper one
+                tris += [(a, b, ub), (a, ub, ua)]
+            else:
+                tris += [(a, b, ua), (b, ub, ua)]
+    pts_arr = np.array(pts)
+    tris_arr = np.array(tris, dtype=np.int64)
+    centroids = pts_arr[tris_arr].mean(axis=1)
+    tris_arr = tris_arr[_inside(centroids, outline)]
+    used = np.unique(tris_arr)
+    remap = -np.ones(len(pts_arr), dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    return pts_arr[used], remap[tris_arr]
+
+
+def _boundary_vertices(tris: np.ndarray) -> np.ndarray:
+    e = np.sort(np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]]), axis=1)
+    uniq, counts = np.unique(e, axis=0, return_counts=True)
+    return np.unique(uniq[counts == 1])
+
+
+@cache
+def _mesh(outline_m: tuple, openings: tuple, two_layers: bool, spacing_m: float,
+          grasp_points: tuple[tuple[str, GraspPoint], ...], refine: float) -> GarmentMesh:
+    outline = np.array(outline_m)
+    spacing = spacing_m / refine
+    uv, tris = _lattice(outline, spacing)
+    flat_area = float(triangle_areas(np.c_[uv, np.zeros(len(uv))], tris).sum())
+    n = len(uv)
+    if two_layers:
+        boundary = _boundary_vertices(tris)
+        opening = np.zeros(n, dtype=bool)
+        for a, b in openings:
+            opening |= _near_segment(uv, np.array(a), np.array(b), 0.6 * spacing)
+        seam = np.zeros(n, dtype=bool)
+        seam[boundary] = True
+        seam &= ~opening
+        back_of = np.arange(n, 2 * n)
+        back_of[seam] = np.flatnonzero(seam)  # sewn: the back layer uses the front vertex
+        keep_back = ~seam
+        back_index = np.where(keep_back, n + np.cumsum(keep_back) - 1, back_of)
+        rest_uv = np.concatenate([uv, uv[keep_back]])
+        layer = np.concatenate([np.zeros(n, dtype=np.int64), np.ones(int(keep_back.sum()), dtype=np.int64)])
+        back_tris = back_index[tris][:, ::-1]  # reversed: the back layer's normals face outwards
+        all_tris = np.concatenate([tris, back_tris])
+    else:
+        rest_uv, layer, all_tris, back_index = uv, np.zeros(n, dtype=np.int64), tris, np.arange(n)
+    rest = np.c_[rest_uv, np.zeros(len(rest_uv))]
+    grasp = {}
+    for gname, gp in grasp_points:
+        grasp[gname] = _jaw_vertices(uv, back_index, gp, two_layers)
+    return GarmentMesh(rest_m=rest, triangles=all_tris, layer=layer, flat_area_m2=flat_area, grasp_idx=grasp)
+
+
+def _jaw_vertices(uv: np.ndarray, back_index: np.ndarray, gp: GraspPoint, two_layers: bool) -> np.ndarray:
+    """The vertices the jaws hold: those within the jaw radius (at least the two nearest) of the point,
+    of the chosen layer(s)."""
+    d = np.linalg.norm(uv - np.array([gp.u_m, gp.v_m]), axis=1)
+    radius = max(JAW_RADIUS_M, np.sort(d)[1] + 1e-9)
+    front = np.flatnonzero(d <= radius)
+    if not two_layers:
+        return front
+    back = back_index[front]
+    picked = {"front": front, "back": back, "both": np.concatenate([front, back])}[gp.layers]
+    return np.unique(picked)
+
+
+# -- patterns -----------------------------------------------------------------------------------------
+
+
+def _mirror(right_half: list[tuple[float, float]]) -> tuple[tuple[float, float], ...]:
+    """A polygon symmetric about u = 0 from its right half, given counter-clockwise from a point on
+    the centre line at the bottom to one at the top; the result is counter-clockwise."""
+    left = [(-u, v) for u, v in reversed(right_half[1:-1])]
+    return tuple((float(u), float(v)) for u, v in [*right_half, *left])
+
+
+def _shirt(width: float, length: float, sleeve_len: float, sleeve_angle_deg: float, cuff: float,
+           neck: float, hem_flare: float = 0.0) -> tuple[tuple, tuple, dict[str, GraspPoint]]:
+    """Body, set-in sleeves at an angle below horizontal, neck opening on the top edge."""
+    w2 = width / 2
+    hem2 = w2 + hem_flare
+    armhole = 0.22 * length if length < 0.9 else 0.2
+    shoulder = (w2 - 0.02, length - 0.03)
+    armpit = (w2, length - armhole)
+    phi = math.radians(sleeve_angle_deg)
+    d = np.array([math.cos(phi), -math.sin(phi)])  # outwards and down (right half, mirrored later)
+    down = np.array([math.sin(phi), math.cos(phi)]) * -1.0  # perpendicular, towards the underarm
+    top_end = np.array(shoulder) + sleeve_len * d
+    bottom_end = top_end + cuff * down
+    half = [(0.0, 0.0), (hem2, 0.0), armpit, tuple(bottom_end), tuple(top_end), shoulder, (neck / 2, length),
+            (0.0, length)]
+    outline = _mirror(half)
+    openings = (((-hem2, 0.0), (hem2, 0.0)), ((-neck / 2, length), (neck / 2, length)),
+                (tuple(bottom_end), tuple(top_end)),
+                ((-bottom_end[0], bottom_end[1]), (-top_end[0], top_end[1])))
+    cuff_mid = 0.5 * (top_end + bottom_end)
+    grasp = {
+        "back_collar": GraspPoint(0.0, length, "back"),
+        "sleeve_hem": GraspPoint(-float(cuff_mid[0]), float(cuff_mid[1]), "back"),
+        "sleeve_joint": GraspPoint(-w2, length - 0.5 * armhole, "both"),
+        "shoulder": GraspPoint(-(0.5 * (shoulder[0] + neck / 2)), length - 0.015, "both"),
+        "side_seam": GraspPoint(-0.5 * (w2 + hem2), 0.45 * length, "both"),
+        "bottom_centre_1layer": GraspPoint(0.0, 0.0, "back"),
+        "bottom_centre_2layer": GraspPoint(0.0, 0.0, "both"),
+        "bottom_corner": GraspPoint(-hem2, 0.0, "both"),
+    }
+    return outline, openings, grasp
+
+
+def _pants(waist: float, length: float, rise: float, hem: float, hip_flare: float,
+           ) -> tuple[tuple, tuple, dict]:
+    w2 = waist / 2
+    hip = w2 + hip_flare
+    crotch_gap = 0.03
+    half = [(0.0, length - rise), (crotch_gap, 0.0 + length - rise - 0.05), (crotch_gap + 0.01, 0.0),
+            (crotch_gap + 0.01 + hem, 0.0), (hip, length - rise), (w2, length), (0.0, length)]
+    outline = _mirror(half)
+    x_in, x_out = crotch_gap + 0.01, crotch_gap + 0.01 + hem
+    openings = (((-w2, length), (w2, length)), ((x_in, 0.0), (x_out, 0.0)), ((-x_out, 0.0), (-x_in, 0.0)))
+    grasp = {"waist_back_centre": GraspPoint(0.0, length, "back")}
+    return outline, openings, grasp
+
+
+@dataclass(frozen=True)
+class _Category:
+    """Nominal size and fabric of a category, and how a member is drawn around it."""
+
+    mass_kg_m2: float
+    stretch_n_m: float
+    bend_n_m: float
+    spacing_m: float
+    hues: tuple[tuple[float, float, float], ...]
+
+
+_CATS = {
+    # terry: heavy, springy; spacing chosen so each garment has ~400–700 vertices.
+    "towel": _Category(0.40, 120.0, 3.0e-5, 0.03, ((0.85, 0.2, 0.2), (0.2, 0.45, 0.85), (0.95, 0.8, 0.2))),
+    "tshirt": _Category(0.16, 70.0, 5.0e-6, 0.04, ((0.15, 0.3, 0.8), (0.2, 0.65, 0.3), (0.85, 0.35, 0.1))),
+    "longsleeve": _Category(0.18, 70.0, 6.0e-6, 0.04, ((0.55, 0.1, 0.5), (0.1, 0.55, 0.6), (0.7, 0.6, 0.1))),
+    "dress": _Category(0.13, 60.0, 3.0e-6, 0.045, ((0.8, 0.15, 0.45), (0.3, 0.2, 0.7), (0.2, 0.6, 0.5))),
+    "sweatpants": _Category(0.28, 80.0, 1.5e-5, 0.04, ((0.45, 0.45, 0.5), (0.1, 0.15, 0.4), (0.5, 0.1, 0.1))),
+    "jeans": _Category(0.40, 150.0, 8.0e-5, 0.04, ((0.15, 0.25, 0.55), (0.25, 0.35, 0.6), (0.1, 0.1, 0.2))),
+}
+
+
+def _make(category: str, role: str, index: int) -> GarmentSpec:
+    name = f"{category}-{role}" if role == "test" else f"{category}-train-{index}"
+    rng = np.random.default_rng(zlib.crc32(name.encode()))
+    cat = _CATS[category]
+
+    def size(nominal: float) -> float:
+        return nominal * float(rng.uniform(0.88, 1.12))
+
+    if category == "towel":
+        w, h = size(0.45), size(0.65)
+        outline = ((-w / 2, 0.0), (w / 2, 0.0), (w / 2, h), (-w / 2, h))
+        openings: tuple = ()
+        grasp = {"centre_top": GraspPoint(0.0, h, "back")}
+    elif category == "tshirt":
+        outline, openings, grasp = _shirt(size(0.50), size(0.68), size(0.20), 25.0, size(0.16), 0.17)
+    elif category == "longsleeve":
+        outline, openings, grasp = _shirt(size(0.50), size(0.70), size(0.58), 50.0, size(0.11), 0.17)
+    elif category == "dress":
+        outline, openings, grasp = _shirt(size(0.44), size(0.95), size(0.12), 30.0, size(0.13), 0.18,
+                                          hem_flare=size(0.12))
+    else:
+        nominal = {"sweatpants": (0.40, 0.95, 0.30, 0.20, 0.07),
+                   "jeans": (0.38, 1.0, 0.27, 0.18, 0.06)}[category]
+        outline, openings, grasp = _pants(*(size(x) for x in nominal))
+    material = ClothMaterial(
+        mass_per_area_kg_m2=cat.mass_kg_m2 * float(rng.uniform(0.85, 1.15)),
+        stretch_rigidity_n_m=cat.stretch_n_m * float(np.exp(rng.uniform(-0.2, 0.2))),
+        bend_rigidity_n_m=cat.bend_n_m * float(np.exp(rng.uniform(-math.log(1.5), math.log(1.5)))),
+    )
+    base = np.array(cat.hues[int(rng.integers(len(cat.hues)))])
+    rgb = tuple(float(c) for c in np.clip(base + rng.uniform(-0.05, 0.05, 3), 0.0, 1.0))
+    return GarmentSpec(name=name, category=category, role=role, outline_m=outline, openings=openings,
+                       two_layers=category != "towel", material=material, rgb=rgb,
+                       spacing_m=cat.spacing_m, grasp_points=grasp, default_grasp=DEFAULT_GRASP[category])
+
+
+@cache
+def garment_library() -> tuple[GarmentSpec, ...]:
+    """All 36 garments: per category ``<category>-train-1`` … ``-train-5`` and ``<category>-test``."""
+    return tuple(_make(cat, role, i) for cat in CATEGORIES
+                 for role, i in [*(("train", k) for k in range(1, N_TRAIN + 1)), ("test", 0)])
+
+
+def get_garment(name: str) -> GarmentSpec:
+    for spec in garment_library():
+        if spec.name == name:
+            return spec
+    known = ", ".join(s.name for s in garment_library()[:: N_TRAIN + 1])
+    raise KeyError(f"no twin garment named {name!r}; names are <category>-train-1..{N_TRAIN} or "
+                   f"<category>-test, e.g. {known}")
