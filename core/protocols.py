@@ -167,6 +167,10 @@ class TrialLog(Protocol):
         """Store the learner state before the first trial (once per session)."""
         ...
 
+    def mark_interrupted(self) -> list[int]:
+        """Turn rows still RUNNING (the process died during them) into INTERRUPTED; their idx."""
+        ...
+
     def begin(self, record: TrialRecord) -> None:
         """Durably note that a trial is about to move the arm (status RUNNING)."""
         ...

@@ -1,0 +1,594 @@
+"""The session runner: one learning session, MAB -> CEM -> execution, trial by trial.
+
+Paper, sections "Learning Procedure of the Fling Action" (coarse-to-fine: bandit over the grid, then
+CEM inside the chosen cell), "Stopping Rule during Learning", and "Execution-Time Stopping Rules".  The
+runner drives an arm it does not know through :mod:`core.protocols`: the ``FlingExecutor`` runs a cycle,
+the ``CoverageSensor`` measures it, the ``TrialLog`` makes it durable.
+
+Exactness of resume.  Every committed trial carries the snapshot of the whole plan *and* the RNG state
+after it, so the state before trial k is the snapshot committed with the newest trial before k.  A trial
+that produced no coverage (an arm fault, a camera failure, an operator stop, a process that died while
+it ran) restores that state, so the next proposal is the same action again: a redo, never a silent
+skip.  Marking the last trial invalid, or correcting its coverage, works the same way: restore the state
+before it, then (for a correction) replay the same proposal with the corrected coverage.
+
+Choices the paper leaves open, made here:
+
+- Execution model (paper: "the model posterior over a_best's coverage ... N(mu, sigma^2)").  After MAB
+  alone, mu is the best arm's posterior mean and sigma its predictive std (posterior std of the mean
+  and the pooled trial noise together), because the rules speak about single future flings.  After CEM
+  the refined action has no bandit posterior; mu and sigma are then the mean and std of the trials of
+  the last CEM iteration's elite candidates (3 elites x 3 repeats with the paper's settings).
+- Baselines (random, CEM over the whole space, BO) are for comparison: they run to their trial cap and
+  finish without an execution phase.
+- A failed trial pauses the session: a protective stop, a dropped garment or a lost camera needs a
+  person before the next fling.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from core.bandit import ArmPrior, ThompsonBandit, TrainingStopRule
+from core.cem import CEM, CEMConfig
+from core.learner import Learner, Proposal
+from core.params import Params, ParamSpace
+from core.protocols import (
+    CameraError,
+    CoverageSensor,
+    FailureCode,
+    FlingExecutor,
+    Phase,
+    TrialLog,
+    TrialRecord,
+    TrialStatus,
+)
+from core.repeat import Repeated, restore_learner
+from core.stopping import StopRule, make_rule
+
+ALGORITHMS = ("mab+cem", "mab", "cem", "bo", "random")
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    """Everything that decides what a session proposes; stored with the session as plain data."""
+
+    space: ParamSpace = field(default_factory=ParamSpace.paper)
+    algorithm: str = "mab+cem"
+    prior: ArmPrior | None = None
+    stop: TrainingStopRule = field(default_factory=TrainingStopRule)
+    cem: CEMConfig = field(default_factory=CEMConfig)
+    repeats: int = 3  # per CEM sample and per baseline action (paper: 3)
+    baseline_trials: int = 210  # paper: 210 trials for the CEM and BO baselines
+    execution: Mapping = field(default_factory=lambda: {"rule": "zscore", "z": 1.0, "budget": 10})
+    execution_episodes: int = 1
+    noise_std0: float = 0.1
+    noise_dof0: float = 2.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.algorithm not in ALGORITHMS:
+            raise ValueError(f"algorithm {self.algorithm!r} is not one of {', '.join(ALGORITHMS)}")
+        for name in ("repeats", "baseline_trials", "execution_episodes"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"{name} must be a whole number >= 1, got {value!r}")
+        if self.prior is not None and self.prior.n_arms != self.space.n_arms:
+            raise ValueError(f"prior has {self.prior.n_arms} arms, the grid has {self.space.n_arms}")
+        make_rule(self.execution, 0.5, 0.1)  # fail now, not at the end of training
+
+    def to_dict(self) -> dict:
+        return {
+            "space": self.space.to_dict(),
+            "algorithm": self.algorithm,
+            "prior": None if self.prior is None else self.prior.to_dict(),
+            "stop": {"ei_threshold": self.stop.ei_threshold, "max_trials": self.stop.max_trials,
+                     "min_trials": self.stop.min_trials},
+            "cem": self.cem.to_dict(),
+            "repeats": self.repeats,
+            "baseline_trials": self.baseline_trials,
+            "execution": dict(self.execution),
+            "execution_episodes": self.execution_episodes,
+            "noise_std0": self.noise_std0,
+            "noise_dof0": self.noise_dof0,
+            "seed": self.seed,
+        }
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> SessionConfig:
+        known = set(cls.__dataclass_fields__)
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"unknown session setting(s): {', '.join(unknown)}")
+        kw = dict(d)
+        if "space" in kw:
+            kw["space"] = ParamSpace.from_dict(kw["space"])
+        if kw.get("prior") is not None:
+            kw["prior"] = ArmPrior.from_dict(kw["prior"])
+        if "stop" in kw:
+            kw["stop"] = TrainingStopRule(**kw["stop"])
+        if "cem" in kw:
+            kw["cem"] = CEMConfig.from_dict(kw["cem"])
+        return cls(**kw)
+
+
+# -- the plan: which learner proposes, phase by phase --------------------------------------------
+class SessionPlan:
+    """The phase machine of one session; plain-data state (``to_state``/``from_state``)."""
+
+    def __init__(self, config: SessionConfig) -> None:
+        self.config = config
+        space = config.space
+        self.phase = Phase.MAB if config.algorithm in ("mab+cem", "mab") else Phase.BASELINE
+        self.bandit = ThompsonBandit(space, config.prior, noise_std0=config.noise_std0,
+                                     noise_dof0=config.noise_dof0)
+        self.refiner: Repeated | None = None  # CEM inside the chosen cell (mab+cem)
+        self.cem_arm: int | None = None
+        self.cem_coverages: list[float] = []  # trials of the current CEM iteration, in order
+        self.elite_coverages: list[float] = []  # trials of the last finished iteration's elites
+        self.baseline: Learner | None = self._new_baseline() if self.phase is Phase.BASELINE else None
+        self.baseline_trials = 0
+        self.exec_params: Params | None = None
+        self.exec_arm: int | None = None
+        self.exec_model: tuple[float, float] | None = None  # (mu, sigma) of one execution fling
+        self.exec_coverages: list[list[float]] = []  # per episode
+        self.finish_reason = ""
+        self.phase_reason = ""
+
+    def _new_baseline(self) -> Learner:
+        from core.baselines import BayesOpt, RandomSearch
+
+        space, cfg = self.config.space, self.config
+        inner: Learner
+        if cfg.algorithm == "random":
+            inner = RandomSearch(space)
+        elif cfg.algorithm == "bo":
+            inner = BayesOpt(space)
+        else:  # "cem" over the whole space, run for as many iterations as the trial cap allows
+            iterations = max(1, cfg.baseline_trials // (cfg.cem.samples * cfg.repeats))
+            inner = CEM.from_config(space, replace(cfg.cem, iterations=iterations))
+        return Repeated(inner, cfg.repeats) if cfg.repeats > 1 else inner
+
+    # -- proposing and observing ------------------------------------------------------------------
+    def propose(self, rng: np.random.Generator) -> Proposal:
+        if self.phase is Phase.MAB:
+            return self.bandit.propose(rng)
+        if self.phase is Phase.CEM:
+            return self.refiner.propose(rng)
+        if self.phase is Phase.BASELINE:
+            return self.baseline.propose(rng)
+        if self.phase is Phase.EXECUTION:
+            return Proposal(dict(self.exec_params), self.exec_arm)
+        raise RuntimeError(f"session is finished ({self.finish_reason}); nothing to propose")
+
+    def observe(self, coverage: float, rng: np.random.Generator) -> None:
+        if self.phase is Phase.MAB:
+            self.bandit.observe(coverage)
+            max_ei = float(self.bandit.expected_improvement().max())
+            reason = self.config.stop.reason(self.bandit.n_trials, max_ei)
+            if reason:
+                self._after_mab(reason)
+        elif self.phase is Phase.CEM:
+            self.refiner.observe(coverage)
+            self._note_cem_trial(coverage)
+            if self.refiner.done:
+                self._start_execution(self.refiner.best(), self.cem_arm, self._elite_model(),
+                                      f"CEM finished {self.config.cem.iterations} iteration(s)")
+        elif self.phase is Phase.BASELINE:
+            self.baseline.observe(coverage)
+            self.baseline_trials += 1
+            if self.baseline_trials >= self.config.baseline_trials or getattr(self.baseline, "done", False):
+                self._finish(f"{self.config.algorithm} baseline used its {self.baseline_trials} trials")
+        elif self.phase is Phase.EXECUTION:
+            self._observe_execution(coverage, rng)
+        else:
+            raise RuntimeError("session is finished; no trial to observe")
+
+    def _after_mab(self, reason: str) -> None:
+        arm = self.bandit.best_arm()
+        if self.config.algorithm == "mab+cem":
+            cell = self.bandit.arms[arm].bounds
+            self.refiner = Repeated(CEM.from_config(self.config.space, self.config.cem, cell, arm=arm),
+                                    self.config.repeats)
+            self.cem_arm = arm
+            self._set_phase(Phase.CEM, f"MAB stopped: {reason}; refining arm {arm}")
+        else:
+            mean, _ = self.bandit.posterior()
+            model = (float(mean[arm]), float(self.bandit.predictive_std()[arm]))
+            self._start_execution(self.bandit.arms[arm].centre, arm, model, f"MAB stopped: {reason}")
+
+    def _note_cem_trial(self, coverage: float) -> None:
+        self.cem_coverages.append(coverage)
+        per_iteration = self.config.cem.samples * self.config.repeats
+        if len(self.cem_coverages) == per_iteration:
+            groups = np.asarray(self.cem_coverages).reshape(self.config.cem.samples, self.config.repeats)
+            elites = np.argsort(-groups.mean(axis=1), kind="stable")[: self.config.cem.elites]
+            self.elite_coverages = groups[elites].ravel().tolist()
+            self.cem_coverages = []
+
+    def _elite_model(self) -> tuple[float, float]:
+        trials = np.asarray(self.elite_coverages)
+        sigma = float(trials.std(ddof=1)) if trials.size > 1 else float(np.sqrt(self.bandit.noise_var()))
+        return float(trials.mean()), max(sigma, 1e-3)
+
+    def _start_execution(self, params: Params, arm: int | None, model: tuple[float, float],
+                         reason: str) -> None:
+        self.exec_params = self.config.space.validate(params)
+        self.exec_arm = arm
+        self.exec_model = model
+        self.exec_coverages = [[]]
+        self._set_phase(Phase.EXECUTION, reason)
+
+    def _observe_execution(self, coverage: float, rng: np.random.Generator) -> None:
+        episode = self.exec_coverages[-1]
+        episode.append(coverage)
+        stop, why = self.execution_rule().should_stop(episode, rng)
+        if not stop:
+            return
+        if len(self.exec_coverages) >= self.config.execution_episodes:
+            self._finish(f"execution: {why}")
+        else:
+            self.exec_coverages.append([])
+
+    def execution_rule(self) -> StopRule:
+        mu, sigma = self.exec_model
+        return make_rule(self.config.execution, mu, sigma)
+
+    def describe_execution_rule(self) -> str:
+        settings = ", ".join(f"{k}={v}" for k, v in self.config.execution.items() if k != "rule")
+        text = f"{self.config.execution.get('rule', 'zscore')} ({settings})"
+        if self.exec_model is not None:
+            rule = self.execution_rule()
+            cut = getattr(rule, "threshold", None)
+            text += f"; mu={rule.mu:.3f} sigma={rule.sigma:.3f}"
+            if cut is not None:
+                text += f" cut-off={cut:.3f}"
+        return text
+
+    def _set_phase(self, phase: Phase, reason: str) -> None:
+        self.phase = phase
+        self.phase_reason = reason
+
+    def _finish(self, reason: str) -> None:
+        self.finish_reason = reason
+        self._set_phase(Phase.DONE, reason)
+
+    # -- plain data -------------------------------------------------------------------------------
+    def to_state(self) -> dict:
+        return {
+            "phase": self.phase.value,
+            "bandit": self.bandit.to_state(),
+            "refiner": None if self.refiner is None else self.refiner.to_state(),
+            "cem_arm": self.cem_arm,
+            "cem_coverages": list(self.cem_coverages),
+            "elite_coverages": list(self.elite_coverages),
+            "baseline": None if self.baseline is None else self.baseline.to_state(),
+            "baseline_trials": self.baseline_trials,
+            "exec_params": self.exec_params,
+            "exec_arm": self.exec_arm,
+            "exec_model": None if self.exec_model is None else list(self.exec_model),
+            "exec_coverages": [list(e) for e in self.exec_coverages],
+            "finish_reason": self.finish_reason,
+            "phase_reason": self.phase_reason,
+        }
+
+    @classmethod
+    def from_state(cls, config: SessionConfig, state: Mapping) -> SessionPlan:
+        plan = cls(config)
+        space = config.space
+        plan.phase = Phase(state["phase"])
+        plan.bandit = ThompsonBandit.from_state(state["bandit"], space)
+        plan.refiner = None if state["refiner"] is None else Repeated.from_state(state["refiner"], space)
+        plan.cem_arm = state["cem_arm"]
+        plan.cem_coverages = [float(c) for c in state["cem_coverages"]]
+        plan.elite_coverages = [float(c) for c in state["elite_coverages"]]
+        plan.baseline = None if state["baseline"] is None else restore_learner(state["baseline"], space)
+        plan.baseline_trials = int(state["baseline_trials"])
+        plan.exec_params = state["exec_params"]
+        plan.exec_arm = state["exec_arm"]
+        plan.exec_model = None if state["exec_model"] is None else tuple(state["exec_model"])
+        plan.exec_coverages = [[float(c) for c in e] for e in state["exec_coverages"]]
+        plan.finish_reason = state["finish_reason"]
+        plan.phase_reason = state["phase_reason"]
+        return plan
+
+    # -- for the view -----------------------------------------------------------------------------
+    def trial_cap(self) -> int:
+        cfg = self.config
+        if self.phase is Phase.MAB:
+            return cfg.stop.max_trials
+        if self.phase is Phase.CEM:
+            return cfg.cem.iterations * cfg.cem.samples * cfg.repeats
+        if self.phase is Phase.BASELINE:
+            return cfg.baseline_trials
+        if self.phase is Phase.EXECUTION:
+            return int(cfg.execution.get("budget", 10))
+        return 0
+
+    def trials_in_phase(self) -> int:
+        if self.phase is Phase.MAB:
+            return self.bandit.n_trials
+        if self.phase is Phase.CEM:
+            return self.refiner.n_trials
+        if self.phase is Phase.BASELINE:
+            return self.baseline_trials
+        if self.phase is Phase.EXECUTION:
+            return len(self.exec_coverages[-1])
+        return 0
+
+
+# -- what the console sees -----------------------------------------------------------------------
+@dataclass(frozen=True)
+class RunnerView:
+    phase: Phase
+    phase_reason: str
+    n_trials: int  # every trial recorded, failed and invalid ones included
+    n_counted: int  # trials fed to the learner
+    trials_in_phase: int
+    trial_cap: int  # of the current phase
+    last_coverage: float | None
+    history: tuple[float, ...]  # coverages of the counted trials, in order
+    arm_labels: tuple[str, ...]
+    arm_mean: tuple[float, ...]
+    arm_std: tuple[float, ...]
+    arm_ei: tuple[float, ...]
+    arm_pulls: tuple[int, ...]
+    ei_threshold: float
+    best_arm: int
+    cem_arm: int | None
+    cem_iteration: int
+    cem_iterations: int
+    cem_mean: Params | None
+    exec_params: Params | None
+    exec_model: tuple[float, float] | None
+    exec_rule: str
+    exec_coverages: tuple[tuple[float, ...], ...]
+    best_params: Params
+    paused_reason: str
+    finished: bool
+    finish_reason: str
+
+
+@dataclass(frozen=True)
+class TrialStarted:
+    record: TrialRecord
+
+
+@dataclass(frozen=True)
+class TrialFinished:
+    record: TrialRecord
+    view: RunnerView
+
+
+@dataclass(frozen=True)
+class PhaseChanged:
+    phase: Phase
+    reason: str
+
+
+@dataclass(frozen=True)
+class SessionPaused:
+    reason: str
+    failure: FailureCode | None = None
+
+
+@dataclass(frozen=True)
+class SessionFinished:
+    view: RunnerView
+
+
+RunnerEvent = TrialStarted | TrialFinished | PhaseChanged | SessionPaused | SessionFinished
+
+
+class SessionRunner:
+    """Runs trials of one session; thread-safe controls (pause, abort) act between trials or, for
+    abort, also stop the arm mid-motion.  ``step`` and the amend methods must not run concurrently."""
+
+    def __init__(self, config: SessionConfig, executor: FlingExecutor, sensor: CoverageSensor, log: TrialLog,
+                 on_event: Callable[[RunnerEvent], None] | None = None,
+                 clock: Callable[[], float] = time.time) -> None:
+        self.config = config
+        self.executor = executor
+        self.sensor = sensor
+        self.log = log
+        self._emit = on_event or (lambda event: None)
+        self._clock = clock
+        self._paused = threading.Event()
+        self._aborted = threading.Event()
+        self._busy = threading.Lock()
+        self.paused_reason = ""
+        snapshot = log.latest_snapshot()
+        if snapshot is None:
+            self.plan = SessionPlan(config)
+            self.rng = np.random.default_rng(config.seed)
+            log.commit_initial(self._snapshot())
+        else:
+            self._restore(snapshot)
+            interrupted = log.mark_interrupted()
+            if interrupted:
+                self._pause(f"trial(s) {', '.join(map(str, interrupted))} were interrupted; the next trial "
+                            "redoes the same action", FailureCode.INTERRUPTED)
+        self.records: list[TrialRecord] = log.records()
+        self._next_idx = max((r.idx for r in self.records), default=-1) + 1
+
+    # -- state ----------------------------------------------------------------------------------
+    def _snapshot(self) -> dict:
+        return {"plan": self.plan.to_state(), "rng": self.rng.bit_generator.state}
+
+    def _restore(self, snapshot: Mapping) -> None:
+        self.plan = SessionPlan.from_state(self.config, snapshot["plan"])
+        self.rng = np.random.default_rng()
+        self.rng.bit_generator.state = snapshot["rng"]
+
+    @property
+    def finished(self) -> bool:
+        return self.plan.phase is Phase.DONE
+
+    @property
+    def paused(self) -> bool:
+        return self._paused.is_set()
+
+    # -- controls (any thread) --------------------------------------------------------------------
+    def pause(self, reason: str = "paused by the operator") -> None:
+        self._pause(reason, None)
+
+    def unpause(self) -> None:
+        self.paused_reason = ""
+        self._aborted.clear()
+        self._paused.clear()
+
+    def abort(self) -> None:
+        """Stop now: halt the arm mid-motion and run no further trial until ``unpause``."""
+        self._aborted.set()
+        self._pause("aborted by the operator", FailureCode.STOPPED)
+        self.executor.request_stop()
+
+    def _pause(self, reason: str, failure: FailureCode | None) -> None:
+        self.paused_reason = reason
+        self._paused.set()
+        self._emit(SessionPaused(reason, failure))
+
+    # -- running ----------------------------------------------------------------------------------
+    def run(self, max_trials: int | None = None) -> RunnerView:
+        """Run trials until finished, paused, aborted, or ``max_trials`` trials ran in this call."""
+        done = 0
+        while max_trials is None or done < max_trials:
+            if self.step() is None:
+                break
+            done += 1
+        return self.view()
+
+    def step(self) -> TrialRecord | None:
+        """Run one trial; None (and nothing done) when the session is finished or paused."""
+        if self.finished or self.paused:
+            return None
+        with self._busy:
+            before = self._snapshot()
+            phase = self.plan.phase
+            proposal = self.plan.propose(self.rng)
+            params = self.config.space.validate(proposal.params)
+            record = TrialRecord(self._next_idx, phase, params, proposal.arm, started_at=self._clock())
+            self._next_idx += 1
+            self.log.begin(record)
+            self._emit(TrialStarted(record))
+            outcome = self.executor.execute(params)
+            record.durations_s = dict(outcome.durations_s)
+            reading = None
+            failure, message = outcome.failure, outcome.message
+            if failure is None:
+                try:
+                    reading = self.sensor.measure()
+                except CameraError as exc:
+                    failure, message = FailureCode.CAMERA_FAILED, str(exc)
+            if failure is None and self._aborted.is_set():
+                failure, message = FailureCode.STOPPED, "stopped by the operator"
+            record.finished_at = self._clock()
+            if failure is not None:
+                record.status, record.failure, record.message = TrialStatus.FAILED, failure, message
+                self._restore(before)  # the next trial redoes this action
+                self.log.commit(record, before)
+                self.records.append(record)
+                self._emit(TrialFinished(record, self.view()))
+                if not self.paused:
+                    self._pause(f"trial {record.idx} failed: {failure.value}: {message}", failure)
+                return record
+            record.status = TrialStatus.DONE
+            record.coverage = float(reading.coverage)
+            record.warnings = tuple(reading.warnings)
+            self.plan.observe(record.coverage, self.rng)
+            images = {k: v for k, v in (("frame", reading.frame), ("mask", reading.mask)) if v is not None}
+            self.log.commit(record, self._snapshot(), images or None)
+            self.records.append(record)
+            view = self.view()
+            self._emit(TrialFinished(record, view))
+            if self.plan.phase is not phase:
+                self._emit(PhaseChanged(self.plan.phase, self.plan.phase_reason))
+                if self.finished:
+                    self._emit(SessionFinished(view))
+            return record
+
+    # -- amending the last trial ------------------------------------------------------------------
+    def mark_last_invalid(self, reason: str) -> TrialRecord:
+        """The operator says the last trial does not count: restore the learner to before it."""
+        with self._busy:
+            last = self._last_record()
+            if last.counts:
+                self._restore(self._snapshot_before(last.idx))
+            last.invalid, last.invalid_reason = True, reason or "marked invalid by the operator"
+            self.log.commit(last, self._snapshot())
+            return last
+
+    def correct_last(self, coverage: float, note: str) -> TrialRecord:
+        """Replace the last trial's coverage (e.g. the mask missed a fold) and feed the learner that."""
+        if not np.isfinite(coverage) or coverage < 0:
+            raise ValueError(f"corrected coverage must be a finite number >= 0, got {coverage}")
+        with self._busy:
+            last = self._last_record()
+            if not last.counts:
+                raise ValueError(f"trial {last.idx} did not count ({last.status.value}"
+                                 f"{', invalid' if last.invalid else ''}); there is no coverage to correct")
+            self._restore(self._snapshot_before(last.idx))
+            again = self.plan.propose(self.rng)
+            if self.config.space.validate(again.params) != last.params:
+                raise RuntimeError(f"replaying trial {last.idx} proposed other parameters; log and learner "
+                                   "disagree")
+            last.coverage, last.note = float(coverage), note
+            self.plan.observe(last.coverage, self.rng)
+            self.log.commit(last, self._snapshot())
+            return last
+
+    def _last_record(self) -> TrialRecord:
+        if not self.records:
+            raise ValueError("no trial yet")
+        return self.records[-1]
+
+    def _snapshot_before(self, idx: int) -> dict:
+        snapshot = self.log.latest_snapshot(before_idx=idx)
+        if snapshot is None:
+            raise RuntimeError(f"the log holds no learner snapshot from before trial {idx}")
+        return snapshot
+
+    # -- view -------------------------------------------------------------------------------------
+    def view(self) -> RunnerView:
+        plan, cfg = self.plan, self.config
+        mean, std = plan.bandit.posterior()
+        refiner = plan.refiner
+        cem = refiner.inner if refiner is not None else None
+        counted = [r.coverage for r in self.records if r.counts]
+        return RunnerView(
+            phase=plan.phase, phase_reason=plan.phase_reason,
+            n_trials=len(self.records), n_counted=len(counted),
+            trials_in_phase=plan.trials_in_phase(), trial_cap=plan.trial_cap(),
+            last_coverage=self.records[-1].coverage if self.records else None,
+            history=tuple(counted),
+            arm_labels=tuple(a.label(cfg.space) for a in plan.bandit.arms),
+            arm_mean=tuple(mean.tolist()), arm_std=tuple(std.tolist()),
+            arm_ei=tuple(plan.bandit.expected_improvement().tolist()),
+            arm_pulls=tuple(int(n) for n in plan.bandit.n),
+            ei_threshold=cfg.stop.ei_threshold, best_arm=plan.bandit.best_arm(),
+            cem_arm=plan.cem_arm,
+            cem_iteration=cem.iteration if cem is not None else 0,
+            cem_iterations=cfg.cem.iterations,
+            cem_mean=cem.best() if cem is not None else None,
+            exec_params=plan.exec_params, exec_model=plan.exec_model,
+            exec_rule=plan.describe_execution_rule(),
+            exec_coverages=tuple(tuple(e) for e in plan.exec_coverages),
+            best_params=self.best_params(),
+            paused_reason=self.paused_reason if self.paused else "",
+            finished=self.finished, finish_reason=plan.finish_reason,
+        )
+
+    def best_params(self) -> Params:
+        plan = self.plan
+        if plan.exec_params is not None:
+            return dict(plan.exec_params)
+        if plan.phase is Phase.CEM:
+            return plan.refiner.best()
+        if plan.phase is Phase.BASELINE:
+            return plan.baseline.best()
+        return plan.bandit.best()
