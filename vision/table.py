@@ -1,0 +1,194 @@
+"""The table region of the overhead frame, optionally with a metric (top-down) rectification.
+
+A region is a polygon in camera pixels: clicked by the operator, or the centres of four ArUco markers
+taped at the table's corners.  When the table's true size between those four points is known, the
+region also carries the homography from camera pixels to a top-down metric view at ``px_per_mm``, so
+areas are measured in mm^2 and a coverage stays comparable after the camera is moved or re-aimed.
+
+Coverage never warps the whole frame: it weights each (downsampled) camera pixel by the area it covers
+on the table plane, ``|det J_H(u, v)|`` of the homography (``area_weights``), which gives the same
+area as counting pixels of the rectified view, for a fraction of the cost.  ``rectify`` still gives
+the top-down picture for display.  The homography holds for the table plane; a garment lying on the
+table is thin enough for it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+
+ARUCO_DICTIONARIES = ("DICT_4X4_50", "DICT_4X4_100", "DICT_5X5_50", "DICT_5X5_100", "DICT_6X6_50",
+                      "DICT_6X6_250", "DICT_APRILTAG_36h11")
+
+
+class RegionError(ValueError):
+    """The table region is malformed or could not be found in the frame."""
+
+
+def _polygon_area(p: np.ndarray) -> float:
+    x, y = p[:, 0], p[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+
+
+@dataclass(frozen=True, eq=False)
+class TableRegion:
+    """Table polygon in camera pixels of a frame of ``frame_size`` = (width, height).
+
+    With ``table_size_mm`` = (width, height), the polygon must have four corners in the order
+    top-left, top-right, bottom-right, bottom-left of the table (as seen from above), and
+    ``homography`` maps camera pixels to the rectified view of ``px_per_mm`` pixels per mm.
+    """
+
+    polygon_px: np.ndarray
+    frame_size: tuple[int, int]
+    table_size_mm: tuple[float, float] | None = None
+    px_per_mm: float = 1.0
+
+    def __post_init__(self) -> None:
+        p = np.asarray(self.polygon_px, dtype=np.float64)
+        if p.ndim != 2 or p.shape[1] != 2 or p.shape[0] < 3:
+            raise RegionError(f"region polygon must be (K>=3, 2) pixel points, got shape {p.shape}")
+        if not np.all(np.isfinite(p)):
+            raise RegionError("region polygon has non-finite points")
+        w, h = (int(v) for v in self.frame_size)
+        if w <= 0 or h <= 0:
+            raise RegionError(f"frame_size must be positive (width, height), got {self.frame_size}")
+        if abs(_polygon_area(p)) < 100.0:
+            raise RegionError(f"region polygon is degenerate (area {abs(_polygon_area(p)):.1f} px^2)")
+        object.__setattr__(self, "polygon_px", p)
+        object.__setattr__(self, "frame_size", (w, h))
+        if self.table_size_mm is not None:
+            tw, th = (float(v) for v in self.table_size_mm)
+            if p.shape[0] != 4:
+                raise RegionError("a metric region needs exactly 4 corners (TL, TR, BR, BL), "
+                                  f"got {p.shape[0]}")
+            if not (tw > 0 and th > 0):
+                raise RegionError(f"table_size_mm must be positive, got {self.table_size_mm}")
+            if not self.px_per_mm > 0:
+                raise RegionError(f"px_per_mm must be positive, got {self.px_per_mm}")
+            object.__setattr__(self, "table_size_mm", (tw, th))
+
+    # -- construction ----------------------------------------------------------------------------
+
+    @classmethod
+    def whole_frame(cls, frame_size: tuple[int, int]) -> TableRegion:
+        w, h = frame_size
+        return cls(np.array([[0, 0], [w, 0], [w, h], [0, h]], float), (w, h))
+
+    @classmethod
+    def from_aruco(cls, frame: np.ndarray, marker_ids: Sequence[int] = (0, 1, 2, 3),
+                   dictionary: str = "DICT_4X4_50", table_size_mm: tuple[float, float] | None = None,
+                   px_per_mm: float = 1.0) -> TableRegion:
+        """Find the four markers ``marker_ids`` (table corners TL, TR, BR, BL) and use their centres."""
+        if dictionary not in ARUCO_DICTIONARIES:
+            raise RegionError(f"unknown ArUco dictionary {dictionary!r}; "
+                              f"one of {', '.join(ARUCO_DICTIONARIES)}")
+        if len(marker_ids) != 4 or len(set(marker_ids)) != 4:
+            raise RegionError(f"marker_ids must be 4 distinct ids (TL, TR, BR, BL), got {tuple(marker_ids)}")
+        centres = find_aruco_centres(frame, dictionary)
+        missing = [i for i in marker_ids if i not in centres]
+        if missing:
+            raise RegionError(f"ArUco markers {missing} ({dictionary}) not found; found "
+                              f"{sorted(centres) or 'none'}")
+        poly = np.array([centres[i] for i in marker_ids])
+        return cls(poly, (frame.shape[1], frame.shape[0]), table_size_mm, px_per_mm)
+
+    # -- geometry --------------------------------------------------------------------------------
+
+    @property
+    def metric(self) -> bool:
+        return self.table_size_mm is not None
+
+    @property
+    def area_unit(self) -> str:
+        return "mm2" if self.metric else "px"
+
+    @property
+    def rectified_size(self) -> tuple[int, int] | None:
+        if self.table_size_mm is None:
+            return None
+        return (round(self.table_size_mm[0] * self.px_per_mm), round(self.table_size_mm[1] * self.px_per_mm))
+
+    @property
+    def homography(self) -> np.ndarray | None:
+        """3x3 map from camera pixels to rectified pixels (px_per_mm), or None for a plain polygon."""
+        if self.table_size_mm is None:
+            return None
+        w, h = self.table_size_mm[0] * self.px_per_mm, self.table_size_mm[1] * self.px_per_mm
+        dst = np.array([[0, 0], [w, 0], [w, h], [0, h]], np.float64)
+        return cv2.getPerspectiveTransform(self.polygon_px.astype(np.float32), dst.astype(np.float32))
+
+    def bbox(self) -> tuple[int, int, int, int]:
+        """(x0, y0, x1, y1) integer pixel box holding the polygon, clipped to the frame."""
+        w, h = self.frame_size
+        x0, y0 = np.floor(self.polygon_px.min(axis=0)).astype(int)
+        x1, y1 = np.ceil(self.polygon_px.max(axis=0)).astype(int)
+        x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+        if x1 <= x0 or y1 <= y0:
+            raise RegionError(f"region polygon lies outside the {w}x{h} frame")
+        return int(x0), int(y0), int(x1), int(y1)
+
+    def check_frame(self, frame: np.ndarray) -> None:
+        if (frame.shape[1], frame.shape[0]) != self.frame_size:
+            raise RegionError(f"frame is {frame.shape[1]}x{frame.shape[0]} but the table region was set on a "
+                              f"{self.frame_size[0]}x{self.frame_size[1]} frame: set the region again")
+
+    def mask(self, scale: int = 1) -> np.ndarray:
+        """uint8 0/255 mask of the region over the whole frame, downsampled by integer ``scale``."""
+        w, h = self.frame_size
+        out = np.zeros((-(-h // scale), -(-w // scale)), np.uint8)
+        pts = np.round(self.polygon_px / scale * 16).astype(np.int32)
+        cv2.fillPoly(out, [pts], 255, lineType=cv2.LINE_8, shift=4)
+        return out
+
+    def area_weights(self, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+        """mm^2 of table per camera pixel at pixel centres (xs[j], ys[i]): |det J_H| / px_per_mm^2."""
+        H = self.homography
+        if H is None:
+            raise RegionError("area_weights needs a metric region (table_size_mm)")
+        X, Y = np.meshgrid(xs, ys)
+        # For x' = (h0.p)/(h2.p), y' = (h1.p)/(h2.p): det J = det(H) / (h2.p)^3.
+        wden = H[2, 0] * X + H[2, 1] * Y + H[2, 2]
+        return np.abs(np.linalg.det(H) / wden**3) / self.px_per_mm**2
+
+    def rectify(self, frame: np.ndarray) -> np.ndarray:
+        """The top-down metric view of the table (display; coverage does not need it)."""
+        H = self.homography
+        if H is None:
+            raise RegionError("rectify needs a metric region (table_size_mm)")
+        return cv2.warpPerspective(frame, H, self.rectified_size, flags=cv2.INTER_LINEAR)
+
+    # -- plain data ------------------------------------------------------------------------------
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"polygon_px": self.polygon_px.tolist(), "frame_size": list(self.frame_size),
+                "table_size_mm": list(self.table_size_mm) if self.table_size_mm else None,
+                "px_per_mm": self.px_per_mm}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> TableRegion:
+        try:
+            return cls(np.asarray(d["polygon_px"], float), tuple(d["frame_size"]),
+                       tuple(d["table_size_mm"]) if d.get("table_size_mm") else None,
+                       float(d.get("px_per_mm", 1.0)))
+        except KeyError as exc:
+            raise RegionError(f"table region data lacks field {exc.args[0]!r}") from None
+
+    def key(self) -> tuple:
+        """Hashable identity of the geometry (for caches of per-region precomputation)."""
+        return (self.polygon_px.tobytes(), self.frame_size, self.table_size_mm, self.px_per_mm)
+
+
+def find_aruco_centres(frame: np.ndarray, dictionary: str = "DICT_4X4_50") -> dict[int, np.ndarray]:
+    """Centres (x, y) in pixels of the ArUco markers found in a BGR or grey frame, by id."""
+    d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
+    detector = cv2.aruco.ArucoDetector(d, cv2.aruco.DetectorParameters())
+    grey = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+    corners, ids, _ = detector.detectMarkers(grey)
+    if ids is None:
+        return {}
+    return {int(i): c.reshape(4, 2).mean(axis=0) for i, c in zip(ids.ravel(), corners, strict=True)}
