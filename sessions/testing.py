@@ -31,7 +31,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from core.params import Params
-from core.protocols import CoverageReading, FailureCode, FlingOutcome
+from core.protocols import CoverageReading, FailureCode, FlingOutcome, TrialRecord, TrialStatus
 
 KILL_POINTS = (
     "begin",    # the learner has proposed; the RUNNING row is not yet written
@@ -87,11 +87,12 @@ def _unit_hash(*parts: object) -> float:
 
 class SyntheticExecutor:
     """Sleeps ``move_s`` as if an arm moved; fails (UNREACHABLE) for a deterministic ~``fail_rate`` of
-    parameter sets.  Synthetic: nothing here models a robot or a garment."""
+    (attempt, parameters) pairs.  Synthetic: nothing here models a robot or a garment."""
 
     def __init__(self, seed: int, move_s: float = 0.02, fail_rate: float = 0.1,
-                 kill: KillSwitch | None = None) -> None:
+                 kill: KillSwitch | None = None, start_attempt: int = 0) -> None:
         self.seed, self.move_s, self.fail_rate = seed, move_s, fail_rate
+        self.attempt = start_attempt
         self.kill = kill or KillSwitch(None)
         self.last_params: Params | None = None
         self._stop = threading.Event()
@@ -100,13 +101,14 @@ class SyntheticExecutor:
         self.kill.at("plan")
         self._stop.clear()
         self.last_params = dict(params)
+        attempt, self.attempt = self.attempt, self.attempt + 1
         half = self.move_s / 2
         stopped = self._stop.wait(half)
         self.kill.at("move")
         stopped = stopped or self._stop.wait(half)
         if stopped:
             return FlingOutcome(FailureCode.STOPPED, "stop requested", {"move": half})
-        if _unit_hash("fail", self.seed, _rounded(params)) < self.fail_rate:
+        if _unit_hash("fail", self.seed, attempt, _rounded(params)) < self.fail_rate:
             return FlingOutcome(FailureCode.UNREACHABLE, "synthetic failure", {"move": self.move_s})
         return FlingOutcome(None, "", {"move": self.move_s})
 
@@ -136,7 +138,54 @@ def _rounded(params: Mapping[str, float]) -> dict[str, float]:
     return {k: round(float(v), 12) for k, v in params.items()}
 
 
+def synthetic_pair(seed: int, records: list[TrialRecord], *, move_s: float = 0.02, fail_rate: float = 0.1,
+                   kill: KillSwitch | None = None) -> tuple[SyntheticExecutor, SyntheticSensor]:
+    """Executor and sensor that continue a session whose log holds ``records``.
+
+    The executor's attempt counter starts at the number of finished (done or failed) trials, the
+    sensor's measurement index at the number of done ones: interrupted trials never count, so a redo
+    after a kill sees the same counters as the first try of that trial in an uninterrupted run.
+    """
+    finished = sum(r.status in (TrialStatus.DONE, TrialStatus.FAILED) for r in records)
+    done = sum(r.status is TrialStatus.DONE for r in records)
+    executor = SyntheticExecutor(seed, move_s, fail_rate, kill, start_attempt=finished)
+    return executor, SyntheticSensor(seed, executor, done, kill)
+
+
+def drive(runner) -> None:
+    """Run a ``core.runner.SessionRunner`` to its end, unpausing after each pause (failed or
+    interrupted trials pause a session for a person; here nobody needs to look)."""
+    while not runner.finished:
+        if runner.paused:
+            runner.unpause()
+        runner.step()
+
+
 # -- child-process commands -----------------------------------------------------------------------
+def _run(db: str, session: str, kill: str = "", move_s: str = "0.02") -> int:
+    from core.runner import SessionConfig, SessionRunner
+    from sessions.store import Store
+
+    switch = KillSwitch(kill or None)
+    store = Store(db)
+    info = store.get_session(int(session))
+    config = SessionConfig.from_dict(info.config)
+    log = store.open_log(int(session), writer=True, take_over=True)
+    switch.watch_commits(store.db.conn)
+    begin = log.begin
+
+    def begin_then(record: TrialRecord) -> None:
+        switch.at("begin")
+        begin(record)
+    log.begin = begin_then  # instrument this child's log only
+    executor, sensor = synthetic_pair(config.seed, log.records(), move_s=float(move_s), kill=switch)
+    print("started", flush=True)
+    drive(SessionRunner(config, executor, sensor, log))
+    log.set_status("finished", "synthetic run complete")
+    log.close()
+    return 0
+
+
 def _hold_lock(db: str, session: str) -> int:
     from sessions.store import Store
 
@@ -161,6 +210,8 @@ def main(argv: list[str]) -> int:
         return _hold_lock(*rest)
     if command == "hold-exclusive":
         return _hold_exclusive(*rest)
+    if command == "run":
+        return _run(*rest)
     raise SystemExit(f"unknown command {command!r}")
 
 
