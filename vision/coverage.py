@@ -192,7 +192,7 @@ class CoverageResult:
                                         interpolation=cv2.INTER_NEAREST)
         return full
 
-    def overlay(self, color_bgr: tuple[int, int, int] = (255, 160, 0), alpha: float = 0.45) -> np.ndarray:
+    def overlay(self, color_bgr: tuple[int, int, int] = (255, 0, 255), alpha: float = 0.45) -> np.ndarray:
         """The frame with the garment mask tinted, its contour drawn and the coverage written."""
         out = self.frame.copy()
         m = self.mask > 0
