@@ -1,0 +1,70 @@
+"""The bandit's arms: posterior mean and std of each arm's coverage, the best marked, and each arm's
+expected improvement drawn against the training stop threshold."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from rich.text import Text
+from textual.widgets import DataTable
+
+from console.components.plots import bar_text
+
+
+@dataclass(frozen=True)
+class ArmRow:
+    index: int
+    label: str
+    n: int
+    mean: float
+    std: float
+    ei: float
+
+
+class ArmTable(DataTable):
+    """One row per arm; ★ marks the best posterior mean; the EI bar is full at twice the threshold, so
+    the threshold sits at its middle (▏ marks it)."""
+
+    DEFAULT_CSS = """
+    ArmTable { height: 1fr; }
+    """
+    BAR_CELLS = 12
+
+    def __init__(self, *, id: str | None = None, classes: str | None = None):
+        super().__init__(id=id, classes=classes, cursor_type="row", zebra_stripes=True)
+        self._rows: tuple[ArmRow, ...] = ()
+        self._best: int | None = None
+
+    def on_mount(self) -> None:
+        self.add_columns(" ", "arm", "cell", "n", "mean", "std", "EI", "EI vs threshold")
+
+    @property
+    def rows_shown(self) -> tuple[ArmRow, ...]:
+        return self._rows
+
+    def set_arms(self, rows: Sequence[ArmRow], best: int | None, threshold: float) -> None:
+        rows = tuple(rows)
+        if rows == self._rows and best == self._best:
+            return
+        self._rows, self._best = rows, best
+        self.clear()
+        for r in rows:
+            self.add_row(
+                Text("★", style="bold yellow") if r.index == best else "",
+                str(r.index), r.label, str(r.n),
+                f"{r.mean * 100:5.1f}%", f"{r.std * 100:5.1f}%", f"{r.ei * 100:5.2f}%",
+                ei_bar(r.ei, threshold, self.BAR_CELLS),
+                key=str(r.index),
+            )
+
+
+def ei_bar(ei: float, threshold: float, cells: int) -> Text:
+    """EI as a bar scaled to twice the threshold, with the threshold's cell marked: green once below it
+    (this arm no longer keeps training going), yellow above."""
+    bar = bar_text(ei, 2 * threshold, cells, style="green" if ei < threshold else "yellow").plain
+    half = cells // 2
+    text = Text(bar[:half], style="green" if ei < threshold else "yellow")
+    text.append(bar[half] if bar[half] != " " else "┆", style="bold red")
+    text.append(bar[half + 1:], style="yellow")
+    return text

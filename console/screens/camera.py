@@ -1,0 +1,172 @@
+"""Camera & HSV: live frame and mask preview (half blocks, at most 2 Hz), the table region, HSV ranges
+by keys (up/down ±1, page up/down ±10 in a focused field) or typed, auto-calibration from the garment
+laid flat, capture of the 100 % reference, and the calibration-quality warning."""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+from textual import on, work
+from textual.app import ComposeResult
+from textual.binding import Binding, BindingType
+from textual.containers import Horizontal, Vertical
+from textual.screen import Screen
+from textual.widgets import Button, Footer, Input, Label, Static
+
+from console.components.halfblock import HalfBlockImage
+from console.controller import HSV_FIELDS, Preview, SettingsError
+
+PREVIEW_PERIOD_S = 0.5  # <= 2 Hz: a 4K frame and a half-block repaint are not free over SSH
+
+
+class HSVField(Input):
+    """An integer HSV bound; up/down change it by 1, page up/down by 10, clamped to its range."""
+
+    BINDINGS: ClassVar[list[BindingType]] = [
+        Binding("up", "nudge(1)", "+1", show=False, id="hsv.up"),
+        Binding("down", "nudge(-1)", "-1", show=False, id="hsv.down"),
+        Binding("pageup", "nudge(10)", "+10", show=False, id="hsv.pageup"),
+        Binding("pagedown", "nudge(-10)", "-10", show=False, id="hsv.pagedown"),
+    ]
+
+    def __init__(self, key: str, value: int, high: int):
+        super().__init__(str(value), id=f"hsv-{key}", type="integer")
+        self.key, self.high = key, high
+
+    def action_nudge(self, delta: int) -> None:
+        try:
+            v = int(self.value or 0)
+        except ValueError:
+            v = 0
+        self.value = str(max(0, min(self.high, v + delta)))
+        self.post_message(Input.Submitted(self, self.value))
+
+
+class CameraScreen(Screen):
+    BINDINGS: ClassVar[list[BindingType]] = [
+        Binding("escape", "back", "Back", id="camera.back"),
+        Binding("ctrl+t", "auto_calibrate", "Auto-calibrate", id="camera.auto"),
+        Binding("ctrl+r", "capture_reference", "Capture 100%", id="camera.reference"),
+        Binding("ctrl+n", "next", "Next: safety", id="camera.next"),
+    ]
+
+    def compose(self) -> ComposeResult:
+        ctl = self.app.ctl
+        yield Label("New session · 2/3 Camera & HSV", classes="screen-title")
+        yield Label("starting the camera…", id="camera-status", classes="status-line")
+        with Horizontal(id="camera-images"):
+            yield HalfBlockImage(id="frame-image")
+            yield HalfBlockImage(id="mask-image")
+        with Vertical(id="camera-controls"):
+            with Horizontal(classes="row hsv-row"):
+                for key, high in HSV_FIELDS:
+                    yield Label(key)
+                    yield HSVField(key, ctl.hsv_ranges()[key], high)
+            with Horizontal(classes="row hsv-row"):
+                yield Label("table region x0 y0 x1 y1 (px)")
+                yield Input(" ".join(str(v) for v in ctl.region_box()), id="region")
+            yield Static("", id="calibration-info")
+            yield Label("", id="camera-warning", classes="warning")
+            with Horizontal(classes="buttons"):
+                yield Button("Auto-calibrate (garment flat)", id="auto", variant="primary")
+                yield Button("Capture 100 % reference", id="reference")
+                yield Button("Next: safety", id="next", variant="success")
+        yield Footer()
+
+    def on_mount(self) -> None:
+        self._preview_busy = False
+        self._show_calibration()
+        self.set_interval(PREVIEW_PERIOD_S, self._tick)
+        self._tick()
+
+    # -- preview, at most 2 Hz --------------------------------------------------------------------
+    def _tick(self) -> None:
+        if self._preview_busy or self.app.robot_busy:
+            return  # never grab while the session loop owns the camera
+        self._preview_busy = True
+        self._grab_preview()
+
+    @work(thread=True, exclusive=True, group="camera", exit_on_error=False)
+    def _grab_preview(self) -> None:
+        try:
+            preview = self.app.ctl.preview()
+        except Exception as exc:  # CameraError and a bad calibration alike: show it, keep trying
+            self.app.call_from_thread(self._preview_failed, exc)
+            return
+        self.app.call_from_thread(self._show_preview, preview)
+
+    def _show_preview(self, preview: Preview) -> None:
+        self._preview_busy = False
+        self.query_one("#frame-image", HalfBlockImage).set_frame(preview.frame)
+        self.query_one("#mask-image", HalfBlockImage).set_frame(preview.overlay)
+        cov = "n/a (no 100 % reference yet)" if preview.coverage is None else f"{preview.coverage:.1%}"
+        self.query_one("#camera-status", Label).update(f"{self.app.ctl.camera_label} · coverage now {cov}")
+        self.query_one("#camera-warning", Label).update("  ".join(preview.warnings))
+        region = self.query_one("#region", Input)
+        if not region.has_focus:
+            region.value = " ".join(str(v) for v in self.app.ctl.region_box())
+
+    def _preview_failed(self, exc: Exception) -> None:
+        self._preview_busy = False
+        self.query_one("#camera-status", Label).update(f"camera: {exc}")
+
+    # -- calibration ------------------------------------------------------------------------------
+    def _show_calibration(self) -> None:
+        info = self.app.ctl.calibration_summary()
+        self.query_one("#calibration-info", Static).update(info.text)
+        self.query_one("#camera-warning", Label).update(info.warning)
+        for key, _ in HSV_FIELDS:
+            self.query_one(f"#hsv-{key}", HSVField).value = str(self.app.ctl.hsv_ranges()[key])
+
+    @on(Input.Submitted)
+    def _typed(self, event: Input.Submitted) -> None:
+        try:
+            if event.input.id == "region":
+                self.app.ctl.set_region_box(event.value)
+            elif isinstance(event.input, HSVField):
+                self.app.ctl.set_hsv(event.input.key, event.value)
+        except SettingsError as exc:
+            self.query_one("#camera-warning", Label).update(str(exc))
+            return
+        self.query_one("#calibration-info", Static).update(self.app.ctl.calibration_summary().text)
+
+    @on(Button.Pressed, "#auto")
+    def action_auto_calibrate(self) -> None:
+        self.query_one("#camera-status", Label).update("auto-calibrating from the flat garment…")
+        self._calibrate("auto")
+
+    @on(Button.Pressed, "#reference")
+    def action_capture_reference(self) -> None:
+        self.query_one("#camera-status", Label).update("capturing the 100 % reference…")
+        self._calibrate("reference")
+
+    @work(thread=True, exclusive=True, group="calibration", exit_on_error=False)
+    def _calibrate(self, what: str) -> None:
+        ctl = self.app.ctl
+        try:
+            ctl.auto_calibrate() if what == "auto" else ctl.capture_reference()
+        except Exception as exc:
+            self.app.call_from_thread(self._calibration_failed, exc)
+            return
+        self.app.call_from_thread(self._calibrated)
+
+    def _calibrated(self) -> None:
+        self._show_calibration()
+        self.query_one("#camera-status", Label).update("calibrated")
+
+    def _calibration_failed(self, exc: Exception) -> None:
+        self.query_one("#camera-warning", Label).update(f"calibration failed: {exc}")
+
+    # -- navigation -------------------------------------------------------------------------------
+    @on(Button.Pressed, "#next")
+    def action_next(self) -> None:
+        problem = self.app.ctl.calibration_problem()
+        if problem:
+            self.query_one("#camera-warning", Label).update(problem)
+            return
+        from console.screens.safety import SafetyScreen
+
+        self.app.push_screen(SafetyScreen())
+
+    def action_back(self) -> None:
+        self.app.pop_screen()

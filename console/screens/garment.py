@@ -1,0 +1,126 @@
+"""Garment: name, category, training or test role, and the grasp point, with guidance per category.
+Also the session's learning settings (algorithm, prior, trial cap, EI threshold, execution stop rule)."""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+from textual import on
+from textual.app import ComposeResult
+from textual.binding import Binding, BindingType
+from textual.containers import Horizontal, VerticalScroll
+from textual.screen import Screen
+from textual.widgets import Button, Footer, Input, Label, RadioButton, RadioSet, Select, Static
+
+from console.controller import GarmentChoice, SessionSettings, SettingsError
+from console.guidance import CATEGORIES, GRASP_POINTS, GUIDANCE
+
+
+class GarmentScreen(Screen):
+    BINDINGS: ClassVar[list[BindingType]] = [
+        Binding("escape", "back", "Back", id="garment.back"),
+        Binding("ctrl+n", "next", "Next: camera", id="garment.next"),
+    ]
+
+    def compose(self) -> ComposeResult:
+        ctl = self.app.ctl
+        defaults = ctl.default_settings()
+        yield Label("New session · 1/3 Garment", classes="screen-title")
+        with VerticalScroll(id="garment-form"):
+            library = ctl.garment_library()
+            if library:
+                with Horizontal(classes="row"):
+                    yield Label("twin garment", classes="field-label")
+                    yield Select([(g.name, g.name) for g in library], id="library", allow_blank=True,
+                                 prompt="pick from the twin's library")
+            with Horizontal(classes="row"):
+                yield Label("name", classes="field-label")
+                yield Input(placeholder="e.g. blue-towel-3", id="name")
+            with Horizontal(classes="row"):
+                yield Label("category", classes="field-label")
+                yield Select([(c, c) for c in CATEGORIES], id="category", value="towel", allow_blank=False)
+            with Horizontal(classes="row"):
+                yield Label("role", classes="field-label")
+                with RadioSet(id="role"):
+                    yield RadioButton("training", value=True, id="role-train")
+                    yield RadioButton("test", id="role-test")
+            with Horizontal(classes="row"):
+                yield Label("grasp point", classes="field-label")
+                yield Select([(p, p) for p in GRASP_POINTS["towel"]], id="grasp", allow_blank=False)
+            yield Static(GUIDANCE["towel"], id="grasp-guidance")
+            yield Label("Learning settings", classes="hint")
+            with Horizontal(classes="row"):
+                yield Label("algorithm", classes="field-label")
+                yield Select([(a, a) for a in ("mab+cem", "mab", "cem", "bo", "random")], id="algorithm",
+                             value=defaults.algorithm, allow_blank=False)
+                yield Label("prior", classes="field-label")
+                yield Select([(p, p) for p in ("uninformed", "all", "category")], id="prior",
+                             value=defaults.prior, allow_blank=False)
+            with Horizontal(classes="row"):
+                yield Label("trial cap", classes="field-label")
+                yield Input(str(defaults.max_trials), id="max-trials", type="integer")
+                yield Label("EI threshold %", classes="field-label")
+                yield Input(f"{defaults.ei_threshold * 100:g}", id="ei-threshold", type="number")
+            with Horizontal(classes="row"):
+                yield Label("exec stop rule", classes="field-label")
+                yield Select([(r, r) for r in ctl.execution_rules()], id="exec-rule",
+                             value=defaults.execution_rule, allow_blank=False)
+                yield Label("seed", classes="field-label")
+                yield Input(str(defaults.seed), id="seed", type="integer")
+        yield Label("", id="garment-error", classes="form-error")
+        with Horizontal(classes="buttons"):
+            yield Button("Next: camera", id="next", variant="primary")
+            yield Button("Back", id="back")
+        yield Footer()
+
+    @on(Select.Changed, "#library")
+    def _library_picked(self, event: Select.Changed) -> None:
+        if event.value is Select.BLANK:
+            return
+        spec = next(g for g in self.app.ctl.garment_library() if g.name == event.value)
+        self.query_one("#name", Input).value = spec.name
+        self.query_one("#category", Select).value = spec.category
+        self.query_one("#role-test" if spec.role == "test" else "#role-train", RadioButton).value = True
+
+    @on(Select.Changed, "#category")
+    def _category_changed(self, event: Select.Changed) -> None:
+        category = str(event.value)
+        grasp = self.query_one("#grasp", Select)
+        grasp.set_options([(p, p) for p in GRASP_POINTS[category]])
+        grasp.value = GRASP_POINTS[category][0]
+        self.query_one("#grasp-guidance", Static).update(GUIDANCE[category])
+
+    def read_form(self) -> tuple[GarmentChoice, SessionSettings]:
+        """The garment and settings as entered; raises SettingsError naming the bad field."""
+        name = self.query_one("#name", Input).value.strip()
+        if not name:
+            raise SettingsError("name: give the garment a name (or pick one from the twin's library)")
+        role = "test" if self.query_one("#role-test", RadioButton).value else "train"
+        garment = GarmentChoice(name=name, category=str(self.query_one("#category", Select).value),
+                                role=role, grasp_point=str(self.query_one("#grasp", Select).value))
+        settings = SessionSettings.parse(
+            algorithm=str(self.query_one("#algorithm", Select).value),
+            prior=str(self.query_one("#prior", Select).value),
+            max_trials=self.query_one("#max-trials", Input).value,
+            ei_threshold_pct=self.query_one("#ei-threshold", Input).value,
+            execution_rule=str(self.query_one("#exec-rule", Select).value),
+            seed=self.query_one("#seed", Input).value,
+        )
+        return garment, settings
+
+    @on(Button.Pressed, "#next")
+    def action_next(self) -> None:
+        try:
+            garment, settings = self.read_form()
+            self.app.ctl.choose_garment(garment, settings)
+        except SettingsError as exc:
+            self.query_one("#garment-error", Label).update(str(exc))
+            return
+        self.query_one("#garment-error", Label).update("")
+        from console.screens.camera import CameraScreen
+
+        self.app.push_screen(CameraScreen())
+
+    @on(Button.Pressed, "#back")
+    def action_back(self) -> None:
+        self.app.pop_screen()

@@ -1,0 +1,64 @@
+"""Safety check: before any motion the operator confirms that the workspace is clear, the grasp is set
+and the speed limits are the ones shown.  Nothing moves until all three are ticked."""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+from textual import on
+from textual.app import ComposeResult
+from textual.binding import Binding, BindingType
+from textual.containers import Horizontal, Vertical
+from textual.screen import Screen
+from textual.widgets import Button, Checkbox, Footer, Label, Static
+
+CHECKS = (
+    ("check-clear", "Workspace clear: nobody within the arm's reach, the table empty but for the garment"),
+    ("check-grasp", "Grasp set: the gripper holds the garment at the grasp point shown, jaws closed"),
+    ("check-speed", "Speed limits: I have read the limits below and they are right for this cell"),
+)
+
+
+class SafetyScreen(Screen):
+    BINDINGS: ClassVar[list[BindingType]] = [
+        Binding("escape", "back", "Back", id="safety.back"),
+        Binding("ctrl+g", "start", "Start learning", id="safety.start"),
+    ]
+
+    def compose(self) -> ComposeResult:
+        ctl = self.app.ctl
+        yield Label("New session · 3/3 Safety check", classes="screen-title")
+        yield Static(ctl.setup_summary(), classes="hint", id="safety-summary")
+        with Vertical(id="safety-list"):
+            for cid, text in CHECKS:
+                yield Checkbox(text, id=cid)
+        yield Static(ctl.safety_limits_text(), id="safety-limits")
+        yield Label("", id="safety-error", classes="form-error")
+        with Horizontal(classes="buttons"):
+            yield Button("Start learning", id="start", variant="warning", disabled=True)
+            yield Button("Back", id="back")
+        yield Footer()
+
+    @property
+    def all_confirmed(self) -> bool:
+        return all(self.query_one(f"#{cid}", Checkbox).value for cid, _ in CHECKS)
+
+    @on(Checkbox.Changed)
+    def _changed(self) -> None:
+        self.query_one("#start", Button).disabled = not self.all_confirmed
+
+    @on(Button.Pressed, "#start")
+    def action_start(self) -> None:
+        if not self.all_confirmed:
+            missing = [text.split(":")[0] for cid, text in CHECKS
+                       if not self.query_one(f"#{cid}", Checkbox).value]
+            self.query_one("#safety-error", Label).update(f"not confirmed: {', '.join(missing)}")
+            return
+        try:
+            self.app.start_new_session()
+        except Exception as exc:  # store or backend refused: say why; nothing moved
+            self.query_one("#safety-error", Label).update(str(exc))
+
+    @on(Button.Pressed, "#back")
+    def action_back(self) -> None:
+        self.app.pop_screen()

@@ -1,0 +1,85 @@
+"""Sessions: start a new one, resume an interrupted one (status and progress shown), open a finished one."""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+from textual import on
+from textual.app import ComposeResult
+from textual.binding import Binding, BindingType
+from textual.containers import Horizontal
+from textual.screen import Screen
+from textual.widgets import Button, DataTable, Footer, Label, Static
+
+from console.controller import SessionSummary
+
+
+class SessionsScreen(Screen):
+    BINDINGS: ClassVar[list[BindingType]] = [
+        Binding("n", "new_session", "New", id="sessions.new"),
+        Binding("enter,o", "open_selected", "Resume/Open", id="sessions.open"),
+        Binding("f5", "refresh", "Refresh", id="sessions.refresh"),
+    ]
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._sessions: list[SessionSummary] = []
+
+    def compose(self) -> ComposeResult:
+        yield Label("FlingLab · Sessions", classes="screen-title")
+        yield Static("", id="db-location")
+        yield DataTable(id="sessions-table", cursor_type="row", zebra_stripes=True)
+        yield Label("", id="sessions-error", classes="form-error")
+        with Horizontal(classes="buttons"):
+            yield Button("New session", id="new", variant="primary")
+            yield Button("Resume / open", id="open")
+        yield Footer()
+
+    def on_mount(self) -> None:
+        table = self.query_one("#sessions-table", DataTable)
+        table.add_columns("id", "garment", "category", "role", "status", "progress", "phase", "backend",
+                          "updated")
+        loc = self.app.ctl.locations()
+        self.query_one("#db-location", Static).update(
+            f"database {loc['database']}  ·  files {loc['files']}  ·  chosen by {loc['chosen_by']}"
+            f"  ·  backend {self.app.ctl.backend_label}")
+        self.action_refresh()
+
+    def on_screen_resume(self) -> None:
+        self.action_refresh()
+
+    @property
+    def sessions(self) -> list[SessionSummary]:
+        return list(self._sessions)
+
+    def action_refresh(self) -> None:
+        table = self.query_one("#sessions-table", DataTable)
+        error = self.query_one("#sessions-error", Label)
+        try:
+            self._sessions = self.app.ctl.list_sessions()
+        except Exception as exc:  # a corrupt/newer/locked database: say which and why
+            self._sessions = []
+            error.update(str(exc))
+            return
+        error.update("")
+        table.clear()
+        for s in self._sessions:
+            table.add_row(str(s.id), s.garment, s.category, s.role, s.status, s.progress, s.phase,
+                          s.backend, s.updated, key=str(s.id))
+
+    @on(Button.Pressed, "#new")
+    def action_new_session(self) -> None:
+        self.app.start_setup()
+
+    @on(Button.Pressed, "#open")
+    def action_open_selected(self) -> None:
+        table = self.query_one("#sessions-table", DataTable)
+        if not self._sessions:
+            self.query_one("#sessions-error", Label).update("no session yet: press n for a new one")
+            return
+        row = max(0, min(table.cursor_row, len(self._sessions) - 1))
+        self.app.open_session(self._sessions[row].id)
+
+    @on(DataTable.RowSelected, "#sessions-table")
+    def _selected(self) -> None:
+        self.action_open_selected()

@@ -1,0 +1,94 @@
+"""Test doubles for the console's own tests — never wired into the product.
+
+``ScriptedExecutor`` and ``ScriptedSensor`` stand in for the arm and the camera while a pilot test
+drives the screens; they say plainly what they are.  The sensor's coverage is a seeded random sequence
+that ignores the fling parameters entirely (it is not a model of anything): it only exercises the
+runner's phases and the screens.  Tests that need physics use the twin backend instead.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from console.backends import Backend, BackendOptions
+from core.protocols import CameraError, CoverageReading, FailureCode, FlingOutcome
+
+
+class ScriptedExecutor:
+    """Each ``execute`` takes ``motion_s`` (interruptible by ``request_stop``) and succeeds, except the
+    calls listed in ``failures`` (0-based call index -> FailureCode)."""
+
+    def __init__(self, motion_s: float = 0.0, failures: dict[int, FailureCode] | None = None,
+                 hold: threading.Event | None = None):
+        self.motion_s = motion_s
+        self.failures = dict(failures or {})
+        self.hold = hold  # while set, a call blocks in "motion" until stopped (tests of the stop key)
+        self.calls = 0
+        self.moving = threading.Event()
+        self.stop_requests = 0
+        self._stop = threading.Event()
+
+    def execute(self, params) -> FlingOutcome:
+        call = self.calls
+        self.calls += 1
+        self._stop.clear()
+        self.moving.set()
+        try:
+            deadline = time.monotonic() + self.motion_s
+            while time.monotonic() < deadline or (self.hold is not None and self.hold.is_set()):
+                if self._stop.wait(0.005):
+                    return FlingOutcome(FailureCode.STOPPED, "stop requested during the scripted motion")
+            failure = self.failures.get(call)
+            if failure is not None:
+                return FlingOutcome(failure, f"scripted {failure.value} on call {call}")
+            return FlingOutcome(durations_s={"cycle": self.motion_s})
+        finally:
+            self.moving.clear()
+
+    def request_stop(self) -> None:
+        self.stop_requests += 1
+        self._stop.set()
+
+
+class ScriptedSensor:
+    """Coverage drawn from N(mean, std) with a fixed seed, independent of what the arm did; raises
+    CameraError on the calls listed in ``camera_failures``."""
+
+    def __init__(self, seed: int = 0, mean: float = 0.6, std: float = 0.05,
+                 camera_failures: tuple[int, ...] = ()):
+        self.rng = np.random.default_rng(seed)
+        self.mean, self.std = mean, std
+        self.camera_failures = set(camera_failures)
+        self.calls = 0
+
+    def measure(self) -> CoverageReading:
+        call = self.calls
+        self.calls += 1
+        if call in self.camera_failures:
+            raise CameraError(f"scripted camera failure on call {call}")
+        return CoverageReading(float(np.clip(self.rng.normal(self.mean, self.std), 0.0, 1.0)))
+
+
+def scripted_backend_factory(executor: ScriptedExecutor, sensor: ScriptedSensor,
+                             recover: Callable[[], str] | None = None, frame_hw: tuple[int, int] = (120, 160)
+                             ) -> Callable[[BackendOptions, str, int], Backend]:
+    """A backend factory for ``create_app``: the scripted arm and sensor, and a synthetic camera (a red
+    garment on a textured table, from ``vision.synthetic``) for the Camera & HSV screen."""
+    from vision.camera import CallableSource
+    from vision.synthetic import SyntheticGarment, synthetic_frame
+    from vision.table import TableRegion
+
+    def factory(options: BackendOptions, garment: str, seed: int) -> Backend:
+        rng = np.random.default_rng(seed)
+        source = CallableSource(lambda: synthetic_frame(*frame_hw, SyntheticGarment(), rng)[0],
+                                name="synthetic test camera")
+        return Backend(kind="scripted-test-double", label="scripted test double (no physics)",
+                       executor=executor, source=source, make_sensor=lambda calibration, region: sensor,
+                       default_region=TableRegion.whole_frame, recover=recover,
+                       limits_text="joint speed <= 3.14 rad/s (scripted test double)", closers=[source.close])
+
+    return factory

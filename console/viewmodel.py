@@ -1,0 +1,138 @@
+"""What the screens show, computed from the runner's view and the trial records in one place, so the
+screens never reach into ``core.runner`` types themselves and tests can assert on plain values."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+from console.components.arm_table import ArmRow
+from console.components.plots import PlotPoint
+from core.params import ParamSpace
+from core.protocols import Phase, TrialRecord, TrialStatus
+
+
+@dataclass(frozen=True)
+class Dashboard:
+    title: str = "no session"
+    phase: str = "-"
+    state: str = "idle"  # idle | running | paused | stopping | finished | failed
+    n_trials: int = 0
+    trial_cap: int | None = None
+    last_coverage: float | None = None
+    best_arm: int | None = None
+    ei_threshold: float = 0.015
+    max_ei: float | None = None
+    arms: tuple[ArmRow, ...] = ()
+    cem_done: int = 0
+    cem_total: int = 0
+    cem_text: str = ""
+    best_action: tuple[tuple[str, float, str], ...] = ()
+    execution_rule: str = ""
+    execution_coverages: tuple[float | None, ...] = ()
+    points: tuple[PlotPoint, ...] = ()
+    finished: bool = False
+    reason: str = ""
+    message: str = ""
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def paused(self) -> bool:
+        return self.state == "paused"
+
+    def status_text(self) -> str:
+        cap = "?" if self.trial_cap is None else str(self.trial_cap)
+        last = "—" if self.last_coverage is None else f"{self.last_coverage * 100:.1f}%"
+        ei = "—" if self.max_ei is None else f"{self.max_ei * 100:.2f}%"
+        count = (f"{len(self.points)} trials" if self.finished
+                 else f"trial {self.n_trials} of {cap} in this phase")
+        lines = [
+            f"phase [b]{self.phase}[/b] · {self.state} · {count} · "
+            f"last coverage [b]{last}[/b] · max EI {ei} (stop < {self.ei_threshold * 100:.2f}%)",
+        ]
+        if self.cem_text:
+            lines.append(self.cem_text)
+        if self.message:
+            lines.append(self.message)
+        return "\n".join(lines)
+
+    def execution_text(self) -> str:
+        done = [c for c in self.execution_coverages if c is not None]
+        best = f"{max(done) * 100:.1f}%" if done else "—"
+        return (f"phase [b]{self.phase}[/b] · {self.state} · stop rule [b]{self.execution_rule or '—'}[/b]"
+                f" · flings {len(self.execution_coverages)} · best {best}"
+                + (f"\n{self.reason}" if self.reason else ""))
+
+    def summary_text(self) -> str:
+        counted = [p.coverage for p in self.points if p.counts and p.coverage is not None]
+        by_phase: dict[str, int] = {}
+        for p in self.points:
+            by_phase[p.phase] = by_phase.get(p.phase, 0) + 1
+        phases = ", ".join(f"{k} {v}" for k, v in by_phase.items()) or "none"
+        best_action = ", ".join(f"{n}={v:.3g}{u and ' ' + u}" for n, v, u in self.best_action) or "—"
+        done = [c for c in self.execution_coverages if c is not None]
+        return "\n".join([
+            f"{self.title} · {self.state}" + (f" · {self.reason}" if self.reason else ""),
+            f"trials {len(self.points)} ({phases}); counted {len(counted)}; "
+            f"mean coverage {_pct(sum(counted) / len(counted)) if counted else '—'}, "
+            f"max {_pct(max(counted)) if counted else '—'}",
+            f"best arm {self.best_arm if self.best_arm is not None else '—'} · best action: {best_action}",
+            f"execution ({self.execution_rule or '—'}): {len(done)} flings, "
+            f"best {_pct(max(done)) if done else '—'}",
+        ])
+
+
+def _pct(x: float) -> str:
+    return f"{x * 100:.1f}%"
+
+
+def plot_points(records: Sequence[TrialRecord]) -> tuple[PlotPoint, ...]:
+    return tuple(PlotPoint(r.coverage if r.status is TrialStatus.DONE else None, r.phase.value, r.counts)
+                 for r in records)
+
+
+def build_dashboard(view, records: Sequence[TrialRecord], space: ParamSpace, *, title: str, state: str,
+                    execution_rule: str = "", message: str = "") -> Dashboard:
+    """Everything on screen, from one ``core.runner.RunnerView`` (None before the first) and the log."""
+    points = plot_points(records)
+    exec_cov = tuple(r.coverage if r.status is TrialStatus.DONE else None
+                     for r in records if r.phase is Phase.EXECUTION)
+    if view is None:
+        return Dashboard(title=title, state=state, points=points, execution_coverages=exec_cov,
+                         n_trials=len(records), message=message, execution_rule=execution_rule)
+    return _from_view(view, records, space, title=title, state=state, points=points, exec_cov=exec_cov,
+                      execution_rule=execution_rule, message=message)
+
+
+def _from_view(view, records, space, *, title, state, points, exec_cov, execution_rule, message) -> Dashboard:
+    arms = tuple(ArmRow(k, label, int(n), float(m), float(sd), float(ei)) for k, (label, n, m, sd, ei) in
+                 enumerate(zip(view.arm_labels, view.arm_pulls, view.arm_mean, view.arm_std, view.arm_ei,
+                               strict=True)))
+    phase = view.phase.value
+    per_iteration = max(1, view.trial_cap // max(1, view.cem_iterations)) if phase == "cem" else 0
+    cem_total = view.trial_cap if phase == "cem" else 0
+    cem_done = view.trials_in_phase if phase == "cem" else 0
+    cem_text = ""
+    if view.cem_arm is not None:
+        it = min(view.cem_iteration + 1, view.cem_iterations) if phase == "cem" else view.cem_iterations
+        cem_text = (f"CEM in arm {view.cem_arm}: iteration {it} of {view.cem_iterations}"
+                    + (f" · trial {cem_done} of {cem_total} ({per_iteration} per iteration)" if phase == "cem"
+                       else " · done"))
+    best = view.exec_params or view.best_params
+    units = {r.name: r.unit for r in space.ranges}
+    best_action = tuple((name, float(v), units.get(name, "")) for name, v in best.items())
+    if view.finished:
+        state = "finished"
+    elif view.paused_reason and state != "running":
+        state = "paused"
+    # the trial counter speaks of the phase in progress: "trial n of the cap" (paper: iteration cap)
+    return Dashboard(
+        title=title, phase=phase, state=state, n_trials=view.trials_in_phase, trial_cap=view.trial_cap,
+        last_coverage=view.last_coverage, best_arm=view.best_arm, ei_threshold=view.ei_threshold,
+        max_ei=max(view.arm_ei) if view.arm_ei else None, arms=arms, cem_done=cem_done, cem_total=cem_total,
+        cem_text=cem_text, best_action=best_action, execution_rule=view.exec_rule or execution_rule,
+        execution_coverages=exec_cov, points=points, finished=view.finished,
+        reason=view.finish_reason or view.phase_reason,
+        message=message or (f"paused: {view.paused_reason}" if view.paused_reason else ""),
+        extra={"n_total": view.n_trials, "n_counted": view.n_counted},
+    )
