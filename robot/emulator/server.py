@@ -1,0 +1,442 @@
+"""The emulator's network side: RTDE (30004), dashboard (29999) and script (30003) servers on one
+loopback address, served by a single-threaded selector loop that also steps the controller once per
+control period (125 Hz CB3, 500 Hz e-Series) and streams each client's output recipe.
+
+One thread and no locks: socket input is handled as it arrives (so the arrival time of every servo
+command is stamped when it is read), and the controller step plus all output packages happen at the
+period's deadline.  A side channel (JSON lines on the process's stdin/stdout) takes fault injections and
+hands out the record; ``robot.emulator.testing.EmulatorProcess`` drives it from another process.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ipaddress
+import json
+import os
+import selectors
+import socket
+import struct
+import sys
+import time
+from dataclasses import dataclass, field
+
+from robot.emulator import rtde_wire as wire
+from robot.emulator.controller import Controller, ControllerModel
+
+RTDE_PORT = 30004
+DASHBOARD_PORT = 29999
+SCRIPT_PORT = 30003
+_MAX_PENDING_OUT = 4 * 1024 * 1024  # a client that stops reading this long is dropped
+
+
+def check_loopback(host: str) -> str:
+    """The address to bind, which must be an IPv4 address in 127.0.0.0/8 ("localhost" = 127.0.0.1)."""
+    if host == "localhost":
+        return "127.0.0.1"
+    try:
+        address = ipaddress.ip_address(host)
+    except ValueError:
+        raise ValueError(
+            f"emulator host must be an IPv4 loopback address in 127.0.0.0/8, got {host!r}") from None
+    if address.version != 4 or address not in ipaddress.ip_network("127.0.0.0/8"):
+        raise ValueError(f"emulator host {host} is outside 127.0.0.0/8; the UR emulator binds loopback only")
+    return host
+
+
+@dataclass
+class _Client:
+    sock: socket.socket
+    kind: str  # "rtde" | "dashboard" | "script"
+    inbuf: bytearray = field(default_factory=bytearray)
+    outbuf: bytearray = field(default_factory=bytearray)
+
+
+@dataclass
+class _OutputRecipe:
+    recipe_id: int
+    names: list[str]
+    types: list[str]
+    layout: object
+    every_n_ticks: int
+
+
+@dataclass
+class _RtdeSession:
+    output: _OutputRecipe | None = None
+    inputs: dict[int, tuple[list[str], list[str], object, list[int]]] = field(default_factory=dict)
+    started: bool = False
+    tick_count: int = 0
+
+
+class EmulatorServer:
+    """Binds the three UR ports on ``host`` and runs until :meth:`stop` (or a ``stop`` request)."""
+
+    def __init__(self, host: str, controller: str = "cb3", *, unlock_delay_s: float = 5.0,
+                 q0_rad: tuple[float, ...] | None = None, control=None) -> None:
+        self.host = check_loopback(host)
+        self.model = ControllerModel.named(controller)
+        kwargs = {"unlock_delay_s": unlock_delay_s}
+        if q0_rad is not None:
+            kwargs["q0_rad"] = q0_rad
+        self.ctrl = Controller(self.model, **kwargs)
+        self.control = control  # JsonLineChannel of the side channel, or None
+        self.sel = selectors.DefaultSelector()
+        self.listeners: dict[int, socket.socket] = {}
+        self.clients: dict[int, _Client] = {}
+        self.rtde: dict[int, _RtdeSession] = {}
+        self.refuse_until = 0.0
+        self.running = False
+        self.overruns = 0
+        self._open_listeners()
+        if control is not None:
+            self.sel.register(control, selectors.EVENT_READ, ("control", None))
+
+    # ---- sockets -----------------------------------------------------------------------------------
+    def _open_listeners(self) -> None:
+        for port, kind in ((RTDE_PORT, "rtde"), (DASHBOARD_PORT, "dashboard"), (SCRIPT_PORT, "script")):
+            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                s.bind((self.host, port))
+            except OSError as e:
+                s.close()
+                self._close_listeners()
+                raise OSError(f"cannot bind {self.host}:{port} ({kind}): {e.strerror}; "
+                              "is another emulator using this address?") from e
+            s.listen(8)
+            s.setblocking(False)
+            self.listeners[port] = s
+            self.sel.register(s, selectors.EVENT_READ, ("listen", kind))
+
+    def _close_listeners(self) -> None:
+        for s in self.listeners.values():
+            with contextlib.suppress(KeyError, ValueError):
+                self.sel.unregister(s)
+            s.close()
+        self.listeners.clear()
+
+    def _accept(self, listener: socket.socket, kind: str) -> None:
+        sock, _ = listener.accept()
+        sock.setblocking(False)
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        client = _Client(sock, kind)
+        self.clients[sock.fileno()] = client
+        self.sel.register(sock, selectors.EVENT_READ, ("client", client))
+        if kind == "rtde":
+            self.rtde[sock.fileno()] = _RtdeSession()
+        elif kind == "dashboard":
+            self._send(client, b"Connected: Universal Robots Dashboard Server\n")
+
+    def _drop(self, client: _Client) -> None:
+        fd = client.sock.fileno()
+        self.clients.pop(fd, None)
+        self.rtde.pop(fd, None)
+        with contextlib.suppress(KeyError, ValueError):
+            self.sel.unregister(client.sock)
+        client.sock.close()
+
+    def _send(self, client: _Client, data: bytes) -> None:
+        if client.outbuf:
+            client.outbuf += data
+        else:
+            try:
+                n = client.sock.send(data)
+            except BlockingIOError:
+                n = 0
+            except OSError:
+                self._drop(client)
+                return
+            if n < len(data):
+                client.outbuf += data[n:]
+        if len(client.outbuf) > _MAX_PENDING_OUT:
+            self._drop(client)
+        elif client.outbuf:
+            self.sel.modify(client.sock, selectors.EVENT_READ | selectors.EVENT_WRITE, ("client", client))
+
+    def _flush(self, client: _Client) -> None:
+        try:
+            n = client.sock.send(client.outbuf)
+        except BlockingIOError:
+            return
+        except OSError:
+            self._drop(client)
+            return
+        del client.outbuf[:n]
+        if not client.outbuf:
+            self.sel.modify(client.sock, selectors.EVENT_READ, ("client", client))
+
+    def _read(self, client: _Client) -> None:
+        try:
+            data = client.sock.recv(65536)
+        except BlockingIOError:
+            return
+        except OSError:
+            data = b""
+        if not data:
+            if client.kind == "script" and client.inbuf:
+                self.ctrl.load_program(client.inbuf.decode(errors="replace"))
+            self._drop(client)
+            return
+        client.inbuf += data
+        if client.kind == "rtde":
+            self._on_rtde(client)
+        elif client.kind == "dashboard":
+            self._on_dashboard(client)
+        else:
+            self._on_script(client)
+
+    # ---- the three protocols -----------------------------------------------------------------------
+    def _on_dashboard(self, client: _Client) -> None:
+        while b"\n" in client.inbuf:
+            line, _, rest = bytes(client.inbuf).partition(b"\n")
+            client.inbuf[:] = rest
+            reply = self.ctrl.dashboard(line.decode(errors="replace"))
+            self._send(client, reply.encode() + b"\n")
+            if reply == "Disconnected":
+                self._drop(client)
+                return
+
+    def _on_script(self, client: _Client) -> None:
+        """A ``def name():`` program is complete at its unindented ``end``; other lines run one by one."""
+        text = client.inbuf.decode(errors="replace")
+        lines = text.split("\n")
+        if text.lstrip().startswith("def "):
+            for i, line in enumerate(lines[1:], start=1):
+                if line.rstrip() == "end":
+                    self.ctrl.load_program("\n".join(lines[:i + 1]) + "\n")
+                    client.inbuf[:] = "\n".join(lines[i + 1:]).encode()
+                    return
+            return
+        *complete, partial = lines
+        for line in complete:
+            if line.strip():
+                self.ctrl.load_program(line + "\n")
+        client.inbuf[:] = partial.encode()
+
+    def _on_rtde(self, client: _Client) -> None:
+        try:
+            messages = wire.split_messages(client.inbuf)
+        except ValueError:
+            self._drop(client)
+            return
+        session = self.rtde.get(client.sock.fileno())
+        for msg_type, payload in messages:
+            if session is None:
+                return
+            self._rtde_message(client, session, msg_type, payload)
+
+    def _rtde_message(self, client: _Client, session: _RtdeSession, msg_type: int, payload: bytes) -> None:
+        if msg_type == wire.DATA_PACKAGE:
+            self._rtde_data(session, payload)
+        elif msg_type == wire.REQUEST_PROTOCOL_VERSION:
+            version = int.from_bytes(payload[:2], "big")
+            self._send(client, wire.message(msg_type, bytes([1 if version in (1, 2) else 0])))
+        elif msg_type == wire.GET_URCONTROL_VERSION:
+            version = b"".join(v.to_bytes(4, "big") for v in self.model.version)
+            self._send(client, wire.message(msg_type, version))
+        elif msg_type == wire.SETUP_OUTPUTS:
+            frequency = struct.unpack(">d", payload[:8])[0] if len(payload) >= 8 else 0.0
+            names = [n for n in payload[8:].decode().split(",") if n]
+            types = [wire.field_type(n) or "NOT_FOUND" for n in names]
+            max_hz = 1.0 / self.model.period_s
+            every = max(1, round(max_hz / frequency)) if frequency > 0 else 1
+            ok = all(t != "NOT_FOUND" for t in types)
+            recipe_id = 1 if ok else 0
+            if ok:
+                session.output = _OutputRecipe(recipe_id, names, types, wire.recipe_struct(types), every)
+            self.ctrl.record.events.append({"t": time.monotonic(), "event": "rtde_outputs", "names": names,
+                                            "frequency": frequency, "ok": ok})
+            self._send(client, wire.message(msg_type, bytes([recipe_id]) + ",".join(types).encode()))
+        elif msg_type == wire.SETUP_INPUTS:
+            names = [n for n in payload.decode().split(",") if n]
+            types = [wire.field_type(n) or "NOT_FOUND" for n in names]
+            if all(t != "NOT_FOUND" for t in types):
+                recipe_id = len(session.inputs) + 1
+                layout = wire.recipe_struct(types)
+                session.inputs[recipe_id] = (names, types, layout, wire.field_widths(types))
+            else:
+                recipe_id = 0
+            self._send(client, wire.message(msg_type, bytes([recipe_id]) + ",".join(types).encode()))
+        elif msg_type == wire.START:
+            session.started = session.output is not None or bool(session.inputs)
+            self._send(client, wire.message(msg_type, bytes([int(session.started)])))
+        elif msg_type == wire.PAUSE:
+            session.started = False
+            self._send(client, wire.message(msg_type, b"\x01"))
+
+    def _rtde_data(self, session: _RtdeSession, payload: bytes) -> None:
+        if not payload or payload[0] not in session.inputs:
+            return
+        names, _types, layout, widths = session.inputs[payload[0]]
+        try:
+            flat = layout.unpack(payload)[1:]
+        except Exception:
+            return
+        values, i = {}, 0
+        for name, w in zip(names, widths, strict=True):
+            values[name] = flat[i] if w == 1 else flat[i:i + w]
+            i += w
+        self.ctrl.apply_inputs(payload[0], values)
+
+    def _stream_outputs(self) -> None:
+        for fd, session in list(self.rtde.items()):
+            out = session.output
+            if not session.started or out is None:
+                continue
+            session.tick_count += 1
+            if session.tick_count % out.every_n_ticks:
+                continue
+            flat: list = []
+            for name, t in zip(out.names, out.types, strict=True):
+                value = self.ctrl.output(name)
+                if value is None:
+                    value = _zero(t)
+                if isinstance(value, (list, tuple)):
+                    flat.extend(value)
+                else:
+                    flat.append(value)
+            client = self.clients.get(fd)
+            if client is not None:
+                self._send(client, wire.message(wire.DATA_PACKAGE, out.layout.pack(out.recipe_id, *flat)))
+
+    # ---- side channel ------------------------------------------------------------------------------
+    def _on_control(self) -> None:
+        requests = self.control.read_requests()
+        if requests is None:
+            self.running = False
+            return
+        for op, args, kwargs in requests:
+            try:
+                self.control.send(["ok", self._control_op(op, args, kwargs)])
+            except Exception as e:  # reported to the caller, never fatal to the emulator
+                self.control.send(["error", f"{type(e).__name__}: {e}"])
+
+    def _control_op(self, op: str, args: tuple, kwargs: dict):
+        if op == "inject":
+            (kind,) = args
+            self.inject(kind, **kwargs)
+            return None
+        if op == "received":
+            return self.ctrl.record.to_dict()
+        if op == "state":
+            return {**self.ctrl.state(), "overruns": self.overruns,
+                    "clients": sorted(c.kind for c in self.clients.values())}
+        if op == "clear":
+            self.ctrl.record.__init__()
+            return None
+        if op == "stop":
+            self.running = False
+            return None
+        raise ValueError(f"unknown emulator request {op!r}")
+
+    def inject(self, kind: str, **kw) -> None:
+        if kind == "drop_connection":
+            self.ctrl.inject(kind, **kw)  # validated and recorded
+            for client in list(self.clients.values()):
+                self._drop(client)
+            refuse_s = float(kw.get("refuse_s", 0.0))
+            if refuse_s > 0:
+                self._close_listeners()
+                self.refuse_until = time.monotonic() + refuse_s
+            return
+        self.ctrl.inject(kind, **kw)
+
+    # ---- the loop ----------------------------------------------------------------------------------
+    def serve(self) -> None:
+        period = self.model.period_s
+        self.running = True
+        next_tick = time.monotonic()
+        while self.running:
+            timeout = max(0.0, next_tick - time.monotonic())
+            for key, mask in self.sel.select(timeout):
+                what, obj = key.data
+                if what == "listen":
+                    self._accept(key.fileobj, obj)
+                elif what == "control":
+                    self._on_control()
+                elif obj.sock.fileno() in self.clients:
+                    if mask & selectors.EVENT_WRITE:
+                        self._flush(obj)
+                    if mask & selectors.EVENT_READ and obj.sock.fileno() in self.clients:
+                        self._read(obj)
+            now = time.monotonic()
+            if now < next_tick:
+                continue
+            if self.ctrl.late_cycles > 0:
+                self.ctrl.late_cycles -= 1
+                time.sleep(self.ctrl.late_delay_s)  # an overrunning cycle: nothing is sent meanwhile
+            self.ctrl.step(period)
+            self._stream_outputs()
+            next_tick += period
+            if now - next_tick > 5 * period:
+                self.overruns += 1
+                next_tick = now + period
+            if self.refuse_until and now >= self.refuse_until:
+                self.refuse_until = 0.0
+                self._open_listeners()
+        self.close()
+
+    def close(self) -> None:
+        for client in list(self.clients.values()):
+            self._drop(client)
+        self._close_listeners()
+        self.sel.close()
+
+
+def _zero(rtde_type: str):
+    fmt = wire.TYPE_FORMATS[rtde_type]
+    n = int(fmt[:-1] or 1)
+    scalar = False if fmt[-1] == "?" else (0.0 if fmt[-1] == "d" else 0)
+    return scalar if n == 1 else (scalar,) * n
+
+
+class JsonLineChannel:
+    """The side channel: one JSON array per line, requests on ``rfd``, replies on ``wfd``."""
+
+    def __init__(self, rfd: int, wfd: int) -> None:
+        self.rfd, self.wfd = rfd, wfd
+        self._buf = bytearray()
+
+    def fileno(self) -> int:
+        return self.rfd
+
+    def read_requests(self) -> list | None:
+        """Complete requests now readable; None once the other side has closed the channel."""
+        data = os.read(self.rfd, 65536)
+        if not data:
+            return None
+        self._buf += data
+        *lines, rest = self._buf.split(b"\n")
+        self._buf = bytearray(rest)
+        return [json.loads(line) for line in lines if line.strip()]
+
+    def send(self, obj) -> None:
+        data = json.dumps(obj).encode() + b"\n"
+        while data:
+            n = os.write(self.wfd, data)
+            data = data[n:]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the emulator process that ``EmulatorProcess`` starts (stdin/stdout: side channel)."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m robot.emulator.server")
+    parser.add_argument("--host", required=True)
+    parser.add_argument("--controller", default="cb3")
+    parser.add_argument("--options", default="{}", help="JSON keyword arguments of EmulatorServer")
+    args = parser.parse_args(argv)
+    channel = JsonLineChannel(sys.stdin.fileno(), sys.stdout.fileno())
+    try:
+        server = EmulatorServer(args.host, args.controller, control=channel, **json.loads(args.options))
+    except (OSError, ValueError) as e:
+        channel.send(["error", str(e)])
+        return 2
+    channel.send(["ready", {"period_s": server.model.period_s, "version": list(server.model.version)}])
+    server.serve()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
