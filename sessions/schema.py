@@ -23,6 +23,8 @@ from sessions.errors import NotADatabase, SchemaTooNew, StoreError, translated
 APPLICATION_ID = 0x464C4E47  # "FLNG"
 SQLITE_MAGIC = b"SQLite format 3\x00"
 
+_READONLY, _CANTOPEN = 8, 14  # SQLite result codes
+
 SESSION_STATUSES = ("created", "running", "paused", "finished", "aborted")
 
 # Each migration: (version it produces, what it does, statements).  Append only; never edit a released one.
@@ -145,20 +147,24 @@ def inspect_existing(path: Path, *, busy_timeout_s: float) -> int:
                            f"{header[:16]!r}); it was not modified — choose another --db", path)
     uri = f"file:{urllib.parse.quote(str(path))}?mode=ro"
     with translated(path, "check database"):
+        ro = None
         try:
-            ro = sqlite3.connect(uri, uri=True, timeout=busy_timeout_s)
-        except sqlite3.OperationalError:
-            # A WAL database in a directory we cannot write has no -shm to open read-only; the caller's
-            # read-write open will then fail with a clear message.  Fall back to the header fields.
-            return _header_checks(path, header)
-        try:
-            version = ro.execute("PRAGMA user_version").fetchone()[0]
-            app_id = ro.execute("PRAGMA application_id").fetchone()[0]
-            tables = [r[0] for r in ro.execute("SELECT name FROM sqlite_master WHERE type = 'table'")]
+            try:
+                ro = sqlite3.connect(uri, uri=True, timeout=busy_timeout_s)
+                version = ro.execute("PRAGMA user_version").fetchone()[0]
+                app_id = ro.execute("PRAGMA application_id").fetchone()[0]
+                tables = [r[0] for r in ro.execute("SELECT name FROM sqlite_master WHERE type = 'table'")]
+            except sqlite3.OperationalError as exc:
+                if (getattr(exc, "sqlite_errorcode", 0) & 0xFF) not in (_READONLY, _CANTOPEN):
+                    raise
+                # A WAL database in a directory we cannot write has no -shm to read through; the caller's
+                # read-write open then fails with a clear message.  Check the header fields meanwhile.
+                return _header_checks(path, header)
             _check_identity(path, version, app_id, tables)
             problems = [r[0] for r in ro.execute("PRAGMA quick_check(5)")]
         finally:
-            ro.close()
+            if ro is not None:
+                ro.close()
     if problems != ["ok"]:
         raise NotADatabase(f"cannot open database {path}: the file is damaged (quick_check: "
                            f"{'; '.join(problems)}); it was not modified — restore it from a backup", path)

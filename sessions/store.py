@@ -12,6 +12,7 @@ damaged, or was written by a newer FlingLab is refused with a message naming it,
 from __future__ import annotations
 
 import json
+import os
 import threading
 import time
 from collections.abc import Mapping
@@ -23,7 +24,7 @@ import sqlite_utils
 
 from core.params import ParamSpace
 from core.protocols import TrialStatus
-from sessions.errors import StoreError, UnknownGarment, UnknownSession, translated
+from sessions.errors import ReadOnlyDatabase, StoreError, UnknownGarment, UnknownSession, translated
 from sessions.lock import LockHolder, SessionLock, read_holder
 from sessions.log import SqliteTrialLog, dump_json, write_png
 from sessions.paths import data_dir_for, describe_locations, resolve_db_path
@@ -107,6 +108,7 @@ class Store:
             inspect_existing(self.path, busy_timeout_s=self.busy_timeout_s)
         elif not create:
             raise StoreError(f"no session database at {self.path}", self.path)
+        _check_writable(self.path)
         self._local = threading.local()
         self._all: list[sqlite_utils.Database] = []
         self._all_lock = threading.Lock()
@@ -334,6 +336,17 @@ class Store:
 
     def lock_holder(self, session_id: int) -> LockHolder | None:
         return read_holder(self.db, int(session_id))
+
+
+def _check_writable(path: Path) -> None:
+    """Name the read-only part up front; SQLite itself only says "unable to open" or "readonly"."""
+    if path.exists() and not os.access(path, os.W_OK):
+        raise ReadOnlyDatabase(f"cannot open database {path} for writing: the file is read-only "
+                               "(check its permissions)", path)
+    if not os.access(path.parent, os.W_OK | os.X_OK):
+        what = "create it" if not path.exists() else f"create {path.name}-wal and {path.name}-shm beside it"
+        raise ReadOnlyDatabase(f"cannot open database {path} for writing: its directory {path.parent} is "
+                               f"read-only, and SQLite must {what}", path)
 
 
 def _plain_dict(value: Any, what: str) -> dict:

@@ -1,0 +1,95 @@
+"""The single-writer lock, with a real second process: refusal names the holder; a dead holder's lock is
+stale and can be taken over deliberately."""
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from core.params import ParamSpace
+from core.protocols import Phase, TrialRecord
+from sessions.lock import SessionLocked
+from sessions.store import Store
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = {"algorithm": "mab", "space": ParamSpace.paper().to_dict()}
+
+
+@pytest.fixture
+def session(tmp_path):
+    store = Store(tmp_path / "lab.sqlite")
+    store.add_garment("towel-1", "towel")
+    yield store, store.create_session("towel-1", CONFIG, backend="twin")
+    store.close()
+
+
+def _holder(store, sid):
+    p = subprocess.Popen([sys.executable, "-m", "sessions.testing", "hold-lock", str(store.path), str(sid)],
+                         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    line = p.stdout.readline().strip()
+    assert line == "ready", p.stderr.read()
+    return p
+
+
+def test_second_process_is_refused_with_the_holder_named_then_stale_lock_taken_over(session):
+    store, sid = session
+    t0 = time.time()
+    child = _holder(store, sid)
+    try:
+        with pytest.raises(SessionLocked) as err:
+            store.open_log(sid)
+        e = err.value
+        assert not e.stale and e.holder.pid == child.pid and e.holder.host == socket.gethostname()
+        assert t0 - 1 <= e.holder.since <= time.time()
+        msg = str(e)
+        assert f"pid {child.pid}" in msg and socket.gethostname() in msg and " UTC " in msg
+        assert str(store.path) in msg and f"session {sid}" in msg
+        with pytest.raises(SessionLocked) as again:  # take_over does not break a live lock
+            store.open_log(sid, take_over=True)
+        assert not again.value.stale
+        assert store.open_log(sid, writer=False).records() == []  # reading is always allowed
+        assert store.get_session(sid).holder.pid == child.pid
+    finally:
+        child.send_signal(signal.SIGKILL)
+        child.wait()
+    # The holder died without cleaning up: its row remains, but the OS lock is free.
+    with pytest.raises(SessionLocked) as err:
+        store.open_log(sid)
+    assert err.value.stale and err.value.holder.pid == child.pid
+    assert "no longer running" in str(err.value) and "take_over=True" in str(err.value)
+    log = store.open_log(sid, take_over=True)
+    assert store.get_session(sid).holder.pid == os.getpid()
+    log.begin(TrialRecord(0, Phase.MAB, {"v23_max": 2.25}))
+    log.close()
+    assert store.get_session(sid).holder is None
+    store.open_log(sid).close()  # a clean close leaves nothing stale
+
+
+def test_second_writer_in_the_same_process_is_refused_too(session):
+    store, sid = session
+    log = store.open_log(sid)
+    other = Store(store.path)
+    with pytest.raises(SessionLocked) as err:
+        other.open_log(sid)
+    assert err.value.holder.pid == os.getpid() and not err.value.stale
+    log.close()
+    other.open_log(sid).close()
+    other.close()
+
+
+def test_other_sessions_are_not_blocked(session):
+    store, sid = session
+    sid2 = store.create_session("towel-1", CONFIG, backend="twin")
+    child = _holder(store, sid)
+    try:
+        with store.open_log(sid2) as log:
+            log.commit_initial({})
+        assert store.get_session(sid2).status == "paused"
+    finally:
+        child.send_signal(signal.SIGKILL)
+        child.wait()
