@@ -1,0 +1,318 @@
+"""The digital twin's world: a simulated UR5 holding one garment over the table.
+
+``TwinWorld(garment, seed)`` owns the cloth (``robot.sim.cloth``), the garment mesh
+(``robot.sim.garments``) and a :class:`SimArm` that implements ``robot.arm.Arm`` exactly as the UR5
+driver does: it accepts only a ``CheckedPlan``, re-checks the start with ``robot.safety``'s
+``check_start`` (a moved arm refuses the plan), and consumes the plan's sampled joint trajectories.
+``robot.executor.ArmFlingExecutor(world.arm, config, checker)`` is then the twin's ``FlingExecutor``;
+coverage comes from the camera (``robot.sim.camera``) rendering :meth:`TwinWorld.scene` — nothing here
+computes coverage from the fling parameters.
+
+Physics of one cycle (paper, "Motion Primitives and Pipeline"): the joint samples are interpolated
+linearly to the physics step (what servoJ does between set points), the jaw vertices follow the tool
+pose from ``robot.kinematics.arm_points_m``, the gripper never opens, and after the last segment the
+arm holds still while the garment settles on the table (until it is at rest or ``settle_max_s``).
+
+Frames: the kinematics work in the UR's base frame (table at z = -0.25 m); the cloth lives in the
+world frame of CONTRACTS.md (table at z = 0, base at (0, 0, 0.25)), one translation apart.
+
+The jaw frame (the paper leaves the gripper open): the fingers close across the tool axis, and the
+pad width runs along the wrist-2 axis turned by wrist 3 — with wrist 3 at 0 that is the fling plane's
+normal, so the garment hangs face-on to the fling, its width across the table.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from core.protocols import FailureCode
+from robot.arm import ArmResult, CheckedPlan
+from robot.config import TABLE_Z_M, MotionConfig, SafetyLimits
+from robot.kinematics import arm_points_m, dh_params
+from robot.primitives import reset_configurations
+from robot.sim.cloth import Cloth, ClothConfig
+from robot.sim.garments import GarmentSpec, get_garment
+from robot.sim.scene import Capsule, TwinScene
+
+BASE_TO_WORLD_M = np.array([0.0, 0.0, -TABLE_Z_M])
+JAW_GAP_M = 0.003  # the two layers of a pinch sit this far apart between the fingers
+
+
+@dataclass(frozen=True)
+class TwinConfig:
+    """Settings of the twin beyond the cloth model.  Defaults are the benchmarked ones."""
+
+    cloth: ClothConfig = field(default_factory=ClothConfig)
+    refine: float = 1.0  # mesh refinement (edge length / refine)
+    grasp: str | None = None  # grasp point name; None: the garment's default (paper)
+    settle_max_s: float = 2.0  # after the fling, hold still until the cloth rests or this long
+    settle_min_s: float = 0.3
+    settle_speed_m_s: float = 0.03  # "at rest": no vertex faster than this
+    reset_fall_s: float = 1.0  # reset_garment: free hang after the random initial pose
+    max_twist_deg: float = 120.0  # reset_garment: twist of the hanging garment's far end
+    max_fold_deg: float = 150.0  # reset_garment: fold about a random line
+    drop_factor: float = 2.5  # a vertex farther than this x the garment's rest extent from the jaws: dropped
+
+    def __post_init__(self) -> None:
+        for name in ("refine", "settle_max_s", "settle_speed_m_s", "reset_fall_s", "drop_factor"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"TwinConfig.{name} must be finite and > 0, got {value!r}")
+        if not 0 <= self.settle_min_s <= self.settle_max_s:
+            raise ValueError("TwinConfig.settle_min_s must lie in [0, settle_max_s]")
+
+
+def q_up_rad(config: MotionConfig) -> np.ndarray:
+    """The arm's rest pose between cycles: the plan's ``q_up`` (``robot.primitives``)."""
+    return reset_configurations(config)[0]
+
+
+def jaw_frames(q_rad: np.ndarray, config: MotionConfig) -> tuple[np.ndarray, np.ndarray]:
+    """World tool points (S, 3) and jaw frames (S, 3, 3) with columns (pad width, pinch normal, tool
+    axis) for joint samples (S, 6)."""
+    pts = arm_points_m(q_rad, config.robot_model, config.tool_length_m)
+    tool = pts[:, 4] - pts[:, 3]
+    tool /= np.linalg.norm(tool, axis=1, keepdims=True)
+    w2 = pts[:, 2] - pts[:, 1]  # wrist 1 -> wrist 2 runs along the wrist-2 axis, normal to the tool
+    w2 -= np.sum(w2 * tool, axis=1, keepdims=True) * tool
+    w2 /= np.linalg.norm(w2, axis=1, keepdims=True)
+    side = np.cross(tool, w2)
+    c, s = np.cos(q_rad[:, 5])[:, None], np.sin(q_rad[:, 5])[:, None]
+    width = c * side + s * w2
+    normal = np.cross(tool, width)
+    return pts[:, 4] + BASE_TO_WORLD_M, np.stack([width, normal, tool], axis=2)
+
+
+class SimArm:
+    """``robot.arm.Arm`` for the twin: the same checked plans and start check as the UR5 driver."""
+
+    def __init__(self, world: TwinWorld, config: MotionConfig, limits: SafetyLimits) -> None:
+        self._world = world
+        self._config = config
+        self._limits = limits
+        self._q = q_up_rad(config)
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+
+    @property
+    def control_period_s(self) -> float:
+        return float(self._config.control_period_s)
+
+    def joint_positions_rad(self) -> np.ndarray:
+        with self._lock:
+            return self._q.copy()
+
+    def request_stop(self) -> None:
+        self._stop.set()
+
+    def move_to(self, q_rad: np.ndarray) -> None:
+        """Teleport (tests and resets only): the world moves the jaws with it."""
+        with self._lock:
+            self._q = np.asarray(q_rad, dtype=float).copy()
+
+    def execute(self, checked: CheckedPlan) -> ArmResult:
+        from robot.safety import SafetyChecker, SafetyViolation
+
+        if not isinstance(checked, CheckedPlan):
+            return ArmResult(FailureCode.SAFETY_REJECTED, "the twin accepts only a CheckedPlan from "
+                             f"robot.safety.SafetyChecker, got {type(checked).__name__}")
+        try:
+            SafetyChecker(self._limits).check_start(checked, self.joint_positions_rad())
+        except SafetyViolation as exc:
+            return ArmResult(FailureCode.SAFETY_REJECTED, f"refused before moving: {exc}")
+        self._stop.clear()
+        world = self._world
+        durations: dict[str, float] = {}
+        for k, seg in enumerate(checked.plan.segments):
+            t0 = time.perf_counter()
+            failure = world._run_joint_samples(seg.trajectory.q_rad, seg.trajectory.dt_s, self)
+            durations[seg.name] = seg.trajectory.duration_s
+            durations[f"{seg.name}_wall"] = time.perf_counter() - t0
+            if failure is not None:
+                return ArmResult(failure[0], f"segment {seg.name!r} ({seg.kind}): {failure[1]}", k, durations)
+        t0 = time.perf_counter()
+        settle_s, failure = world._settle(self)
+        durations["settle"] = settle_s
+        durations["settle_wall"] = time.perf_counter() - t0
+        if failure is not None:
+            return ArmResult(failure[0], f"settling: {failure[1]}", len(checked.plan.segments), durations)
+        return ArmResult(None, "", len(checked.plan.segments), durations)
+
+    def _stopped(self) -> bool:
+        return self._stop.is_set()
+
+
+class TwinWorld:
+    """One garment held by a simulated UR5 above the table; see the module docstring."""
+
+    def __init__(self, garment: GarmentSpec | str, seed: int = 0, motion_config: MotionConfig | None = None,
+                 sim_config: TwinConfig | None = None, *, limits: SafetyLimits | None = None) -> None:
+        # CONTRACTS.md once wrote TwinWorld(garment, config, seed): accept that order too.
+        if isinstance(seed, MotionConfig) and not isinstance(motion_config, MotionConfig):
+            seed, motion_config = (0 if motion_config is None else motion_config), seed
+        self.garment = get_garment(garment) if isinstance(garment, str) else garment
+        self.motion_config = motion_config or MotionConfig()
+        self.config = sim_config or TwinConfig()
+        self.mesh = self.garment.mesh(self.config.refine)
+        grasp = self.config.grasp or self.garment.default_grasp
+        if grasp not in self.mesh.grasp_idx:
+            raise ValueError(f"garment {self.garment.name!r} has no grasp point {grasp!r}; it has "
+                             f"{', '.join(sorted(self.mesh.grasp_idx))}")
+        self.grasp_name = grasp
+        gidx = self.mesh.grasp_idx[grasp]
+        self.cloth = Cloth(self.mesh.rest_m, self.mesh.triangles, self.garment.material, self.config.cloth,
+                           grasp_idx=gidx, layer=self.mesh.layer)
+        self._jaw_local = self._jaw_offsets(gidx)
+        uv = self.mesh.rest_m[:, :2]
+        gp = self.garment.grasp_points[grasp]
+        self._extent_m = float(np.max(np.linalg.norm(uv - [gp.u_m, gp.v_m], axis=1)))
+        self.arm = SimArm(self, self.motion_config, limits or SafetyLimits.for_motion(self.motion_config))
+        self.rng = np.random.default_rng(seed)
+        self.reset_garment(self.rng)
+
+    # -- jaws ---------------------------------------------------------------------------------------
+    def _jaw_offsets(self, gidx: np.ndarray) -> np.ndarray:
+        """Jaw-frame offsets of the held vertices: pattern u along the pad width, pattern v out of the
+        jaws along the tool axis (the cloth hangs beyond the fingertips), layers either side of the gap."""
+        gp = self.garment.grasp_points[self.config.grasp or self.garment.default_grasp]
+        rel = self.mesh.rest_m[gidx, :2] - [gp.u_m, gp.v_m]
+        gap = np.where(self.mesh.layer[gidx] == 1, -0.5, 0.5) * JAW_GAP_M if self.garment.two_layers else 0.0
+        return np.stack([rel[:, 0], np.broadcast_to(gap, rel[:, 0].shape), -rel[:, 1]], axis=1)
+
+    def jaw_targets(self, q_rad: np.ndarray) -> np.ndarray:
+        """World positions (S, P, 3) of the held vertices for joint samples (S, 6)."""
+        tcp, frames = jaw_frames(np.atleast_2d(q_rad), self.motion_config)
+        return tcp[:, None, :] + np.einsum("sij,pj->spi", frames, self._jaw_local)
+
+    # -- the garment's state ------------------------------------------------------------------------
+    def reset_garment(self, rng: np.random.Generator) -> None:
+        """A random hanging state at ``q_up``, as the real reset leaves one (paper, "Reset Procedure").
+
+        The flat pattern is hung from the jaws, twisted about the vertical by an angle growing with
+        depth and folded about a random line through the hanging garment (both isometries away from
+        the fold line and nearly so for the twist), then falls freely for ``reset_fall_s`` with the
+        jaws still.  The plan's own reset segments (down to ``q_down``, crumple, back up) follow.
+        """
+        c = self.config
+        q = q_up_rad(self.motion_config)
+        self.arm.move_to(q)
+        targets = self.jaw_targets(q)[0]
+        tcp, frames = jaw_frames(q[None], self.motion_config)
+        frame = frames[0]
+        gp = self.garment.grasp_points[self.grasp_name]
+        rel = self.mesh.rest_m[:, :2] - [gp.u_m, gp.v_m]
+        depth = -rel[:, 1]
+        local = np.stack([rel[:, 0], np.where(self.mesh.layer == 1, -0.5, 0.5) * JAW_GAP_M, depth], axis=1)
+        # twist about the tool axis, growing with distance beyond the jaws
+        twist = np.radians(rng.uniform(-c.max_twist_deg, c.max_twist_deg)) * np.clip(depth, 0, None) / max(
+            self._extent_m, 1e-6)
+        ct, st = np.cos(twist), np.sin(twist)
+        local = np.stack([ct * local[:, 0] - st * local[:, 1], st * local[:, 0] + ct * local[:, 1],
+                          local[:, 2]], axis=1)
+        # fold: rotate everything beyond a random line (normal in the u-depth plane) about that line
+        fold_at = rng.uniform(0.25, 0.85) * self._extent_m
+        tilt = rng.uniform(-0.6, 0.6)
+        axis = np.array([math.cos(tilt), 0.0, math.sin(tilt)])  # fold line direction (u-ish)
+        normal = np.array([-math.sin(tilt), 0.0, math.cos(tilt)])
+        pivot = fold_at * np.array([0.0, 0.0, 1.0])
+        beyond = (local - pivot) @ normal > 0
+        ang = np.radians(rng.uniform(-c.max_fold_deg, c.max_fold_deg))
+        rot = _rotation(axis, ang)
+        local[beyond] = (local[beyond] - pivot) @ rot.T + pivot
+        x = tcp[0] + local @ frame.T
+        x[self.cloth.grasp_idx] = targets
+        x[:, 2] = np.maximum(x[:, 2], self.config.cloth.contact_offset_m)
+        self.cloth.set_state(x)
+        self.cloth.hold(max(1, round(c.reset_fall_s / self.config.cloth.dt_s)))
+
+    def flat_state(self, centre_xy_m=(-0.11, 0.75)) -> np.ndarray:
+        """Vertex positions of the garment laid perfectly flat on the table (tests, calibration)."""
+        uv = self.mesh.rest_m[:, :2] - self.mesh.rest_m[:, :2].mean(axis=0)
+        z = np.full(len(uv), self.config.cloth.contact_offset_m)
+        return np.c_[uv[:, 0] + centre_xy_m[0], uv[:, 1] + centre_xy_m[1], z]
+
+    # -- physics driven by the arm ------------------------------------------------------------------
+    def _run_joint_samples(self, q_samples: np.ndarray, dt_s: float, arm: SimArm):
+        """Step the cloth along joint samples, one control period per call into the cloth, so that a
+        stop request halts within one period.  Returns None or (FailureCode, message)."""
+        h = self.config.cloth.dt_s
+        q_samples = np.asarray(q_samples, dtype=float)
+        here = arm.joint_positions_rad()
+        if not np.array_equal(q_samples[0], here):
+            # A segment after the first starts one period after the previous one ended (robot.arm).
+            q_samples = np.vstack([here, q_samples])
+        n = len(q_samples)
+        if n < 2:
+            return None
+        duration = (n - 1) * dt_s
+        n_steps = max(1, round(duration / h))
+        t = np.arange(1, n_steps + 1) * (duration / n_steps)
+        pos = t / dt_s
+        i0 = np.minimum(pos.astype(np.int64), n - 2)
+        frac = (pos - i0)[:, None]
+        q_steps = q_samples[i0] * (1.0 - frac) + q_samples[i0 + 1] * frac
+        targets = self.jaw_targets(q_steps)
+        per_period = max(1, round(arm.control_period_s / h))
+        for start in range(0, n_steps, per_period):
+            if arm._stopped():
+                arm.move_to(q_steps[max(start - 1, 0)])
+                return FailureCode.STOPPED, "stop requested; the arm halted"
+            stop = min(start + per_period, n_steps)
+            self.cloth.step(targets[start:stop])
+            arm.move_to(q_steps[stop - 1])
+        return self._check_garment()
+
+    def _settle(self, arm: SimArm) -> tuple[float, tuple | None]:
+        c = self.config
+        h = c.cloth.dt_s
+        chunk = max(1, round(0.1 / h))
+        elapsed = 0.0
+        while elapsed < c.settle_max_s - 1e-9:
+            if arm._stopped():
+                return elapsed, (FailureCode.STOPPED, "stop requested while the garment settled")
+            self.cloth.hold(chunk)
+            elapsed += chunk * h
+            failure = self._check_garment()
+            if failure is not None:
+                return elapsed, failure
+            fastest = float(np.max(np.abs(self.cloth.v_m_s[self.cloth.inv_mass > 0])))
+            if elapsed >= c.settle_min_s and fastest < c.settle_speed_m_s:
+                break
+        return elapsed, None
+
+    def _check_garment(self):
+        if not self.cloth.is_finite():
+            self.reset_garment(self.rng)
+            return FailureCode.GARMENT_DROPPED, "the cloth simulation diverged; the garment was re-hung"
+        held = self.cloth.x_m[self.cloth.grasp_idx].mean(axis=0)
+        far = float(np.max(np.linalg.norm(self.cloth.x_m - held, axis=1)))
+        if far > self.config.drop_factor * self._extent_m:
+            self.reset_garment(self.rng)
+            return (FailureCode.GARMENT_DROPPED, f"the garment escaped the jaws ({far:.2f} m from them, "
+                    f"rest extent {self._extent_m:.2f} m)")
+        return None
+
+    # -- what the camera sees -----------------------------------------------------------------------
+    def scene(self) -> TwinScene:
+        q = self.arm.joint_positions_rad()
+        pts = arm_points_m(q[None], self.motion_config.robot_model, self.motion_config.tool_length_m)[0]
+        pts = pts + BASE_TO_WORLD_M
+        base = BASE_TO_WORLD_M.copy()
+        shoulder = base + np.array([0.0, 0.0, dh_params(self.motion_config.robot_model).d[0]])
+        links = ((base, shoulder, 0.075), (shoulder, pts[0], 0.06), (pts[0], pts[1], 0.05),
+                 (pts[1], pts[2], 0.045), (pts[2], pts[3], 0.045), (pts[3], pts[4], 0.035))
+        occluders = tuple(Capsule(a, b, r) for a, b, r in links)
+        return TwinScene(vertices_m=self.cloth.x_m.copy(), triangles=self.mesh.triangles,
+                         rgb=np.asarray(self.garment.rgb), flat_area_m2=self.mesh.flat_area_m2,
+                         occluders=occluders)
+
+
+def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
+    a = axis / np.linalg.norm(axis)
+    k = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+    return np.eye(3) + math.sin(angle) * k + (1.0 - math.cos(angle)) * (k @ k)
