@@ -14,6 +14,7 @@ Use one log from one thread at a time.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import time
@@ -83,7 +84,7 @@ class SqliteTrialLog:
                 raise StoreError(f"trial {record.idx} of session {self.session_id} is already recorded as "
                                  f"{found[0]}; begin() would overwrite it (trial indices never repeat)",
                                  self.store.path)
-            db["trials"].upsert(row, pk=("session_id", "idx"))
+            upsert(db, "trials", row)
             self._touch(db)
 
     def commit(self, record: TrialRecord, snapshot: dict, images: Mapping[str, Any] | None = None) -> None:
@@ -93,9 +94,9 @@ class SqliteTrialLog:
         state = dump_json(snapshot)
         db = self.store.db
         with translated(self.store.path, f"commit trial {record.idx} to"), db.atomic():
-            db["trials"].upsert(row, pk=("session_id", "idx"))
-            db["snapshots"].upsert({"session_id": self.session_id, "idx": record.idx, "state": state,
-                                    "created_at": time.time()}, pk=("session_id", "idx"))
+            upsert(db, "trials", row)
+            upsert(db, "snapshots", {"session_id": self.session_id, "idx": record.idx, "state": state,
+                                     "created_at": time.time()})
             self._touch(db)
 
     # -- resume and session state -----------------------------------------------------------------
@@ -175,6 +176,21 @@ class SqliteTrialLog:
             write_png(self.store.path.parent / rel, image, what=f"trial {idx} {kind}")
             columns[f"{kind}_path"] = rel.as_posix()
         return columns
+
+
+def upsert(db, table: str, row: Mapping[str, Any]) -> None:
+    """Insert ``row`` into ``table`` (key ``(session_id, idx)``) or update the columns it names.
+
+    Same effect as sqlite-utils' ``Table.upsert``, minus the schema introspection that made it issue
+    20-odd statements per call; this is the per-trial hot path."""
+    db.execute(_upsert_sql(table, tuple(row)), list(row.values()))
+
+
+@functools.lru_cache(maxsize=16)
+def _upsert_sql(table: str, columns: tuple[str, ...]) -> str:
+    updates = ", ".join(f"{c} = excluded.{c}" for c in columns if c not in ("session_id", "idx"))
+    return (f"INSERT INTO {table} ({', '.join(columns)}) VALUES ({', '.join('?' * len(columns))}) "
+            f"ON CONFLICT (session_id, idx) DO UPDATE SET {updates}")
 
 
 # -- rows <-> records -----------------------------------------------------------------------------
