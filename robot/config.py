@@ -56,9 +56,17 @@ class MotionConfig:
     """How the fling cycle moves (paper, "Motion Primitives and Pipeline").
 
     What the paper leaves open and is chosen here (DESIGN.md's probes): P1 (0.30, 0.62) tool down, P2
-    fixed in joint space, P4 (0.15, -0.17) pitch -60 deg ("P4 pulled back", 8 cm above the table),
-    20 rad/s^2 and 200 rad/s^3 on the streamed segments, P1->P2 at ``v12_rad_s``, shoulder and elbow at
-    rest at P3, and a reset that ends at P1 so that the shakes and the fling start where it ends.
+    fixed in joint space (the probe's planar angles; its tool point differs from the probe's because
+    the real wrist has the d5/d6 offsets), 20 rad/s^2 and 200 rad/s^3 on the streamed segments,
+    P1->P2 at ``v12_rad_s``, shoulder and elbow at rest at P3, and a reset that ends at P1 so that the
+    shakes and the fling start where it ends.
+
+    P4 is "pulled back" as in DESIGN.md's third probe, 8 cm above the table, but at (0.20, -0.17) with
+    the tool down rather than (0.15, -0.17) at pitch -60 deg: with the UR5's real wrist (0.25 m from
+    wrist 1 to the grasp point, not the probe's 0.15 m) that P4 folds the elbow to 164 deg and the
+    joint-space P3 -> P4 stroke swings the tool point through the table (down to 0.15 m below its
+    surface at the parameter-range corners) and the elbow to 2 cm above it.  At (0.20, -0.17) tool
+    down the tool point stays >= 7 cm and the links >= 22 cm above the table over the whole range.
     """
 
     robot_model: str = "ur5"
@@ -71,9 +79,9 @@ class MotionConfig:
     p1_z_m: float = 0.62
     p1_pitch_deg: float = -90.0
     p2_planar_deg: tuple[float, float, float] = (125.0, -20.0, -60.0)  # shoulder, elbow, wrist
-    p4_y_m: float = 0.20  # DESIGN says 0.15: that puts the UR5 elbow 2 cm above the table (module doc)
+    p4_y_m: float = 0.20
     p4_z_m: float = -0.17
-    p4_pitch_deg: float = -60.0
+    p4_pitch_deg: float = -90.0
     # Streamed segments (shakes, P1->P2, and P2->P3 / P3->P4 unless a23_max / a34_max are given).
     v12_rad_s: float = 1.5
     accel_rad_s2: float = 20.0
@@ -143,7 +151,8 @@ class SafetyLimits:
 
     Velocities and accelerations must stay ``margin_frac`` below the limits (headroom for servoJ
     tracking).  The workspace box is in the base frame; every checked point (elbow, wrists, flange,
-    tool point) must be inside it and at least ``table_clearance_m`` above the table plane.
+    tool point) must be inside it, the tool point at least ``table_clearance_m`` and the others at least
+    ``link_clearance_m`` above the table plane.
     ``robot_model`` and ``tool_length_m`` must match the ``MotionConfig`` the plans come from (the
     executor checks): see :meth:`for_motion`.
     """
@@ -157,7 +166,8 @@ class SafetyLimits:
     max_accel_rad_s2: tuple[float, ...] = (40.0,) * 6
     margin_frac: float = 0.02
     table_z_m: float = TABLE_Z_M
-    table_clearance_m: float = 0.03
+    table_clearance_m: float = 0.03  # tool point
+    link_clearance_m: float = 0.06  # elbow, wrists, flange: their DH points sit inside ~4.5 cm housings
     workspace_min_m: tuple[float, float] = (-0.60, -0.60)  # x, y
     workspace_max_m: tuple[float, float, float] = (0.40, 1.00, 1.20)  # x, y, z
     continuity_tol_rad: float = 2e-3  # plan start vs. the arm's joints
@@ -174,11 +184,12 @@ class SafetyLimits:
             raise ValueError(f"SafetyLimits: joint_min_rad >= joint_max_rad for {JOINT_NAMES[bad[0]]}")
         if not 0.0 <= self.margin_frac < 0.5:
             raise ValueError(f"SafetyLimits.margin_frac must be in [0, 0.5), got {self.margin_frac!r}")
-        _check_positive(self, "tool_length_m", "continuity_tol_rad", "start_speed_tol_rad_s",
+        _check_positive(self, "tool_length_m", "table_clearance_m", "link_clearance_m", "continuity_tol_rad",
+                        "start_speed_tol_rad_s",
                         "consistency_tol_rad", "consistency_tol_rad_s")
         if min(self.max_speed_rad_s) <= 0 or min(self.max_accel_rad_s2) <= 0:
             raise ValueError("SafetyLimits: speed and acceleration limits must be positive")
-        if not self.table_z_m + self.table_clearance_m < self.workspace_max_m[2]:
+        if not self.table_z_m + max(self.table_clearance_m, self.link_clearance_m) < self.workspace_max_m[2]:
             raise ValueError("SafetyLimits: the workspace top is below the table clearance")
 
     @classmethod

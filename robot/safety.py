@@ -1,0 +1,228 @@
+"""The one check every command passes before it leaves for an arm (issue 3, "robot/safety").
+
+A plan is approved only if, over all its samples concatenated (the command stream, ``robot.arm``):
+every value is finite; it starts at the arm's current joints and at rest and ends at rest; joints stay
+inside their position limits; sampled velocities and accelerations, and the ones implied by the sample
+steps (finite differences, which also catch jumps within and between segments), stay ``margin_frac``
+below the limits; sampled positions, velocities and accelerations agree with each other; and the
+elbow, wrists, flange and tool point stay inside the workspace box and above the table plane.  The
+first violation raises :class:`SafetyViolation` naming segment, time, joint (or arm point), value and
+limit; nothing is sent.  All checks are vectorised over the samples.
+
+An approved plan comes back as a ``CheckedPlan`` whose sample arrays are made read-only, and is
+registered so that :meth:`SafetyChecker.check_start` (the arm's last-moment check) can tell it from a
+``CheckedPlan`` built by hand.
+"""
+
+from __future__ import annotations
+
+import math
+import weakref
+
+import numpy as np
+
+from robot.arm import CheckedPlan, CyclePlan, SegmentKind
+from robot.config import JOINT_NAMES, SafetyLimits
+from robot.kinematics import POINT_NAMES, arm_points_m
+
+_APPROVED: dict[int, weakref.ref] = {}
+
+
+class SafetyViolation(ValueError):
+    """A command failed a safety check; nothing was sent.  ``joint`` is a joint or arm-point name."""
+
+    def __init__(self, message: str, *, segment: str = "", time_s: float = float("nan"), joint: str = "",
+                 quantity: str = "", value: float = float("nan"), limit: float = float("nan")) -> None:
+        super().__init__(message)
+        self.segment = segment
+        self.time_s = time_s
+        self.joint = joint
+        self.quantity = quantity
+        self.value = value
+        self.limit = limit
+
+
+class SafetyChecker:
+    def __init__(self, limits: SafetyLimits) -> None:
+        self.limits = limits
+        m = 1.0 - limits.margin_frac
+        self._qmin = np.asarray(limits.joint_min_rad, dtype=float)
+        self._qmax = np.asarray(limits.joint_max_rad, dtype=float)
+        self._vmax = np.asarray(limits.max_speed_rad_s, dtype=float) * m
+        self._amax = np.asarray(limits.max_accel_rad_s2, dtype=float) * m
+        lo_x, lo_y = limits.workspace_min_m
+        hi_x, hi_y, hi_z = limits.workspace_max_m
+        # Per arm point (POINT_NAMES order, the tool point last): lower and upper corners, (5, 3).
+        self._box_lo = np.array([[lo_x, lo_y, limits.table_z_m + limits.link_clearance_m]] * 5)
+        self._box_lo[-1, 2] = limits.table_z_m + limits.table_clearance_m
+        self._box_hi = np.array([[hi_x, hi_y, hi_z]] * 5)
+
+    # -- public ---------------------------------------------------------------------------------
+    def check_plan(self, plan: CyclePlan, current_q_rad) -> CheckedPlan:
+        """Approve ``plan`` from the arm's ``current_q_rad`` or raise :class:`SafetyViolation`."""
+        q_now = self._joint_vector(current_q_rad, "current joint positions")
+        self._check_structure(plan)
+        self._check_samples(_Stream(plan), q_now)
+        for seg in plan.segments:
+            for a in (seg.trajectory.q_rad, seg.trajectory.qd_rad_s, seg.trajectory.qdd_rad_s2):
+                a.setflags(write=False)
+        checked = CheckedPlan(plan, q_now.copy(), self.limits.name)
+        key = id(checked)
+        _APPROVED[key] = weakref.ref(checked, lambda _ref, k=key: _APPROVED.pop(k, None))
+        return checked
+
+    def check_start(self, checked: CheckedPlan, q_now_rad) -> None:
+        """The arm's last check before it moves: an approved plan, these limits, the arm where the plan
+        starts (within ``continuity_tol_rad``)."""
+        if not isinstance(checked, CheckedPlan):
+            raise SafetyViolation(f"expected a CheckedPlan, got {type(checked).__name__}")
+        ref = _APPROVED.get(id(checked))
+        if ref is None or ref() is not checked:
+            raise SafetyViolation("this CheckedPlan was not approved by SafetyChecker.check_plan")
+        if checked.limits_name != self.limits.name:
+            raise SafetyViolation(f"the plan was checked against limits {checked.limits_name!r}, "
+                                  f"this arm enforces {self.limits.name!r}")
+        q_now = self._joint_vector(q_now_rad, "current joint positions")
+        err = np.abs(q_now - checked.start_q_rad)
+        j = int(np.argmax(err))
+        if err[j] > self.limits.continuity_tol_rad:
+            first = checked.plan.segments[0].name
+            raise SafetyViolation(
+                f"{first} t=0.000 s: {JOINT_NAMES[j]} is at {q_now[j]:.4f} rad, the plan starts at "
+                f"{checked.start_q_rad[j]:.4f} rad: off by {err[j]:.4f} rad, more than the continuity limit "
+                f"{self.limits.continuity_tol_rad:.4f} rad (the arm moved since the plan was checked)",
+                segment=first, time_s=0.0, joint=JOINT_NAMES[j], quantity="start offset",
+                value=float(err[j]), limit=self.limits.continuity_tol_rad)
+
+    # -- checks ---------------------------------------------------------------------------------
+    @staticmethod
+    def _joint_vector(q, what: str) -> np.ndarray:
+        a = np.asarray(q, dtype=float)
+        if a.shape != (6,):
+            raise SafetyViolation(f"{what} must be 6 joint values, got shape {a.shape}")
+        bad = np.flatnonzero(~np.isfinite(a))
+        if bad.size:
+            j = int(bad[0])
+            raise SafetyViolation(f"{what}: {JOINT_NAMES[j]} is {a[j]}, not finite", joint=JOINT_NAMES[j],
+                                  quantity="position", value=float(a[j]))
+        return a
+
+    def _check_structure(self, plan: CyclePlan) -> None:
+        if not plan.segments:
+            raise SafetyViolation("the plan has no segments")
+        if not (math.isfinite(plan.dt_s) and plan.dt_s > 0):
+            raise SafetyViolation(f"the plan's control period {plan.dt_s!r} s is not a positive number")
+        for seg in plan.segments:
+            t = seg.trajectory
+            if t.dt_s != plan.dt_s:
+                raise SafetyViolation(f"{seg.name}: sampled every {t.dt_s} s, the plan every {plan.dt_s} s",
+                                      segment=seg.name)
+            for arr in (t.q_rad, t.qd_rad_s, t.qdd_rad_s2):
+                if arr.ndim != 2 or arr.shape[1] != 6 or arr.shape[0] != t.q_rad.shape[0] or not arr.shape[0]:
+                    raise SafetyViolation(f"{seg.name}: samples must be (N >= 1, 6) arrays of equal length, "
+                                          f"got {t.q_rad.shape}, {t.qd_rad_s.shape}, {t.qdd_rad_s2.shape}",
+                                          segment=seg.name)
+            if seg.kind is SegmentKind.MOVE:
+                for what, value, lims in (("moveJ speed", seg.move_speed_rad_s, self._vmax),
+                                          ("moveJ acceleration", seg.move_accel_rad_s2, self._amax)):
+                    if not (math.isfinite(value) and 0 < value <= lims.min()):
+                        raise SafetyViolation(f"{seg.name}: {what} {value} exceeds limit {lims.min():.3g}",
+                                              segment=seg.name, joint="all", quantity=what,
+                                              value=float(value),
+                                              limit=float(lims.min()))
+
+    def _check_samples(self, s: _Stream, q_now: np.ndarray) -> None:
+        lim = self.limits
+        dt = s.dt
+        for arr, what in ((s.q, "position"), (s.qd, "velocity"), (s.qdd, "acceleration")):
+            bad = ~np.isfinite(arr)
+            if bad.any():
+                k, j = _first(bad)
+                s.fail(k, JOINT_NAMES[j], what, arr[k, j], float("nan"), f"{what} {arr[k, j]} is not finite")
+        off = np.abs(s.q[0] - q_now)
+        if off.max() > lim.continuity_tol_rad:
+            j = int(np.argmax(off))
+            s.fail(0, JOINT_NAMES[j], "start offset", off[j], lim.continuity_tol_rad,
+                   f"starts at {s.q[0, j]:.4f} rad but the arm is at {q_now[j]:.4f} rad: "
+                   f"off by {off[j]:.4f} rad, "
+                   f"more than the continuity limit {lim.continuity_tol_rad:.4f} rad")
+        for k, when in ((0, "starts"), (s.n - 1, "ends")):
+            j = int(np.argmax(np.abs(s.qd[k])))
+            if abs(s.qd[k, j]) > lim.start_speed_tol_rad_s:
+                s.fail(k, JOINT_NAMES[j], "rest velocity", s.qd[k, j], lim.start_speed_tol_rad_s,
+                       f"{when} moving at {s.qd[k, j]:.4f} rad/s; a plan {when} at rest "
+                       f"(limit {lim.start_speed_tol_rad_s:g} rad/s)")
+        self._over(s, s.q < self._qmin, s.q, self._qmin, "position", "rad", below=True)
+        self._over(s, s.q > self._qmax, s.q, self._qmax, "position", "rad")
+        self._over(s, np.abs(s.qd) > self._vmax, s.qd, self._vmax, "velocity", "rad/s")
+        step_v = np.diff(s.q, axis=0) / dt
+        self._over(s, np.abs(step_v) > self._vmax, step_v, self._vmax, "step velocity", "rad/s", offset=1)
+        self._over(s, np.abs(s.qdd) > self._amax, s.qdd, self._amax, "acceleration", "rad/s^2")
+        step_a = np.diff(s.qd, axis=0) / dt
+        self._over(s, np.abs(step_a) > self._amax, step_a, self._amax, "step acceleration", "rad/s^2",
+                   offset=1)
+        # Samples must agree: q steps with the trapezoid of qd, qd steps with the trapezoid of qdd.
+        q_gap = np.abs(step_v * dt - (s.qd[1:] + s.qd[:-1]) * (dt / 2))
+        self._over(s, q_gap > lim.consistency_tol_rad, q_gap, lim.consistency_tol_rad,
+                   "position step vs. sampled velocity", "rad", offset=1)
+        v_gap = np.abs(step_a * dt - (s.qdd[1:] + s.qdd[:-1]) * (dt / 2))
+        self._over(s, v_gap > lim.consistency_tol_rad_s, v_gap, lim.consistency_tol_rad_s,
+                   "velocity step vs. sampled acceleration", "rad/s", offset=1)
+        self._check_workspace(s)
+
+    def _check_workspace(self, s: _Stream) -> None:
+        pts = arm_points_m(s.q, self.limits.robot_model, self.limits.tool_length_m)  # (N, 5, 3)
+        for bad, side in ((pts < self._box_lo, "below"), (pts > self._box_hi, "above")):
+            if not bad.any():
+                continue
+            flat = bad.reshape(s.n, -1)
+            k = int(np.argmax(flat.any(axis=1)))
+            c = int(np.argmax(flat[k]))
+            p, axis = divmod(c, 3)
+            limit = (self._box_lo if side == "below" else self._box_hi)[p, axis]
+            where = ("the table clearance" if side == "below" and axis == 2 else "the workspace box")
+            s.fail(k, POINT_NAMES[p], f"{'xyz'[axis]} position", pts[k, p, axis], limit,
+                   f"{'xyz'[axis]} {pts[k, p, axis]:.3f} m is {side} {where} limit {limit:.3f} m "
+                   f"(base frame; table plane z {self.limits.table_z_m:.3f} m)")
+
+    @staticmethod
+    def _over(s: _Stream, bad: np.ndarray, values: np.ndarray, limit: np.ndarray | float, what: str,
+              unit: str, below: bool = False, offset: int = 0) -> None:
+        if not bad.any():
+            return
+        k, j = _first(bad)
+        lim = float(np.broadcast_to(limit, (6,))[j])
+        verb = "is below limit" if below else "exceeds limit"
+        v = float(values[k, j])
+        shown = v if what == "position" else abs(v)
+        s.fail(k + offset, JOINT_NAMES[j], what, v, lim, f"{what} {shown:.4g} {unit} {verb} {lim:.4g} {unit}")
+
+
+def _first(bad: np.ndarray) -> tuple[int, int]:
+    """Earliest sample (then lowest joint) where ``bad`` (N, 6) is set."""
+    k = int(np.argmax(bad.any(axis=1)))
+    return k, int(np.argmax(bad[k]))
+
+
+class _Stream:
+    """All samples of a plan concatenated, with the map back to (segment, time within it)."""
+
+    def __init__(self, plan: CyclePlan) -> None:
+        segs = plan.segments
+        self.plan = plan
+        self.dt = float(plan.dt_s)
+        self.q = np.concatenate([s.trajectory.q_rad for s in segs])
+        self.qd = np.concatenate([s.trajectory.qd_rad_s for s in segs])
+        self.qdd = np.concatenate([s.trajectory.qdd_rad_s2 for s in segs])
+        self.n = self.q.shape[0]
+        self._starts = np.cumsum([0] + [s.trajectory.n_samples for s in segs])
+
+    def locate(self, k: int) -> tuple[str, float]:
+        i = int(np.searchsorted(self._starts, k, side="right") - 1)
+        # Samples of a segment after the first begin one period after the previous segment's end.
+        return self.plan.segments[i].name, (k - self._starts[i] + (i > 0)) * self.dt
+
+    def fail(self, k: int, joint: str, quantity: str, value: float, limit: float, detail: str) -> None:
+        seg, t = self.locate(k)
+        raise SafetyViolation(f"{seg} t={t:.3f} s: {joint} {detail}", segment=seg, time_s=t, joint=joint,
+                              quantity=quantity, value=float(value), limit=float(limit))
