@@ -297,7 +297,8 @@ def auto_calibrate(flat_frame: np.ndarray, region: TableRegion | None = None, ga
     if g_acc < cfg.min_garment_accepted:
         warnings.append(f"the ranges accept only {100 * g_acc:.1f} % of the garment's pixels")
     if touches:
-        warnings.append("the flat garment touches the table region's border: the reference area may be cut")
+        warnings.append("the flat garment touches the table region's border: it extends past the region, or "
+                        "what was found is not the garment (a shadow, or a garment coloured like the table)")
     quality = CalibrationQuality(fisher, float(g_acc), float(t_acc), touches, tuple(warnings))
 
     calib = HSVCalibration(ranges=(chosen,), garment=garment, region=region, quality=fisher)

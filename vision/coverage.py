@@ -13,8 +13,8 @@ leaves open, made here:
   area is measured by this same pipeline (``auto_calibrate``), so a flat garment reads 100 %.
 * **Blobs.**  The largest connected component plus every other piece of at least ``min_piece_frac``
   of the reference area (a garment split in two by the arm still counts whole; specks do not).
-* **Above 100 %** is reported (``over_reference``), never clamped: it means the reference or the
-  ranges are off, and the operator should know.
+* **Above 100 %** is reported (``over_reference``), never clamped; more than 3 points above warns:
+  the reference or the ranges are off, and the operator should know.
 * Warnings: the garment touches the region's border (part of it may be outside), the mask is noisy
   (many small components, or much of the selected area thrown away), no garment found.  A calibration
   whose ranges select most of the table raises ``CalibrationError``: its numbers would mean nothing.
@@ -41,9 +41,10 @@ class CoverageSettings:
     morph_px: int = 3  # open then close with this square kernel at the working scale (0: none)
     min_piece_frac: float = 0.01  # of the reference area (of the largest blob when there is none)
     noisy_components: int = 30  # more small discarded components than this: "noisy mask"
-    noisy_discarded_frac: float = 0.05  # discarded selected area above this fraction of the kept: noisy
+    noisy_discarded_frac: float = 0.02  # discarded specks above this fraction of the kept area: noisy
     whole_table_frac: float = 0.9  # a mask over this fraction of the region: CalibrationError
     black_level: int = 12
+    over_warning: float = 0.03  # warn above 100 % + this (a re-laid flat garment reads 100 +- 1 %)
 
 
 @dataclass(frozen=True)
@@ -123,7 +124,7 @@ class Segmentation:
     mask: np.ndarray  # kept blobs, uint8 0/255 at the working scale over the crop
     selected_frac: float  # fraction of the region's pixels inside the ranges (before blob selection)
     n_small: int  # components discarded as too small
-    discarded_frac: float  # their area / the kept area
+    discarded_frac: float  # their area plus the specks the opening removed / the kept area
     touches_border: bool
     geometry: Geometry
 
@@ -140,15 +141,18 @@ def segment(frame: np.ndarray, ranges: tuple[HSVRange, ...], region: TableRegion
         if dark >= 0.99 * small.shape[0] * small.shape[1]:
             raise CameraError(f"black frame: over 99 % of the table region at or below grey level {lv} "
                               "(lens covered, lights off or sensor not streaming)")
+    specks = 0  # selected pixels that the opening removed
     if settings.morph_px > 1:
         k = np.ones((settings.morph_px, settings.morph_px), np.uint8)
+        before = cv2.countNonZero(mask)
         mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, k)
+        specks = before - cv2.countNonZero(mask)
         mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, k)
         cv2.bitwise_and(mask, geom.region_mask, dst=mask)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     px_area = float(geom.scale**2)
     if n < 2:
-        return Segmentation(0.0, mask, selected, 0, 0.0, False, geom)
+        return Segmentation(0.0, mask, selected, 0, float(specks > 0), False, geom)
     areas = stats[1:, cv2.CC_STAT_AREA].astype(np.float64)
     if reference_area is not None:
         mean_px = px_area if geom.weights_mm2 is None else float(geom.weights_mm2.mean())
@@ -168,7 +172,7 @@ def segment(frame: np.ndarray, ranges: tuple[HSVRange, ...], region: TableRegion
         area = float(cv2.mean(geom.weights_mm2, mask=kept)[0]) * kept_px
     touches = cv2.countNonZero(cv2.bitwise_and(kept, geom.ring)) > 0
     return Segmentation(area, kept, selected, int(np.count_nonzero(~keep)),
-                        float(areas[~keep].sum() / max(kept_px, 1.0)), touches, geom)
+                        float((areas[~keep].sum() + specks) / max(kept_px, 1.0)), touches, geom)
 
 
 @dataclass(eq=False)
@@ -234,10 +238,10 @@ def measure_coverage(frame: np.ndarray, calibration: HSVCalibration, region: Tab
     if seg.touches_border:
         warnings.append("the garment touches the table region's border: part of it may lie outside")
     if seg.n_small > cfg.noisy_components or seg.discarded_frac > cfg.noisy_discarded_frac:
-        warnings.append(f"noisy mask: {seg.n_small} small components discarded "
-                        f"({100 * seg.discarded_frac:.1f} % of the kept area); check lighting and HSV ranges")
+        warnings.append(f"noisy mask: specks and {seg.n_small} small components discarded, "
+                        f"{100 * seg.discarded_frac:.1f} % of the kept area; check lighting and HSV ranges")
     over = coverage > 1.0
-    if over:
+    if coverage > 1.0 + cfg.over_warning:
         warnings.append(f"coverage {100 * coverage:.1f} % is above the flat reference: recalibrate the "
                         "reference or the HSV ranges")
     return CoverageResult(coverage, seg.area, ref, region.area_unit, over, tuple(warnings), frame, seg)

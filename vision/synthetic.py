@@ -31,10 +31,8 @@ def table_texture(height: int, width: int, rng: np.random.Generator,
     low = cv2.resize(low, (width, height), interpolation=cv2.INTER_CUBIC)
     fine = cv2.resize(rng.normal(0.0, grain, (height // 4 + 1, width // 4 + 1)).astype(np.float32),
                       (width, height), interpolation=cv2.INTER_NEAREST)
-    img = np.empty((height, width, 3), np.float32)
-    for c in range(3):
-        img[..., c] = base_bgr[c] + low + fine
-    return np.clip(img, 0, 255).astype(np.uint8)
+    img = np.stack([base_bgr[c] + low + fine for c in range(3)], axis=2)
+    return np.clip(img, 0, 255, out=img).astype(np.uint8)
 
 
 def garment_polygon(height: int, width: int, g: SyntheticGarment) -> np.ndarray:
@@ -64,10 +62,8 @@ def synthetic_frame(height: int, width: int, garment: SyntheticGarment | None, r
         weave = cv2.resize(rng.normal(0.0, 6.0, (height // 3 + 1, width // 3 + 1)).astype(np.float32),
                            (width, height), interpolation=cv2.INTER_LINEAR)
         ramp = np.linspace(0.85, 1.05, width, dtype=np.float32)[None, :]  # light falls off to one side
-        m = truth > 0
-        for c in range(3):
-            ch = frame[..., c]
-            ch[m] = (garment.colour_bgr[c] * ramp.repeat(height, 0) + weave)[m]
+        cloth = np.stack([c * ramp + weave for c in garment.colour_bgr], axis=2)
+        np.copyto(frame, cloth, where=(truth > 0)[..., None])
     if shadow:  # a soft-edged band, e.g. the arm's shadow across garment and table
         band = np.zeros((height, width), np.float32)
         pts = np.array([(0.15 * width, 0), (0.3 * width, 0), (0.55 * width, height), (0.4 * width, height)])
@@ -75,5 +71,5 @@ def synthetic_frame(height: int, width: int, garment: SyntheticGarment | None, r
         band = cv2.GaussianBlur(band, (0, 0), max(height / 200, 1.0))
         frame *= (1.0 - 0.35 * band)[..., None]
     if noise_std > 0:
-        frame += rng.normal(0.0, noise_std, frame.shape).astype(np.float32)
-    return np.clip(frame, 0, 255).astype(np.uint8), truth > 0
+        frame += rng.standard_normal(frame.shape, dtype=np.float32) * np.float32(noise_std)
+    return np.clip(frame, 0, 255, out=frame).astype(np.uint8), truth > 0

@@ -191,4 +191,12 @@ def find_aruco_centres(frame: np.ndarray, dictionary: str = "DICT_4X4_50") -> di
     corners, ids, _ = detector.detectMarkers(grey)
     if ids is None:
         return {}
-    return {int(i): c.reshape(4, 2).mean(axis=0) for i, c in zip(ids.ravel(), corners, strict=True)}
+    return {int(i): _diagonal_crossing(c.reshape(4, 2).astype(np.float64))
+            for i, c in zip(ids.ravel(), corners, strict=True)}
+
+
+def _diagonal_crossing(c: np.ndarray) -> np.ndarray:
+    """Where the marker's diagonals cross: its true centre under perspective (the corners' mean is not)."""
+    d1, d2 = c[2] - c[0], c[3] - c[1]
+    t = np.linalg.solve(np.column_stack([d1, -d2]), c[1] - c[0])[0]
+    return c[0] + t * d1
