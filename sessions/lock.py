@@ -29,6 +29,8 @@ import sqlite_utils
 
 from sessions.errors import StoreError, translated
 
+ACQUIRE_PATIENCE_S = 0.2  # how long acquire() waits out someone else's momentary probe (lock_state)
+
 
 @dataclass(frozen=True)
 class LockHolder:
@@ -76,9 +78,7 @@ class SessionLock:
             sidecar.parent.mkdir(parents=True, exist_ok=True)
             fd = os.open(sidecar, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
         try:
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
+            if not _flock_within(fd, fcntl.LOCK_EX, ACQUIRE_PATIENCE_S):
                 holder = read_holder(db, session_id) or _sidecar_holder(fd)
                 who = holder.describe() if holder else "another process (it has not written its name yet)"
                 raise SessionLocked(f"session {session_id} in {db_path} is open for writing by {who}; "
@@ -121,6 +121,48 @@ class SessionLock:
         finally:
             fd, self._fd = self._fd, None
             os.close(fd)
+
+
+def lock_state(db: sqlite_utils.Database, data_dir: Path, session_id: int,
+               row: LockHolder | None = None) -> str:
+    """``held`` (a live process holds the OS lock), ``stale`` (a lock row but no live holder) or ``free``.
+
+    ``row``: the lock row the caller already read, if any.  Probes with a shared flock for a moment;
+    :meth:`SessionLock.acquire` waits up to ``ACQUIRE_PATIENCE_S`` for the exclusive one, so a probe
+    never makes an opener fail.  The row is read again after the probe: a writer that opened or closed
+    in between shows as a changed row, and the probe is repeated."""
+    before = row if row is not None else read_holder(db, session_id)
+    for _ in range(5):
+        if _flock_held(lock_file_path(data_dir, session_id)):
+            return "held"
+        after = read_holder(db, session_id)
+        if after == before:
+            break
+        before = after
+    return "stale" if before is not None else "free"
+
+
+def _flock_held(sidecar: Path) -> bool:
+    try:
+        fd = os.open(sidecar, os.O_RDONLY | os.O_CLOEXEC)
+    except FileNotFoundError:
+        return False
+    try:
+        return not _flock_within(fd, fcntl.LOCK_SH, 0.0)
+    finally:
+        os.close(fd)  # also drops the shared lock
+
+
+def _flock_within(fd: int, kind: int, patience_s: float) -> bool:
+    deadline = time.monotonic() + patience_s
+    while True:
+        try:
+            fcntl.flock(fd, kind | fcntl.LOCK_NB)
+            return True
+        except BlockingIOError:
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.01)
 
 
 def read_holder(db: sqlite_utils.Database, session_id: int) -> LockHolder | None:

@@ -15,6 +15,7 @@ import json
 import os
 import threading
 import time
+import weakref
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,7 +26,7 @@ import sqlite_utils
 from core.params import ParamSpace
 from core.protocols import TrialStatus
 from sessions.errors import ReadOnlyDatabase, StoreError, UnknownGarment, UnknownSession, translated
-from sessions.lock import LockHolder, SessionLock, read_holder
+from sessions.lock import LockHolder, SessionLock, lock_state, read_holder
 from sessions.log import SqliteTrialLog, dump_json, write_png
 from sessions.paths import data_dir_for, describe_locations, resolve_db_path
 from sessions.schema import SESSION_STATUSES, connect, inspect_existing, migrate
@@ -89,11 +90,17 @@ class SessionInfo:
     best_coverage: float | None
     last_phase: str | None
     holder: LockHolder | None  # who holds (or last held, if stale) the writer lock
+    lock_state: str  # "held" (a live writer has it open now), "stale" (its writer died) or "free"
+
+    @property
+    def display_status(self) -> str:
+        """``status``, except that a session whose writer died while running shows as ``interrupted``."""
+        return "interrupted" if self.status == "running" and self.lock_state != "held" else self.status
 
     @property
     def needs_resume(self) -> bool:
-        """Left running by a process that is gone, or paused: open it to resume."""
-        return self.status in ("running", "paused")
+        """Interrupted or paused, and nobody has it open: open it to resume."""
+        return self.status in ("running", "paused") and self.lock_state != "held"
 
 
 class Store:
@@ -110,7 +117,8 @@ class Store:
             raise StoreError(f"no session database at {self.path}", self.path)
         _check_writable(self.path)
         self._local = threading.local()
-        self._all: list[sqlite_utils.Database] = []
+        # Weak: a thread's connection goes (and closes) with its thread; close() closes the rest.
+        self._all: weakref.WeakSet[sqlite_utils.Database] = weakref.WeakSet()
         self._all_lock = threading.Lock()
         migrate(self.db, self.path)
 
@@ -123,13 +131,13 @@ class Store:
             db = connect(self.path, busy_timeout_s=self.busy_timeout_s)
             self._local.db = db
             with self._all_lock:
-                self._all.append(db)
+                self._all.add(db)
         return db
 
     def close(self) -> None:
         """Close every thread's connection.  Call it when no other thread uses the store any more."""
         with self._all_lock:
-            dbs, self._all = self._all, []
+            dbs, self._all = list(self._all), weakref.WeakSet()
         for db in dbs:
             db.close()
         self._local = threading.local()
@@ -331,7 +339,8 @@ class Store:
         out = []
         for r in rows:
             holder = LockHolder(r[26], int(r[27]), float(r[28])) if r[26] is not None else None
-            out.append(SessionInfo(*r[:9], json.loads(r[9]), *r[10:26], holder))
+            state = lock_state(self.db, self.data_dir, r[0], holder)
+            out.append(SessionInfo(*r[:9], json.loads(r[9]), *r[10:26], holder, state))
         return out
 
     def lock_holder(self, session_id: int) -> LockHolder | None:

@@ -6,6 +6,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -53,7 +54,9 @@ def test_second_process_is_refused_with_the_holder_named_then_stale_lock_taken_o
             store.open_log(sid, take_over=True)
         assert not again.value.stale
         assert store.open_log(sid, writer=False).records() == []  # reading is always allowed
-        assert store.get_session(sid).holder.pid == child.pid
+        info = store.get_session(sid)
+        assert info.holder.pid == child.pid and info.lock_state == "held"
+        assert info.display_status == "running" and not info.needs_resume
     finally:
         child.send_signal(signal.SIGKILL)
         child.wait()
@@ -62,11 +65,14 @@ def test_second_process_is_refused_with_the_holder_named_then_stale_lock_taken_o
         store.open_log(sid)
     assert err.value.stale and err.value.holder.pid == child.pid
     assert "no longer running" in str(err.value) and "take_over=True" in str(err.value)
+    info = store.get_session(sid)
+    assert (info.lock_state, info.display_status, info.needs_resume) == ("stale", "interrupted", True)
     log = store.open_log(sid, take_over=True)
     assert store.get_session(sid).holder.pid == os.getpid()
     log.begin(TrialRecord(0, Phase.MAB, {"v23_max": 2.25}))
     log.close()
-    assert store.get_session(sid).holder is None
+    info = store.get_session(sid)
+    assert info.holder is None and info.lock_state == "free" and info.display_status == "paused"
     store.open_log(sid).close()  # a clean close leaves nothing stale
 
 
@@ -93,3 +99,24 @@ def test_other_sessions_are_not_blocked(session):
     finally:
         child.send_signal(signal.SIGKILL)
         child.wait()
+
+
+def test_probing_the_lock_state_never_makes_an_opener_fail(session):
+    store, sid = session
+    stop = threading.Event()
+    states = set()
+
+    def probe():
+        reader = Store(store.path)
+        while not stop.is_set():
+            states.add(reader.get_session(sid).lock_state)
+        reader.close()
+    t = threading.Thread(target=probe)
+    t.start()
+    try:
+        for _ in range(60):
+            store.open_log(sid).close()
+    finally:
+        stop.set()
+        t.join()
+    assert states <= {"held", "free"} and "held" in states

@@ -50,10 +50,11 @@ def test_new_database_records_schema_version_and_application_id(tmp_path):
 
 
 def test_every_connection_uses_wal_and_full_sync_also_in_other_threads(store):
-    seen = []
+    seen, conns = [], []
 
     def probe():
         db = store.db
+        conns.append(db.conn)
         seen.append((db.execute("PRAGMA journal_mode").fetchone()[0],
                      db.execute("PRAGMA synchronous").fetchone()[0],
                      db.execute("PRAGMA foreign_keys").fetchone()[0]))
@@ -62,7 +63,7 @@ def test_every_connection_uses_wal_and_full_sync_also_in_other_threads(store):
     t.start()
     t.join()
     assert seen == [("wal", 2, 1), ("wal", 2, 1)]  # synchronous 2 = FULL
-    assert len(store._all) == 2  # the worker got a connection of its own
+    assert conns[0] is not conns[1]  # the worker got a connection of its own
 
 
 def test_newer_schema_is_refused_and_file_left_untouched(tmp_path):
