@@ -2,8 +2,14 @@
 
 A fling cycle is planned once (``robot.primitives``) as a :class:`CyclePlan`: an ordered list of
 segments, each a joint trajectory sampled at the controller's period.  Every plan passes the safety
-checker (``robot.safety``), which wraps it in a :class:`CheckedPlan`, before an arm sees it; an arm then executes the segments in order and
-reports how it went as an :class:`ArmResult`.  Joint order is the UR's: base, shoulder, elbow,
+checker (``robot.safety``), which wraps it in a :class:`CheckedPlan`, before an arm sees it; an arm
+then executes the segments in order and reports how it went as an :class:`ArmResult`.
+
+Sample convention: the samples of all segments, concatenated, are the command stream at the control
+period.  The first segment's first sample is where the arm is (at rest); every later segment's first
+sample comes one period after the previous segment's last one (no sample is repeated at a join), so
+streaming consecutive STREAM segments back to back needs no special case at the joins.  A plan ends
+at rest.  Joint order is the UR's: base, shoulder, elbow,
 wrist 1, wrist 2, wrist 3 (0-based); "joint 3" of the paper is wrist 1, ``q[3]``.
 """
 

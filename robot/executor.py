@@ -1,0 +1,75 @@
+"""``core.protocols.FlingExecutor`` over any ``robot.arm.Arm`` (the UR5 driver or the twin's SimArm).
+
+One fling cycle (paper, "Motion Primitives and Pipeline") = plan from the arm's current joints
+(``robot.primitives.plan_cycle``) -> safety check (``robot.safety``) -> ``arm.execute``.  Nothing
+reaches the arm unless the checker approved it.  Planning failures come back as outcomes, not
+exceptions, so the session runner records them and goes on: an unreachable waypoint is UNREACHABLE,
+parameters that fail validation, a segment Ruckig cannot plan and a safety violation are
+SAFETY_REJECTED (nothing was sent); the arm's own failures pass through with its message.
+
+The plan is made at the arm's control period (``arm.control_period_s``: the driver reads it from the
+controller) even if ``config.control_period_s`` says otherwise, so a CB3 config on an e-Series arm
+still streams at 500 Hz.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+from core.params import Params
+from core.protocols import FailureCode, FlingOutcome
+from robot.arm import Arm
+from robot.config import MotionConfig
+from robot.kinematics import UnreachableError
+from robot.primitives import plan_cycle
+from robot.safety import SafetyChecker, SafetyViolation
+
+
+class ArmFlingExecutor:
+    def __init__(self, arm: Arm, config: MotionConfig, checker: SafetyChecker) -> None:
+        lim = checker.limits
+        if (lim.robot_model, lim.tool_length_m) != (config.robot_model, config.tool_length_m):
+            raise ValueError(f"the safety limits are for a {lim.robot_model} with a {lim.tool_length_m} m "
+                             f"tool, the motion config for a {config.robot_model} with a "
+                             f"{config.tool_length_m} m tool: use SafetyLimits.for_motion(config)")
+        self.arm = arm
+        self.config = config
+        self.checker = checker
+
+    def _config_for_arm(self) -> MotionConfig:
+        period = float(self.arm.control_period_s)
+        if period == self.config.control_period_s:
+            return self.config
+        return dataclasses.replace(self.config, control_period_s=period)
+
+    def execute(self, params: Params) -> FlingOutcome:
+        t0 = time.perf_counter()
+        q_now = self.arm.joint_positions_rad()
+        try:
+            plan = plan_cycle(params, self._config_for_arm(), start_q_rad=q_now)
+        except UnreachableError as exc:
+            return self._refused(FailureCode.UNREACHABLE, f"unreachable: {exc}", t0)
+        except ValueError as exc:  # ParamError, TrajectoryError, or the arm reported non-finite joints
+            return self._refused(FailureCode.SAFETY_REJECTED, f"not planned, nothing sent: {exc}", t0)
+        t1 = time.perf_counter()
+        try:
+            checked = self.checker.check_plan(plan, q_now)
+        except SafetyViolation as exc:
+            return self._refused(FailureCode.SAFETY_REJECTED, f"safety check failed, nothing sent: {exc}",
+                                 t0, plan_s=t1 - t0)
+        t2 = time.perf_counter()
+        result = self.arm.execute(checked)
+        t3 = time.perf_counter()
+        durations = {"plan_s": t1 - t0, "check_s": t2 - t1, "motion_s": t3 - t2,
+                     "planned_motion_s": float(sum(plan.meta["durations_s"].values()))}
+        durations.update({f"arm_{k}": float(v) for k, v in result.durations_s.items()})
+        return FlingOutcome(result.failure, result.message, durations)
+
+    def request_stop(self) -> None:
+        self.arm.request_stop()
+
+    @staticmethod
+    def _refused(code: FailureCode, message: str, t0: float, **durations: float) -> FlingOutcome:
+        durations.setdefault("plan_s", time.perf_counter() - t0)
+        return FlingOutcome(code, message, durations)
