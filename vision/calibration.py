@@ -11,7 +11,10 @@ flat on the table:
 2. the garment is the cluster that touches the region's border least (the table surrounds it);
 3. ranges come from robust percentiles (0.5 / 99.5 %) of the garment's largest blob, hue taken around
    its circular mean (so a red garment gets a wrapped range such as 172..8), value widened downwards
-   for the folds and shadows of a crumpled garment, unless that lets in table pixels;
+   for the folds and shadows of a crumpled garment, unless that lets in table pixels; a saturation or
+   value bound on the table's side goes out to the midpoint between garment and table, so that the
+   mixed pixels of the outline split evenly (the downsampled mask averages 2x2 or 4x4 blocks, and
+   tight bounds would shave the outline off every blob);
 4. the reference area is measured from the same frame by the same pipeline that measures coverage
    (``vision.coverage.segment``), so a flat garment reads 100 % by construction and both share any
    bias of the downsampled mask.
@@ -267,15 +270,28 @@ def auto_calibrate(flat_frame: np.ndarray, region: TableRegion | None = None, ga
     if p0.size and p1.size:
         fisher = float((p0.mean() - p1.mean()) ** 2 / max(p0.var() + p1.var(), 1e-9))
 
+    ts, tv = hsv[..., 1][table], hsv[..., 2][table]
+
+    def bounds(g: np.ndarray, t: np.ndarray, margin: int, lo_factor: float = 1.0) -> tuple[int, int]:
+        """Garment percentiles plus margin; on the side where the table lies, out to the midpoint of
+        the two medians (a pixel half garment, half table then counts about half the time: the mask's
+        outline is not biased inwards), but never into the table's own 99.5 % range."""
+        g_lo, g_hi = np.percentile(g, (0.5, 99.5))
+        lo, hi = g_lo * lo_factor - margin, g_hi + margin
+        if t.size:
+            t_lo, t_hi, t_med, g_med = *np.percentile(t, (0.5, 99.5, 50)), np.median(g)
+            if t_med < g_lo:
+                lo = min(lo, max((t_med + g_med) / 2, t_hi + margin))
+            elif t_med > g_hi:
+                hi = max(hi, min((t_med + g_med) / 2, t_lo - margin))
+        return max(0, int(np.floor(lo))), min(255, int(np.ceil(hi)))
+
     def fit(hue_m: int, sv_m: int, shadow: float) -> HSVRange:
-        pct = lambda a, q: float(np.percentile(a, q))  # noqa: E731
-        if pct(gs, 50) < 40:  # grey/white/black garment: hue carries no information
+        if np.median(gs) < 40:  # grey/white/black garment: hue carries no information
             h_lo, h_hi = 0, 179
         else:
             h_lo, h_hi = _hue_bounds(gh, hue_m)
-        s_lo, s_hi = max(0, int(pct(gs, 0.5)) - sv_m), min(255, int(pct(gs, 99.5)) + sv_m)
-        v_lo, v_hi = max(0, int(pct(gv, 0.5) * shadow) - sv_m), min(255, int(pct(gv, 99.5)) + sv_m)
-        return HSVRange(h_lo, h_hi, s_lo, s_hi, v_lo, v_hi)
+        return HSVRange(h_lo, h_hi, *bounds(gs, ts, sv_m), *bounds(gv, tv, sv_m, shadow))
 
     def accepted(r: HSVRange) -> tuple[float, float]:
         m = threshold_bgr(small, (r,)) > 0
@@ -296,6 +312,9 @@ def auto_calibrate(flat_frame: np.ndarray, region: TableRegion | None = None, ga
         warnings.append(f"the ranges accept {100 * t_acc:.1f} % of the table's pixels")
     if g_acc < cfg.min_garment_accepted:
         warnings.append(f"the ranges accept only {100 * g_acc:.1f} % of the garment's pixels")
+    if chosen is not candidates[0] and t_acc <= cfg.max_table_accepted:
+        warnings.append("the value range could not be widened for folds and shadows without taking in the "
+                        "table: shaded parts of a crumpled garment will be missed (use a contrasting table)")
     if touches:
         warnings.append("the flat garment touches the table region's border: it extends past the region, or "
                         "what was found is not the garment (a shadow, or a garment coloured like the table)")
