@@ -232,11 +232,13 @@ def _plain(value: Any) -> Any:
 
 # -- image files ----------------------------------------------------------------------------------
 def write_png(path: Path, image: Any, *, what: str) -> None:
-    """Encode ``image`` (uint8, HxW or HxWx{1,3,4}) as PNG at ``path``: temp name, fsync, rename,
+    """Encode ``image`` (uint8 or bool, HxW or HxWx{1,3,4}) as PNG at ``path``: temp name, fsync, rename,
     fsync the directory."""
     import cv2  # only when an image is stored: OpenCV is slow to import
 
     arr = np.asarray(image)
+    if arr.dtype == np.bool_:
+        arr = arr.astype(np.uint8) * 255  # a boolean mask, stored as 0/255
     if arr.dtype != np.uint8 or arr.ndim not in (2, 3) or (arr.ndim == 3 and arr.shape[2] not in (1, 3, 4)):
         raise ValueError(f"{what}: expected a uint8 image of shape HxW or HxWx3, got {arr.dtype} "
                          f"{arr.shape}")

@@ -18,6 +18,7 @@ import time
 import weakref
 from collections.abc import Mapping
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -209,20 +210,21 @@ class Store:
         region = None if table_region is None else _plain_dict(table_region, "table region")
         area, unit = ((data.get("reference_area_mm2"), "mm2") if data.get("reference_area_mm2") is not None
                       else (data.get("reference_area_px"), "px"))
+        now = time.time()
+        rel = None
+        if frame is not None:  # the file first, then the row that names it (a crash between: an unused file)
+            stamp = datetime.fromtimestamp(now, UTC).strftime("%Y%m%dT%H%M%S%fZ")
+            rel = Path(self.data_dir.name) / "calibrations" / f"{g.id:04d}-{stamp}-frame.png"
+            write_png(self.path.parent / rel, frame, what=f"calibration frame of {garment!r}")
         db = self.db
         with translated(self.path, "add a calibration to"), db.atomic():
             cal_id = db["calibrations"].insert({
-                "garment_id": g.id, "created_at": time.time(), "hsv_ranges": dump_json(data.get("ranges")),
+                "garment_id": g.id, "created_at": now, "hsv_ranges": dump_json(data.get("ranges")),
                 "reference_area": None if area is None else float(area), "reference_unit": unit,
                 "table_region": None if region is None else dump_json(region),
                 "quality": None if quality is None else float(quality), "data": dump_json(data),
+                "frame_path": None if rel is None else rel.as_posix(),
             }).last_pk
-        if frame is not None:
-            # The file first, then the row that names it (a crash between leaves an unused file).
-            rel = Path(self.data_dir.name) / "calibrations" / f"calibration-{cal_id:04d}-frame.png"
-            write_png(self.path.parent / rel, frame, what=f"calibration {cal_id} frame")
-            with translated(self.path, "add a calibration to"):
-                db.execute("UPDATE calibrations SET frame_path = ? WHERE id = ?", [rel.as_posix(), cal_id])
         return self.get_calibration(cal_id)
 
     def get_calibration(self, calibration_id: int) -> Calibration:

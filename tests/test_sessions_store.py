@@ -279,3 +279,41 @@ def test_garments_and_calibrations(store):
     sid = store.create_session("towel-1", CONFIG, backend="twin", calibration_id=c.id)
     assert store.get_session(sid).calibration_id == c.id
     assert json.loads(store.db.execute("SELECT table_region FROM calibrations").fetchone()[0])["corners"]
+
+
+def test_migrations_go_forward_in_one_transaction_and_keep_data(tmp_path, monkeypatch):
+    import sessions.schema as schema
+
+    path = tmp_path / "old.sqlite"
+    with Store(path) as s:
+        s.add_garment("towel-1", "towel")
+    v = schema.SCHEMA_VERSION
+    broken = (v + 1, "a migration that fails half-way", (
+        "ALTER TABLE garments ADD COLUMN colour TEXT", "INSERT INTO no_such_table VALUES (1)"))
+    monkeypatch.setattr(schema, "MIGRATIONS", (*schema.MIGRATIONS, broken))
+    monkeypatch.setattr(schema, "SCHEMA_VERSION", v + 1)
+    with pytest.raises(StoreError, match="no such table"):
+        Store(path)
+    conn = sqlite3.connect(path)
+    assert conn.execute("PRAGMA user_version").fetchone()[0] == v  # rolled back as a whole
+    assert "colour" not in {r[1] for r in conn.execute("PRAGMA table_info(garments)")}
+    conn.close()
+    good = (v + 1, "garment colour", ("ALTER TABLE garments ADD COLUMN colour TEXT NOT NULL DEFAULT ''",))
+    monkeypatch.setattr(schema, "MIGRATIONS", (*schema.MIGRATIONS[:-1], good))
+    with Store(path) as s:
+        assert s.schema_version == v + 1 and s.get_garment("towel-1").name == "towel-1"
+    monkeypatch.setattr(schema, "MIGRATIONS", schema.MIGRATIONS[:-1])
+    monkeypatch.setattr(schema, "SCHEMA_VERSION", v)
+    with pytest.raises(SchemaTooNew):  # and the older code refuses it again, never migrating backwards
+        Store(path)
+
+
+def test_boolean_masks_are_stored_as_0_255(store):
+    sid = store.create_session("towel-1", CONFIG, backend="twin")
+    mask = np.zeros((6, 7), bool)
+    mask[1:4, 2:5] = True
+    with store.open_log(sid) as log:
+        log.begin(_record(0))
+        log.commit(_done(0), {}, images={"mask": mask})
+        stored = cv2.imread(str(log.image_paths(0)["mask"]), cv2.IMREAD_UNCHANGED)
+    assert stored.dtype == np.uint8 and np.array_equal(stored, mask.astype(np.uint8) * 255)
