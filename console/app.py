@@ -9,17 +9,18 @@ worker talks to the UI only through ``post_message``.
 
 from __future__ import annotations
 
+import contextlib
 import os
 from collections.abc import Callable
 from typing import Any, ClassVar
 
 from textual import on, work
-from textual.app import App
+from textual.app import App, UnknownModeError
 from textual.binding import Binding, BindingType
 from textual.worker import get_current_worker
 
 from console.backends import Backend, BackendError, BackendOptions, build_backend
-from console.components.modals import ErrorModal, ProtectiveStopModal
+from console.components.modals import ConfirmModal, ErrorModal, ProtectiveStopModal
 from console.controller import Controller
 from console.messages import LoopEnded, LoopFailed, RunnerEvent
 from console.screens.execution import ExecutionScreen
@@ -69,7 +70,8 @@ class FlingLabApp(App[int]):
         self.exit(0)
 
     def on_unmount(self) -> None:
-        self.ctl.stop()
+        if self.robot_busy:
+            self.ctl.stop()
         self.ctl.close()
 
     @property
@@ -88,13 +90,29 @@ class FlingLabApp(App[int]):
         self._enter_session()
         self._start_loop()
 
-    def open_session(self, session_id: int) -> None:
+    def open_session(self, session_id: int, take_over: bool = False) -> None:
+        from sessions.lock import SessionLocked
+
         if self.robot_busy:
             self.push_screen(ErrorModal("A session is running", "Stop it (^X) before opening another."))
             return
         try:
-            self.ctl.open_session(session_id)
-        except Exception as exc:  # locked by another console, missing calibration, robot unreachable
+            self.ctl.open_session(session_id, take_over=take_over)
+        except SessionLocked as exc:
+            if not exc.stale:
+                self.push_screen(ErrorModal(f"Session {session_id} is in use", str(exc)))
+                return
+
+            def answered(yes: bool | None) -> None:
+                if yes:
+                    self.open_session(session_id, take_over=True)
+
+            self.push_screen(ConfirmModal(f"Session {session_id} was interrupted", f"{exc}\n\nTake the lock "
+                                          "over and resume? A trial that was running is recorded as "
+                                          "interrupted and its action is redone.", yes="Take over and resume",
+                                          no="Cancel"), answered)
+            return
+        except Exception as exc:  # missing calibration, robot unreachable, newer database
             self.push_screen(ErrorModal(f"Cannot open session {session_id}", str(exc)))
             return
         self._enter_session()
@@ -122,17 +140,21 @@ class FlingLabApp(App[int]):
             self.show_learning()
 
     # -- navigation -------------------------------------------------------------------------------
+    def _go(self, mode: str) -> None:
+        with contextlib.suppress(UnknownModeError):  # shutting down while the robot worker still reports
+            self.switch_mode(mode)
+
     def show_sessions(self) -> None:
-        self.switch_mode("sessions")
+        self._go("sessions")
 
     def show_learning(self) -> None:
-        self.switch_mode("learning")
+        self._go("learning")
 
     def show_execution(self) -> None:
-        self.switch_mode("execution")
+        self._go("execution")
 
     def show_review(self) -> None:
-        self.switch_mode("review")
+        self._go("review")
 
     # -- the robot loop (worker thread) -----------------------------------------------------------
     def _start_loop(self) -> None:

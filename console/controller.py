@@ -340,6 +340,25 @@ class Controller:
         self._calibration = dc_replace(cal, **{unit: float(probe.area)})
         self._flat_frame = frame
 
+    def use_stored_calibration(self) -> None:
+        """The garment's latest stored calibration (headless runs on a real robot calibrate in the
+        console first: a person lays the garment flat)."""
+        from sessions.errors import UnknownGarment
+        from vision.calibration import HSVCalibration
+        from vision.table import TableRegion
+
+        try:
+            stored = self.store.latest_calibration(self.garment.name)
+        except UnknownGarment:
+            stored = None
+        if stored is None:
+            raise SettingsError(f"garment {self.garment.name!r} has no stored calibration: calibrate it in "
+                                "the console (Camera & HSV) first")
+        self._calibration = HSVCalibration.from_dict(stored.data)
+        self._region = (TableRegion.from_dict(stored.table_region) if stored.table_region
+                        else self._calibration.region)
+        self._quality = None
+
     def calibration_summary(self) -> CalibrationInfo:
         cal, q = self._calibration, self._quality
         if cal is None:
@@ -402,9 +421,8 @@ class Controller:
         return config
 
     def _informed_prior(self, kind: str, garment: GarmentChoice, config):
-        from sessions.priors import arm_stats
-
         from core.priors import build_prior
+        from sessions.priors import arm_stats
 
         stats = [s for s in arm_stats(self.store) if s.garment != garment.name]
         try:
@@ -431,10 +449,10 @@ class Controller:
         self._open(sid, config, backend, self._calibration, self._region)
         return sid
 
-    def open_session(self, session_id: int) -> None:
+    def open_session(self, session_id: int, *, take_over: bool = False) -> None:
         """Resume an unfinished session (its backend rebuilt on the same garment), or open a finished
         one for review.  Raises ``sessions.lock.SessionLocked`` naming the holder when another console
-        has it."""
+        has it, or, ``stale``, when a dead process left it (``take_over=True`` then takes it)."""
         from core.runner import SessionConfig, SessionRunner
         from vision.calibration import HSVCalibration
         from vision.table import TableRegion
@@ -456,12 +474,12 @@ class Controller:
         region = TableRegion.from_dict(stored.table_region) if stored.table_region else calibration.region
         self.settings = replace(self.settings, seed=config.seed)
         backend = self.ensure_backend()
-        self._open(session_id, config, backend, calibration, region)
+        self._open(session_id, config, backend, calibration, region, take_over=take_over)
 
-    def _open(self, sid: int, config, backend: Backend, calibration, region) -> None:
+    def _open(self, sid: int, config, backend: Backend, calibration, region, take_over: bool = False) -> None:
         from core.runner import SessionRunner
 
-        log = self.store.open_log(sid, writer=True)
+        log = self.store.open_log(sid, writer=True, take_over=take_over)
         try:
             sensor = backend.make_sensor(calibration, region)
             self.runner = SessionRunner(config, backend.executor, sensor, log, on_event=self._on_event)
@@ -516,7 +534,8 @@ class Controller:
         """The stop key: halt the arm now (runner.abort -> executor.request_stop); session stays resumable."""
         runner = self.runner
         if runner is not None and not self.read_only:
-            runner.abort()
+            if not runner.finished:  # a finished session has nothing moving; keep its status
+                runner.abort()
         elif self.backend is not None:
             self.backend.executor.request_stop()
 

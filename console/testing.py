@@ -8,6 +8,8 @@ runner's phases and the screens.  Tests that need physics use the twin backend i
 
 from __future__ import annotations
 
+import asyncio
+import functools
 import threading
 import time
 from collections.abc import Callable
@@ -20,13 +22,15 @@ from core.protocols import CameraError, CoverageReading, FailureCode, FlingOutco
 
 class ScriptedExecutor:
     """Each ``execute`` takes ``motion_s`` (interruptible by ``request_stop``) and succeeds, except the
-    calls listed in ``failures`` (0-based call index -> FailureCode)."""
+    calls listed in ``failures`` (0-based call index -> FailureCode).  While ``hold`` is set, calls from
+    index ``hold_from`` on stay "in motion" until stopped or released (tests of the stop key)."""
 
     def __init__(self, motion_s: float = 0.0, failures: dict[int, FailureCode] | None = None,
-                 hold: threading.Event | None = None):
+                 hold: threading.Event | None = None, hold_from: int = 0):
         self.motion_s = motion_s
         self.failures = dict(failures or {})
-        self.hold = hold  # while set, a call blocks in "motion" until stopped (tests of the stop key)
+        self.hold = hold
+        self.hold_from = hold_from
         self.calls = 0
         self.moving = threading.Event()
         self.stop_requests = 0
@@ -39,7 +43,8 @@ class ScriptedExecutor:
         self.moving.set()
         try:
             deadline = time.monotonic() + self.motion_s
-            while time.monotonic() < deadline or (self.hold is not None and self.hold.is_set()):
+            held = self.hold is not None and call >= self.hold_from
+            while time.monotonic() < deadline or (held and self.hold.is_set()):
                 if self._stop.wait(0.005):
                     return FlingOutcome(FailureCode.STOPPED, "stop requested during the scripted motion")
             failure = self.failures.get(call)
@@ -92,3 +97,45 @@ def scripted_backend_factory(executor: ScriptedExecutor, sensor: ScriptedSensor,
                        limits_text="joint speed <= 3.14 rad/s (scripted test double)", closers=[source.close])
 
     return factory
+
+
+async def wait_until(pilot, predicate: Callable[[], bool], timeout_s: float = 30.0, what: str = "") -> None:
+    """Let the app run until ``predicate()`` holds; fail with ``what`` after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what or predicate}")
+        await pilot.pause(0.02)
+
+
+async def drive_new_session(pilot, garment: str, *, settle_s: float = 30.0) -> None:
+    """From the Sessions screen through Garment, Camera & HSV (auto-calibration) and the Safety check
+    to the start of learning, with the keys and fields an operator uses."""
+    from textual.widgets import Checkbox, Input
+
+    app = pilot.app
+    await pilot.press("n")
+    await wait_until(pilot, lambda: type(app.screen).__name__ == "GarmentScreen", what="the Garment screen")
+    app.screen.query_one("#name", Input).value = garment
+    await pilot.press("ctrl+n")
+    await wait_until(pilot, lambda: type(app.screen).__name__ == "CameraScreen", what="the Camera screen")
+    await pilot.press("ctrl+t")
+    await wait_until(pilot, lambda: app.ctl.calibration_problem() == "", settle_s, "auto-calibration")
+    await pilot.press("ctrl+n")
+    await wait_until(pilot, lambda: type(app.screen).__name__ == "SafetyScreen", what="the Safety screen")
+    for cid in ("check-clear", "check-grasp", "check-speed"):
+        app.screen.query_one(f"#{cid}", Checkbox).value = True
+    await pilot.pause()
+    await pilot.press("ctrl+g")
+    await wait_until(pilot, lambda: app.ctl.runner is not None and app.current_mode != "sessions",
+                     what="the session's screens")
+
+
+def sync(test: Callable) -> Callable:
+    """Run an ``async def`` pilot test under plain pytest (no async plugin is a dependency)."""
+
+    @functools.wraps(test)
+    def run(*args, **kwargs):
+        return asyncio.run(test(*args, **kwargs))
+
+    return run

@@ -54,6 +54,7 @@ class CameraScreen(Screen):
         ctl = self.app.ctl
         yield Label("New session · 2/3 Camera & HSV", classes="screen-title")
         yield Label("starting the camera…", id="camera-status", classes="status-line")
+        yield Label("", id="preview-warning", classes="warning")
         with Horizontal(id="camera-images"):
             yield HalfBlockImage(id="frame-image")
             yield HalfBlockImage(id="mask-image")
@@ -101,7 +102,7 @@ class CameraScreen(Screen):
         self.query_one("#mask-image", HalfBlockImage).set_frame(preview.overlay)
         cov = "n/a (no 100 % reference yet)" if preview.coverage is None else f"{preview.coverage:.1%}"
         self.query_one("#camera-status", Label).update(f"{self.app.ctl.camera_label} · coverage now {cov}")
-        self.query_one("#camera-warning", Label).update("  ".join(preview.warnings))
+        self.query_one("#preview-warning", Label).update("  ".join(preview.warnings))
         region = self.query_one("#region", Input)
         if not region.has_focus:
             region.value = " ".join(str(v) for v in self.app.ctl.region_box())

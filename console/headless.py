@@ -1,0 +1,167 @@
+"""``flinglab run --headless``: the same session as the console (one :class:`Controller`), without the
+UI — rich progress on stderr, an optional JSON summary on stdout.
+
+Exit codes: 0 finished, 3 paused (a failed trial, e.g. a protective stop or a lost camera: the session
+is resumable with ``--session ID``), 2 bad options, 130 interrupted by Ctrl-C (also resumable).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from typing import Any
+
+from rich.console import Console
+
+from console.backends import BackendError, BackendOptions, build_backend
+from console.controller import Controller, GarmentChoice, SessionSettings, SettingsError
+
+
+def settings_from_args(args) -> SessionSettings:
+    base = SessionSettings()
+    return SessionSettings(algorithm=args.algorithm, prior=args.prior,
+                           max_trials=args.max_trials or base.max_trials, ei_threshold=base.ei_threshold,
+                           execution_rule=base.execution_rule, seed=args.seed)
+
+
+def garment_from_args(ctl: Controller, args) -> GarmentChoice:
+    library = {g.name: g for g in ctl.garment_library()}
+    spec = library.get(args.garment)
+    if spec is not None:
+        grasp = spec.default_grasp or next(iter(spec.grasp_points), "")
+        return GarmentChoice(spec.name, spec.category, spec.role, grasp)
+    if ctl.options.robot == "twin":
+        raise SettingsError(f"--garment: {args.garment!r} is not in the twin's library (e.g. towel-test, "
+                            "tshirt-train-1)")
+    if not args.category:
+        raise SettingsError(f"--category: needed for the real garment {args.garment!r}")
+    from console.guidance import GRASP_POINTS
+
+    if args.category not in GRASP_POINTS:
+        raise SettingsError(f"--category: {args.category!r} is not one of {', '.join(GRASP_POINTS)}")
+    return GarmentChoice(args.garment, args.category, "test", GRASP_POINTS[args.category][0])
+
+
+def prepare_new_session(ctl: Controller, args) -> int:
+    garment = garment_from_args(ctl, args)
+    if args.repeats is not None:
+        ctl.config_overrides["repeats"] = args.repeats
+    ctl.choose_garment(garment, settings_from_args(args))
+    if ctl.options.robot == "twin":
+        ctl.auto_calibrate()  # the twin lays its garment flat; the same vision code fits the ranges
+    else:
+        ctl.use_stored_calibration()
+    return ctl.start_new()
+
+
+class Progress:
+    """Prints one line per trial and the phase changes (rich, on stderr)."""
+
+    def __init__(self, console: Console) -> None:
+        self.console = console
+
+    def __call__(self, event: Any) -> None:
+        from core.runner import PhaseChanged, SessionFinished, SessionPaused, TrialFinished
+
+        if isinstance(event, TrialFinished):
+            r, v = event.record, event.view
+            arm = f"arm {r.arm:>2}" if r.arm is not None else "      "
+            if r.coverage is None:
+                self.console.print(f"[red]trial {r.idx:>3} {r.phase.value:<9} {arm} failed: "
+                                   f"{r.failure.value if r.failure else '?'}: {r.message}[/red]")
+            else:
+                ei = max(v.arm_ei) if v.arm_ei else float("nan")
+                warn = f"  ⚠ {'; '.join(r.warnings)}" if r.warnings else ""
+                self.console.print(f"trial {r.idx:>3} {r.phase.value:<9} {arm} coverage "
+                                   f"[b]{r.coverage * 100:5.1f}%[/b]  phase {v.trials_in_phase}/{v.trial_cap}"
+                                   f"  max EI {ei * 100:5.2f}%{warn}")
+        elif isinstance(event, PhaseChanged):
+            self.console.print(f"[b]phase → {event.phase.value}[/b]: {event.reason}")
+        elif isinstance(event, SessionPaused):
+            self.console.print(f"[yellow]paused: {event.reason}[/yellow]")
+        elif isinstance(event, SessionFinished):
+            self.console.print(f"[b green]finished[/b green]: {event.view.finish_reason}")
+
+
+def summary(ctl: Controller, wall_s: float, status: str) -> dict:
+    view = ctl.runner.view()
+    records = ctl.runner.records
+    phases: dict[str, int] = {}
+    for r in records:
+        phases[r.phase.value] = phases.get(r.phase.value, 0) + 1
+    return {
+        "session": ctl.session_id, "database": ctl.locations()["database"], "status": status,
+        "garment": ctl.garment.name if ctl.garment else None, "backend": ctl.options.robot,
+        "n_trials": view.n_trials, "n_counted": view.n_counted, "trials_by_phase": phases,
+        "phase": view.phase.value, "finish_reason": view.finish_reason, "paused_reason": view.paused_reason,
+        "best_arm": view.best_arm, "best_params": view.best_params,
+        "execution_coverages": [list(e) for e in view.exec_coverages],
+        "max_coverage": max((r.coverage for r in records if r.counts), default=None),
+        "wall_s": round(wall_s, 3),
+    }
+
+
+def open_for_resume(ctl: Controller, session_id: int, err: Console) -> None:
+    """Open a session to resume it.  A lock left by a dead process on this host is taken over, saying so
+    (asking ``--session`` is the operator's decision to resume); a live holder or one on another host
+    is refused with the holder named."""
+    import socket
+
+    from sessions.lock import SessionLocked
+
+    try:
+        ctl.open_session(session_id)
+    except SessionLocked as exc:
+        if not (exc.stale and exc.holder is not None and exc.holder.host == socket.gethostname()):
+            raise RuntimeError(str(exc)) from exc
+        err.print(f"[yellow]{exc}[/yellow]\n[yellow]taking the stale lock over[/yellow]")
+        ctl.open_session(session_id, take_over=True)
+
+
+def run_headless(args, *, backend_factory=build_backend, config_overrides: dict | None = None) -> int:
+    err = Console(stderr=True)
+    try:
+        options = BackendOptions(robot=args.robot, host=args.host, camera=args.camera)
+    except BackendError as exc:
+        err.print(f"[red]flinglab: {exc}[/red]")
+        return 2
+    ctl = Controller(options, args.db, backend_factory=backend_factory, config_overrides=config_overrides)
+    ctl.listeners.append(Progress(err))
+    t0 = time.perf_counter()
+    status = "paused"
+    try:
+        err.print(f"database {ctl.locations()['database']} · {options.label}")
+        if args.session is not None:
+            open_for_resume(ctl, int(args.session), err)
+            if ctl.read_only:
+                err.print(f"session {args.session} is {ctl.store.get_session(int(args.session)).status}: "
+                          "nothing to run")
+                status = "finished"
+            elif ctl.runner.paused:
+                err.print(f"resuming: {ctl.runner.paused_reason}")
+                ctl.resume_running()
+        else:
+            prepare_new_session(ctl, args)
+            err.print(f"session {ctl.session_id}: {ctl.session_title}")
+        if not ctl.read_only:
+            while ctl.step() is not None:
+                pass
+            status = "finished" if ctl.runner.finished else "paused"
+        result = summary(ctl, time.perf_counter() - t0, status)
+    except KeyboardInterrupt:
+        ctl.stop()
+        err.print(f"[yellow]interrupted: session {ctl.session_id} is paused; resume with "
+                  f"--session {ctl.session_id}[/yellow]")
+        ctl.close()
+        return 130
+    except (SettingsError, BackendError, ValueError, RuntimeError, OSError) as exc:
+        err.print(f"[red]flinglab: {exc}[/red]")
+        ctl.close()
+        return 2
+    ctl.close()
+    if status == "paused":
+        err.print(f"[yellow]session {result['session']} paused: {result['paused_reason']}; resume with "
+                  f"flinglab run --headless --session {result['session']}[/yellow]")
+    if args.json:
+        print(json.dumps(result, indent=2, default=float))
+    return 0 if status == "finished" else 3

@@ -1,0 +1,231 @@
+"""Pilot tests of the console's screens and behaviour, with the runner driven by the scripted test
+doubles of ``console.testing`` (no physics: their coverage ignores the fling parameters).  The whole
+flow on the digital twin is in ``test_console_twin.py``."""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+from textual.widgets import Button, Input, Label, Static
+
+from console.app import create_app, prepare_terminal
+from console.components.arm_table import ArmTable
+from console.components.modals import CorrectCoverageModal, ErrorModal, ProtectiveStopModal, ReasonModal
+from console.testing import (
+    ScriptedExecutor,
+    ScriptedSensor,
+    drive_new_session,
+    scripted_backend_factory,
+    sync,
+    wait_until,
+)
+from core.protocols import FailureCode, TrialStatus
+from sessions.store import Store
+
+SMALL = {"stop": {"max_trials": 6, "ei_threshold": 0.3}, "cem": {"iterations": 1}, "repeats": 1,
+         "execution": {"rule": "zscore", "z": 1.0, "budget": 3}}
+LONG = {**SMALL, "stop": {"max_trials": 20, "ei_threshold": 0.001}}
+SIZE = (100, 30)
+
+
+def make_app(tmp_path, executor=None, sensor=None, recover=None, overrides=SMALL):
+    executor = executor or ScriptedExecutor()
+    sensor = sensor or ScriptedSensor()
+    app = create_app(db=str(tmp_path / "console.sqlite"),
+                     backend_factory=scripted_backend_factory(executor, sensor, recover=recover),
+                     config_overrides=overrides)
+    return app, executor, sensor
+
+
+def text_of(widget) -> str:
+    return str(widget.render())
+
+
+@sync
+async def test_new_session_runs_to_review_and_navigation_keeps_the_loop(tmp_path):
+    hold = threading.Event()
+    hold.set()  # the first trial stays "in motion" while we navigate away and back
+    app, ex, _ = make_app(tmp_path, ScriptedExecutor(motion_s=0.01, hold=hold))
+    async with app.run_test(size=SIZE) as pilot:
+        await drive_new_session(pilot, "towel-test")
+        await wait_until(pilot, ex.moving.is_set, what="the first trial to start")
+        await pilot.press("escape")  # to Sessions while the arm moves
+        await pilot.pause()
+        assert app.current_mode == "sessions"
+        assert app.robot_busy, "navigating away must not stop the robot worker"
+        hold.clear()
+        await wait_until(pilot, lambda: len(app.records) >= 3, what="trials while on the Sessions screen")
+        ex.hold_from = ex.calls + 1
+        hold.set()  # hold a coming trial in motion while we look at the Learning screen
+        app.show_learning()
+        await pilot.pause()
+        status = text_of(app.screen.query_one("#learning-status", Static))
+        assert "phase" in status and "last coverage" in status
+        arms = app.screen.query_one("#arm-table", ArmTable)
+        assert len(arms.rows_shown) == 16 and arms.row_count == 16
+        hold.clear()
+        await wait_until(pilot, lambda: app.dashboard.finished, what="the session to finish")
+        await pilot.pause()
+        assert app.current_mode == "review"
+        summary = text_of(app.screen.query_one("#review-summary", Static))
+        assert "finished" in summary and "execution" in summary
+    phases = [r.phase.value for r in app.records]
+    assert phases[:6] == ["mab"] * 6 and "cem" in phases and phases[-1] == "execution"
+    with Store(tmp_path / "console.sqlite") as store:
+        info = store.get_session(1)
+        assert info.status == "finished"
+        assert info.n_trials == len(app.records) == ex.calls
+        assert info.grasp_point == "centre top" and info.garment == "towel-test"
+        cal = store.get_calibration(info.calibration_id)
+        assert cal.reference_area and cal.reference_area > 0 and cal.frame_path is not None
+
+
+@sync
+async def test_stop_key_halts_motion_even_from_a_text_field(tmp_path):
+    hold = threading.Event()
+    hold.set()
+    app, ex, _ = make_app(tmp_path, ScriptedExecutor(hold=hold, hold_from=2), overrides=LONG)
+    async with app.run_test(size=SIZE) as pilot:
+        await drive_new_session(pilot, "towel-test")
+        await wait_until(pilot, ex.moving.is_set, what="a trial in motion")
+        app.push_screen(CorrectCoverageModal(None))  # an Input has the focus now
+        await pilot.pause()
+        assert isinstance(app.focused, Input)
+        await pilot.press("ctrl+x")
+        await wait_until(pilot, lambda: not app.robot_busy, what="the worker to stop")
+        assert ex.stop_requests >= 1
+        last = app.records[-1]
+        assert last.status is TrialStatus.FAILED and last.failure is FailureCode.STOPPED
+        assert app.dashboard.state == "paused"
+        n = len(app.records)
+        hold.clear()
+        await pilot.press("escape")  # close the modal
+        app.show_learning()
+        await pilot.press("p")  # resume: the stopped action is redone, the session goes on
+        await wait_until(pilot, lambda: len(app.records) > n + 1, what="trials after resuming")
+        assert app.records[n].params == last.params
+    with Store(tmp_path / "console.sqlite") as store:
+        failed = [r for r in store.open_log(1, writer=False).records() if r.failure is FailureCode.STOPPED]
+        assert len(failed) == 1
+
+
+@sync
+async def test_protective_stop_opens_guided_recovery_and_resumes(tmp_path):
+    recovered = []
+    app, _, _ = make_app(tmp_path, ScriptedExecutor(failures={2: FailureCode.PROTECTIVE_STOP}),
+                          recover=lambda: recovered.append(1) or "protective stop cleared")
+    async with app.run_test(size=SIZE) as pilot:
+        await drive_new_session(pilot, "towel-test")
+        await wait_until(pilot, lambda: isinstance(app.screen, ProtectiveStopModal), what="the modal")
+        assert not app.robot_busy and len(app.records) == 3
+        modal = app.screen
+        assert modal.query_one("#resume", Button).disabled  # no resuming before recovery
+        await pilot.click("#recover")
+        await wait_until(pilot, lambda: not modal.query_one("#resume", Button).disabled, what="recovery")
+        assert recovered == [1]
+        assert "cleared" in text_of(modal.query_one("#pstop-status", Label))
+        await pilot.click("#resume")
+        await wait_until(pilot, lambda: len(app.records) >= 5, what="trials after recovery")
+        assert app.records[3].params == app.records[2].params  # the stopped action is redone
+    with Store(tmp_path / "console.sqlite") as store:
+        assert [r.failure for r in store.open_log(1, writer=False).records()].count(
+            FailureCode.PROTECTIVE_STOP) == 1
+
+
+@sync
+async def test_losing_the_camera_shows_why_and_leaves_the_session_resumable(tmp_path):
+    app, _, _ = make_app(tmp_path, sensor=ScriptedSensor(camera_failures=(1,)))
+    async with app.run_test(size=SIZE) as pilot:
+        await drive_new_session(pilot, "towel-test")
+        await wait_until(pilot, lambda: isinstance(app.screen, ErrorModal), what="the camera-lost message")
+        assert "Camera lost" in text_of(app.screen.query_one("#error-title", Label))
+        assert "resum" in text_of(app.screen.query_one("#error-body", Static))
+    with Store(tmp_path / "console.sqlite") as store:
+        info = store.get_session(1)
+        assert info.status == "paused" and info.n_failed == 1 and info.n_counted == 1
+
+
+@sync
+async def test_mark_invalid_and_correct_coverage_reach_the_database(tmp_path):
+    hold = threading.Event()
+    hold.set()
+    app, ex, _ = make_app(tmp_path, ScriptedExecutor(hold=hold, hold_from=2), overrides=LONG)
+    async with app.run_test(size=SIZE) as pilot:
+        await drive_new_session(pilot, "towel-test")
+        await wait_until(pilot, ex.moving.is_set, what="the third trial in motion")
+        await pilot.press("p")  # pause between trials: the one in motion finishes first
+        hold.clear()
+        await wait_until(pilot, lambda: not app.robot_busy, what="the pause")
+        assert len(app.records) == 3 and app.dashboard.state == "paused"
+        await pilot.press("c")
+        assert isinstance(app.screen, CorrectCoverageModal)
+        app.screen.query_one("#coverage", Input).value = "150.5"
+        await pilot.click("#save")
+        assert "outside" in text_of(app.screen.query_one("#correct-error", Label))
+        app.screen.query_one("#coverage", Input).value = "71.5"
+        note = app.screen.query_one("#note", Input)
+        note.value = "sleeve folded under, mask missed it"
+        note.focus()
+        await pilot.press("enter")
+        await pilot.pause()
+        corrected = app.records[-1]
+        assert corrected.coverage == pytest.approx(0.715)
+        await pilot.press("i")
+        assert isinstance(app.screen, ReasonModal)
+        app.screen.query_one("#reason", Input).value = "garment slipped in the gripper"
+        await pilot.press("enter")
+        await pilot.pause()
+        assert app.records[-1].invalid
+    with Store(tmp_path / "console.sqlite") as store:
+        last = store.open_log(1, writer=False).records()[corrected.idx]
+        assert last.coverage == pytest.approx(0.715) and last.note.startswith("sleeve")
+        assert last.invalid and last.invalid_reason == "garment slipped in the gripper"
+
+
+@sync
+async def test_garment_form_names_the_bad_field(tmp_path):
+    app, _, _ = make_app(tmp_path)
+    async with app.run_test(size=SIZE) as pilot:
+        await pilot.press("n")
+        await pilot.press("ctrl+n")
+        assert "name" in text_of(app.screen.query_one("#garment-error", Label))
+        app.screen.query_one("#name", Input).value = "no-such-garment"
+        await pilot.press("ctrl+n")
+        assert "twin's library" in text_of(app.screen.query_one("#garment-error", Label))
+        app.screen.query_one("#name", Input).value = "towel-test"
+        app.screen.query_one("#max-trials", Input).value = "0"
+        await pilot.press("ctrl+n")
+        assert "trial cap" in text_of(app.screen.query_one("#garment-error", Label))
+        assert type(app.screen).__name__ == "GarmentScreen"
+
+
+@sync
+async def test_hsv_ranges_by_keys_and_typed(tmp_path):
+    app, _, _ = make_app(tmp_path)
+    async with app.run_test(size=SIZE) as pilot:
+        await pilot.press("n")
+        app.screen.query_one("#name", Input).value = "towel-test"
+        await pilot.press("ctrl+n")
+        await wait_until(pilot, lambda: app.screen.query_one("#frame-image").has_frame, what="a preview")
+        field = app.screen.query_one("#hsv-s_lo", Input)
+        field.focus()
+        before = app.ctl.hsv_ranges()["s_lo"]
+        await pilot.press("up", "up", "pageup")
+        assert app.ctl.hsv_ranges()["s_lo"] == before + 12
+        field.value = "300"
+        await pilot.press("enter")
+        assert "outside 0-255" in text_of(app.screen.query_one("#camera-warning", Label))
+        assert app.ctl.hsv_ranges()["s_lo"] == before + 12
+        await pilot.press("ctrl+n")  # no reference yet: refused, with the reason
+        assert "100 % reference" in text_of(app.screen.query_one("#camera-warning", Label))
+        assert type(app.screen).__name__ == "CameraScreen"
+
+
+def test_truecolor_is_set_only_when_the_terminal_says_nothing():
+    env = {}
+    prepare_terminal(env)
+    assert env["COLORTERM"] == "truecolor"
+    env = {"COLORTERM": "24bit"}
+    prepare_terminal(env)
+    assert env["COLORTERM"] == "24bit"
