@@ -33,7 +33,8 @@ def export_cli(args) -> int:
     """Entry point of ``flinglab export``: ``args.session``, ``args.format``, ``args.out``, ``args.db``."""
     try:
         with Store(args.db, create=False) as store:
-            text, summary = export_session(store, _session_id(args.session), args.format)
+            sid = _session_id(args.session)
+            text, summary = export_session(store, sid, args.format), session_summary(store, sid)
     except (StoreError, ValueError) as exc:
         print(f"flinglab export: {exc}", file=sys.stderr)
         return 1
@@ -54,21 +55,31 @@ def export_cli(args) -> int:
     return 0
 
 
-def export_session(store: Store, session_id: int, fmt: str) -> tuple[str, dict]:
-    """The export text in ``fmt`` and the summary (a dict) of one session."""
+def export_session(store: Store, session_id: int, fmt: str) -> str:
+    """One session's trials as text: ``json`` (session, summary and trials) or ``csv`` (trials)."""
     if fmt not in FORMATS:
         raise ValueError(f"export format must be one of {', '.join(FORMATS)}, got {fmt!r}")
+    info, records, paths, summary = _read(store, session_id)
+    if fmt == "json":
+        trials = [{**r.to_dict(), **{f"{k}_path": str(p) for k, p in paths.get(r.idx, {}).items()}}
+                  for r in records]
+        doc = {"session": _session_dict(info), "summary": summary, "trials": trials}
+        return json.dumps(doc, indent=2, allow_nan=False) + "\n"
+    return _csv(info, records, paths)
+
+
+def session_summary(store: Store, session_id: int) -> dict:
+    """Counts by status, best trial, mean coverage per phase, per-arm MAB statistics, data folder."""
+    return _read(store, session_id)[3]
+
+
+def _read(store: Store, session_id: int) -> tuple[SessionInfo, list[TrialRecord], dict, dict]:
     info = store.get_session(session_id)
     log = store.open_log(session_id, writer=False)
     records = log.records()
-    paths = {r.idx: log.image_paths(r.idx) for r in records}
-    summary = summarise(info, records, log.latest_snapshot())
-    summary["files"] = str(store.data_dir)
-    if fmt == "json":
-        trials = [{**r.to_dict(), **{f"{k}_path": str(p) for k, p in paths[r.idx].items()}} for r in records]
-        doc = {"session": _session_dict(info), "summary": summary, "trials": trials}
-        return json.dumps(doc, indent=2, allow_nan=False) + "\n", summary
-    return _csv(info, records, paths), summary
+    paths = log.image_paths()
+    summary = {**summarise(info, records, log.latest_snapshot()), "files": str(store.data_dir)}
+    return info, records, paths, summary
 
 
 def summarise(info: SessionInfo, records: list[TrialRecord], snapshot: dict | None) -> dict:
@@ -111,7 +122,7 @@ def _csv(info: SessionInfo, records: list[TrialRecord], paths: dict[int, dict[st
                 "invalid_reason", "note", "warnings", "started_at", "finished_at", *names,
                 *(f"{s}_s" for s in stages), "frame_path", "mask_path"])
     for r in records:
-        p = paths[r.idx]
+        p = paths.get(r.idx, {})
         w.writerow([info.id, r.idx, r.phase.value, r.status.value, _blank(r.arm), _blank(r.coverage),
                     r.failure.value if r.failure else "", r.message, int(r.invalid), r.invalid_reason, r.note,
                     "; ".join(r.warnings), _iso(r.started_at), _iso(r.finished_at),

@@ -120,15 +120,17 @@ class SqliteTrialLog:
         self._check_writer(f"set the session status to {status!r}")
         self.store.set_session_status(self.session_id, status, reason)
 
-    def image_paths(self, idx: int) -> dict[str, Path]:
-        """Absolute paths of the frame and mask stored with trial ``idx`` (only those that exist)."""
+    def image_paths(self, idx: int | None = None) -> dict:
+        """Absolute paths of the frame and mask stored with trial ``idx`` (``{"frame": Path, ...}``, only
+        those stored); with ``idx=None``, the same for every trial that has any: ``{idx: {...}}``."""
+        where, args = ("AND idx = ?", [self.session_id, idx]) if idx is not None else ("", [self.session_id])
         with translated(self.store.path, "read image paths from"):
-            row = self.store.db.execute(
-                "SELECT frame_path, mask_path FROM trials WHERE session_id = ? AND idx = ?",
-                [self.session_id, idx]).fetchone()
-        if row is None:
-            return {}
-        return {k: self.store.path.parent / p for k, p in zip(IMAGE_KINDS, row, strict=True) if p}
+            rows = self.store.db.execute(
+                "SELECT idx, frame_path, mask_path FROM trials WHERE session_id = ? "
+                f"{where} AND (frame_path IS NOT NULL OR mask_path IS NOT NULL)", args).fetchall()
+        root = self.store.path.parent
+        found = {r[0]: {k: root / p for k, p in zip(IMAGE_KINDS, r[1:], strict=True) if p} for r in rows}
+        return found.get(idx, {}) if idx is not None else found
 
     @property
     def writer(self) -> bool:

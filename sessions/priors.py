@@ -26,7 +26,7 @@ from sessions.errors import translated
 from sessions.store import Store
 
 
-def training_stats(store: Store, *, n_arms: int | None = None, category: str | None = None,
+def arm_stats(store: Store, *, n_arms: int | None = None, category: str | None = None,
                    exclude_garment: str | None = None) -> list[ArmStats]:
     """One :class:`core.priors.ArmStats` per (training garment, arm tried), sorted by category,
     garment and arm.  ``n_arms`` keeps only sessions on a grid of that many arms."""
@@ -54,7 +54,7 @@ def training_stats(store: Store, *, n_arms: int | None = None, category: str | N
 def stats_by_category(store: Store, *, n_arms: int | None = None) -> dict[str, list[ArmStats]]:
     """The library listed by category: category -> its garments' records."""
     out: dict[str, list[ArmStats]] = defaultdict(list)
-    for s in training_stats(store, n_arms=n_arms):
+    for s in arm_stats(store, n_arms=n_arms):
         out[s.category].append(s)
     return dict(out)
 
@@ -66,7 +66,7 @@ def prior_for(store: Store, n_arms: int, kind: str, category: str | None = None,
     learned out of its own prior."""
     if kind == "uninformed":
         return ArmPrior.uninformed(n_arms)
-    stats = training_stats(store, n_arms=n_arms, exclude_garment=exclude_garment)
+    stats = arm_stats(store, n_arms=n_arms, exclude_garment=exclude_garment)
     return build_prior(stats, n_arms, kind, category)
 
 

@@ -8,7 +8,7 @@ from core.bandit import ArmPrior
 from core.params import ParamSpace
 from core.priors import ArmStats, build_prior
 from core.protocols import FailureCode, Phase, TrialRecord, TrialStatus
-from sessions.priors import prior_for, stats_by_category, training_stats
+from sessions.priors import arm_stats, prior_for, stats_by_category
 from sessions.store import Store
 
 GRID16 = {"algorithm": "mab+cem", "space": ParamSpace.paper().to_dict()}
@@ -52,8 +52,8 @@ def library(tmp_path):
     store.close()
 
 
-def test_training_stats_count_only_valid_mab_trials_of_finished_training_sessions(library):
-    stats = training_stats(library, n_arms=16)
+def test_arm_stats_count_only_valid_mab_trials_of_finished_training_sessions(library):
+    stats = arm_stats(library, n_arms=16)
     assert [(s.garment, s.arm, s.n) for s in stats] == [
         ("jeans-1", 0, 2), ("towel-1", 0, 3), ("towel-1", 3, 1), ("towel-2", 0, 1), ("towel-2", 5, 1)]
     by = {(s.garment, s.arm): s for s in stats}
@@ -64,8 +64,8 @@ def test_training_stats_count_only_valid_mab_trials_of_finished_training_session
     assert all(isinstance(s, ArmStats) and s.category == ("jeans" if s.garment == "jeans-1" else "towel")
                for s in stats)
     # Without the grid filter, the 81-arm session's record shows up; with it, only 16-arm records.
-    assert ("jeans-1", 40) in {(s.garment, s.arm) for s in training_stats(library)}
-    assert [s.garment for s in training_stats(library, n_arms=16, exclude_garment="towel-1")] == [
+    assert ("jeans-1", 40) in {(s.garment, s.arm) for s in arm_stats(library)}
+    assert [s.garment for s in arm_stats(library, n_arms=16, exclude_garment="towel-1")] == [
         "jeans-1", "towel-2", "towel-2"]
 
 
@@ -73,7 +73,7 @@ def test_listed_by_category_and_fed_to_build_prior(library):
     cats = stats_by_category(library, n_arms=16)
     assert sorted(cats) == ["jeans", "towel"]
     assert {s.garment for s in cats["towel"]} == {"towel-1", "towel-2"}
-    stats = training_stats(library, n_arms=16)
+    stats = arm_stats(library, n_arms=16)
     assert prior_for(library, 16, "all") == build_prior(stats, 16, "all")
     towel = prior_for(library, 16, "category", "towel")
     assert towel == build_prior(stats, 16, "category", "towel")
