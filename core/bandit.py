@@ -12,13 +12,23 @@ prior guess ``noise_std0`` worth ``noise_dof0`` pseudo-observations::
 
     sigma^2 = (noise_dof0 * noise_std0^2 + sum_k sum_i (r_ki - rbar_k)^2) / (noise_dof0 + N - K_seen)
 
-Given sigma, the posterior of ``m_k`` is the conjugate Normal: precision ``1/s0_k^2 + n_k/sigma^2``.
+Given sigma, the posterior of ``m_k`` is the conjugate Normal: precision ``1/s0_k^2 + n_k/sigma^2``
+(``posterior_scale``).  The pooled estimate itself is uncertain while few arms have repeats, so it is not
+plugged in as if known: its posterior is scaled-inverse-chi^2 with ``nu = noise_dof0 + N - K_seen``
+degrees of freedom, and integrating it out makes each arm mean's posterior a Student-t with ``nu``
+degrees of freedom around the same mean (exact when the prior variance scales with sigma^2, a close
+approximation with the paper's fixed N(0.5, 1) prior).  Thompson draws come from that Student-t, and the
+std that EI and the console see is its std, ``scale * sqrt(nu / (nu - 2))``; ``noise_dof0 > 2`` keeps it
+finite.  Measured on 16 synthetic arms 5 points apart with 5 % noise (tests/test_core_bandit.py), plugging
+the estimate in picked the best arm in 88 % of 200 runs at the paper's EI stop; the Student-t in 95 %,
+for about two more trials.
+
 Why pooled rather than per-arm Normal-Inverse-Gamma: with the paper's budgets (10-50 trials over 16
 arms) most arms are pulled once or twice, where a per-arm variance is either undefined or wildly
 optimistic; fling noise is mostly aleatoric garment state, of similar size across arms (the paper saw
 per-action std up to 7 points), so pooling shares strength where it is honest to.  The posterior std
-reported and used by EI and by Thompson draws is that of the arm *mean*; ``predictive_std`` adds the
-noise for statements about a single future trial (the execution-time stop rules).
+reported and used by EI and by Thompson draws is that of the arm *mean*; ``predictive_std`` is that of
+a single future trial (the execution-time stop rules).
 """
 
 from __future__ import annotations
@@ -96,14 +106,15 @@ class ThompsonBandit:
     """Gaussian Thompson sampling over ``space.arms()``; follows :class:`core.learner.Learner`."""
 
     def __init__(self, space: ParamSpace, prior: ArmPrior | None = None, *,
-                 noise_std0: float = 0.1, noise_dof0: float = 2.0) -> None:
+                 noise_std0: float = 0.1, noise_dof0: float = 3.0) -> None:
         self.space = space
         self.arms: list[Arm] = space.arms()
         self.prior = prior or ArmPrior.uninformed(len(self.arms))
         if self.prior.n_arms != len(self.arms):
             raise ValueError(f"prior has {self.prior.n_arms} arms, the grid has {len(self.arms)}")
-        if not (noise_std0 > 0 and noise_dof0 > 0):
-            raise ValueError("noise_std0 and noise_dof0 must be > 0")
+        if not (noise_std0 > 0 and noise_dof0 > 2):
+            raise ValueError(f"noise_std0 must be > 0 and noise_dof0 > 2 (a finite posterior std), got "
+                             f"{noise_std0} and {noise_dof0}")
         self.noise_std0 = float(noise_std0)
         self.noise_dof0 = float(noise_dof0)
         k = len(self.arms)
@@ -114,8 +125,8 @@ class ThompsonBandit:
 
     # -- Learner protocol -------------------------------------------------------------------------
     def propose(self, rng: np.random.Generator) -> Proposal:
-        mean, std = self.posterior()
-        draws = rng.normal(mean, std)
+        mean, scale = self.posterior_scale()
+        draws = mean + scale * rng.standard_t(self.noise_dof(), size=mean.size)
         arm = int(np.argmax(draws))
         self._pending = arm
         return Proposal(self.arms[arm].centre, arm)
@@ -139,17 +150,20 @@ class ThompsonBandit:
         self.total_sq[arm] += coverage * coverage
         self._pending = None
 
+    def noise_dof(self) -> float:
+        """Degrees of freedom of the pooled noise estimate: prior pseudo-count plus within-arm dof."""
+        return self.noise_dof0 + float(self.n.sum() - np.count_nonzero(self.n))
+
     def noise_var(self) -> float:
         """Pooled, prior-shrunk estimate of the per-trial noise variance (see the module docstring)."""
         seen = self.n > 0
-        with np.errstate(invalid="ignore", divide="ignore"):
-            means = np.where(seen, self.total / np.maximum(self.n, 1), 0.0)
+        means = np.where(seen, self.total / np.maximum(self.n, 1), 0.0)
         within_ss = float(np.sum(np.where(seen, self.total_sq - self.n * means**2, 0.0)))
-        dof = float(self.n.sum() - seen.sum())
-        return (self.noise_dof0 * self.noise_std0**2 + max(within_ss, 0.0)) / (self.noise_dof0 + dof)
+        return (self.noise_dof0 * self.noise_std0**2 + max(within_ss, 0.0)) / self.noise_dof()
 
-    def posterior(self) -> tuple[np.ndarray, np.ndarray]:
-        """Posterior mean and std of each arm's mean coverage."""
+    def posterior_scale(self) -> tuple[np.ndarray, np.ndarray]:
+        """Posterior mean of each arm's mean coverage and its conjugate Normal std given the pooled noise
+        (the scale of the Student-t posterior)."""
         mu0 = np.asarray(self.prior.mean)
         prec0 = 1.0 / np.asarray(self.prior.std) ** 2
         noise_prec = 1.0 / self.noise_var()
@@ -157,10 +171,19 @@ class ThompsonBandit:
         mean = (mu0 * prec0 + self.total * noise_prec) / prec
         return mean, 1.0 / np.sqrt(prec)
 
+    def _t_factor(self) -> float:
+        nu = self.noise_dof()
+        return float(np.sqrt(nu / (nu - 2.0)))
+
+    def posterior(self) -> tuple[np.ndarray, np.ndarray]:
+        """Posterior mean and std of each arm's mean coverage (the Student-t's std)."""
+        mean, scale = self.posterior_scale()
+        return mean, scale * self._t_factor()
+
     def predictive_std(self) -> np.ndarray:
-        """Std of one future trial's coverage on each arm: posterior-mean std and noise together."""
-        _, std = self.posterior()
-        return np.sqrt(std**2 + self.noise_var())
+        """Std of one future trial's coverage on each arm: posterior-mean uncertainty and noise together."""
+        _, scale = self.posterior_scale()
+        return np.sqrt(scale**2 + self.noise_var()) * self._t_factor()
 
     def best_arm(self) -> int:
         mean, _ = self.posterior()

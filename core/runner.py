@@ -68,7 +68,7 @@ class SessionConfig:
     execution: Mapping = field(default_factory=lambda: {"rule": "zscore", "z": 1.0, "budget": 10})
     execution_episodes: int = 1
     noise_std0: float = 0.1
-    noise_dof0: float = 2.0
+    noise_dof0: float = 3.0
     seed: int = 0
 
     def __post_init__(self) -> None:

@@ -56,7 +56,7 @@ def test_posterior_is_the_conjugate_normal_result_given_the_pooled_noise():
     dof = sum(len(v) - 1 for v in data.values())
     noise_var = (3.0 * 0.08**2 + ss) / (3.0 + dof)
     assert bandit.noise_var() == pytest.approx(noise_var)
-    mean, std = bandit.posterior()
+    mean, std = bandit.posterior_scale()
     for k in range(16):
         r = np.array(data.get(k, []))
         m0, s0 = prior.mean[k], prior.std[k]
@@ -71,7 +71,12 @@ def test_posterior_is_the_conjugate_normal_result_given_the_pooled_noise():
             cond_mean, cond_var = m0, s0**2
         assert mean[k] == pytest.approx(cond_mean, abs=1e-12)
         assert std[k] == pytest.approx(np.sqrt(cond_var), rel=1e-9)
-    assert bandit.predictive_std() == pytest.approx(np.sqrt(std**2 + noise_var))
+    # Integrating the pooled variance out: Student-t with nu = dof0 + within-arm dof, same mean.
+    nu = 3.0 + dof
+    t_mean, t_std = bandit.posterior()
+    assert t_mean == pytest.approx(mean)
+    assert t_std == pytest.approx(std * np.sqrt(nu / (nu - 2)))
+    assert bandit.predictive_std() == pytest.approx(np.sqrt((std**2 + noise_var) * nu / (nu - 2)))
 
 
 def run_to_stop(seed: int, means: np.ndarray) -> tuple[bool, int, str]:
@@ -88,10 +93,6 @@ def run_to_stop(seed: int, means: np.ndarray) -> tuple[bool, int, str]:
             return bandit.best_arm() == int(np.argmax(true)), bandit.n_trials, reason
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "measured 176/200 = 0.88 best-arm rate (mean 22 trials to stop, none at the cap) with "
-    "TrainingStopRule defaults (EI 1.5 %, cap 50); 0.95 with an EI threshold of 1 %. Reported to the "
-    "lead; the target is kept, not weakened."))
 def test_thompson_picks_the_best_of_16_arms_5_points_apart_in_90_percent_of_runs():
     ladder = 0.80 - 0.05 * np.arange(16)  # arm means 5 coverage points apart, 0.80 .. 0.05
     results = [run_to_stop(seed, ladder) for seed in range(200)]
