@@ -319,6 +319,8 @@ class EmulatorServer:
             return None
         if op == "received":
             return self.ctrl.record.to_dict()
+        if op == "counts":
+            return {name: len(items) for name, items in self.ctrl.record.to_dict().items()}
         if op == "state":
             return {**self.ctrl.state(), "overruns": self.overruns,
                     "clients": sorted(c.kind for c in self.clients.values())}

@@ -106,6 +106,10 @@ class EmulatorProcess:
     def received(self) -> dict:
         return self._call("received")
 
+    def counts(self) -> dict:
+        """How many entries each part of the record holds (cheap to poll, unlike ``received``)."""
+        return self._call("counts")
+
     def state(self) -> dict:
         return self._call("state")
 
