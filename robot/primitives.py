@@ -74,8 +74,9 @@ def shake_extremes(config: MotionConfig) -> dict[str, tuple[np.ndarray, np.ndarr
 
     Vertical: the planar map at q_up's tool pitch and elbow branch (q_up must lie in the fling
     plane).  Horizontal: the base joint turned by +-A / r, r the tool point's distance from the base
-    axis, which moves the tool point A sideways (along x at q_up) and turns the garment slightly about
-    the vertical, the twist the paper's horizontal shake is for.
+    axis, which moves the tool point A along its arc about the base axis (sideways, mostly along x at
+    the default q_up) and turns the garment slightly about the vertical, the twist the paper's
+    horizontal shake is for.
     """
     q_up, _ = reset_configurations(config)
     if abs(q_up[0] - PLANAR_BASE_RAD) > 1e-9 or abs(q_up[4] - PLANAR_WRIST2_RAD) > 1e-9:
