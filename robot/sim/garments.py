@@ -275,12 +275,12 @@ class _Category:
 
 _CATS = {
     # terry: heavy, springy; spacing chosen so each garment has ~400–700 vertices.
-    "towel": _Category(0.40, 120.0, 3.0e-5, 0.03, ((0.85, 0.2, 0.2), (0.2, 0.45, 0.85), (0.95, 0.8, 0.2))),
-    "tshirt": _Category(0.16, 70.0, 5.0e-6, 0.04, ((0.15, 0.3, 0.8), (0.2, 0.65, 0.3), (0.85, 0.35, 0.1))),
-    "longsleeve": _Category(0.18, 70.0, 6.0e-6, 0.04, ((0.55, 0.1, 0.5), (0.1, 0.55, 0.6), (0.7, 0.6, 0.1))),
-    "dress": _Category(0.13, 60.0, 3.0e-6, 0.045, ((0.8, 0.15, 0.45), (0.3, 0.2, 0.7), (0.2, 0.6, 0.5))),
-    "sweatpants": _Category(0.28, 80.0, 1.5e-5, 0.04, ((0.45, 0.45, 0.5), (0.1, 0.15, 0.4), (0.5, 0.1, 0.1))),
-    "jeans": _Category(0.40, 150.0, 8.0e-5, 0.04, ((0.15, 0.25, 0.55), (0.25, 0.35, 0.6), (0.1, 0.1, 0.2))),
+    "towel": _Category(0.40, 120.0, 3.0e-5, 0.035, ((0.85, 0.2, 0.2), (0.2, 0.45, 0.85), (0.95, 0.8, 0.2))),
+    "tshirt": _Category(0.16, 70.0, 5.0e-6, 0.045, ((0.15, 0.3, 0.8), (0.2, 0.65, 0.3), (0.85, 0.35, 0.1))),
+    "longsleeve": _Category(0.18, 70.0, 6.0e-6, 0.045, ((0.55, 0.1, 0.5), (0.1, 0.55, 0.6), (0.7, 0.6, 0.1))),
+    "dress": _Category(0.13, 60.0, 3.0e-6, 0.05, ((0.8, 0.15, 0.45), (0.3, 0.2, 0.7), (0.2, 0.6, 0.5))),
+    "sweatpants": _Category(0.28, 80.0, 1.5e-5, 0.05, ((0.45, 0.45, 0.5), (0.1, 0.15, 0.4), (0.5, 0.1, 0.1))),
+    "jeans": _Category(0.40, 150.0, 8.0e-5, 0.05, ((0.15, 0.25, 0.55), (0.25, 0.35, 0.6), (0.1, 0.1, 0.2))),
 }
 
 
@@ -331,6 +331,6 @@ def get_garment(name: str) -> GarmentSpec:
     for spec in garment_library():
         if spec.name == name:
             return spec
-    known = ", ".join(s.name for s in garment_library()[:: N_TRAIN + 1])
+    known = ", ".join(s.name for s in garment_library()[N_TRAIN:: N_TRAIN + 1])
     raise KeyError(f"no twin garment named {name!r}; names are <category>-train-1..{N_TRAIN} or "
                    f"<category>-test, e.g. {known}")

@@ -1,0 +1,105 @@
+"""The twin's garment library: 36 garments, the paper's roles and grasp points, sewn two-layer meshes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from robot.sim.garments import (
+    CATEGORIES,
+    DEFAULT_GRASP,
+    TSHIRT_GRASP_STUDY,
+    garment_library,
+    get_garment,
+)
+
+
+def _polygon_area(outline) -> float:
+    uv = np.asarray(outline)
+    return 0.5 * abs(float(np.dot(uv[:, 0], np.roll(uv[:, 1], -1)) - np.dot(uv[:, 1], np.roll(uv[:, 0], -1))))
+
+
+def test_library_has_36_garments_5_train_1_test_per_category():
+    lib = garment_library()
+    assert len(lib) == 36
+    assert len({g.name for g in lib}) == 36
+    assert CATEGORIES == ("towel", "tshirt", "longsleeve", "dress", "sweatpants", "jeans")
+    for cat in CATEGORIES:
+        members = [g for g in lib if g.category == cat]
+        train = sorted(g.name for g in members if g.role == "train")
+        assert train == [f"{cat}-train-{k}" for k in range(1, 6)]
+        assert [g.name for g in members if g.role == "test"] == [f"{cat}-test"]
+
+
+def test_library_is_deterministic_and_varies_within_a_category():
+    again = [get_garment(g.name) for g in garment_library()]
+    assert [g.material for g in again] == [g.material for g in garment_library()]
+    for cat in CATEGORIES:
+        members = [g for g in garment_library() if g.category == cat]
+        sizes = np.array([g.size_m for g in members])
+        masses = np.array([g.material.mass_per_area_kg_m2 for g in members])
+        bends = np.array([g.material.bend_rigidity_n_m for g in members])
+        assert np.ptp(sizes[:, 1]) / sizes[:, 1].mean() > 0.03
+        assert np.ptp(masses) / masses.mean() > 0.05
+        assert bends.max() / bends.min() > 1.1
+
+
+def test_unknown_name_is_explained():
+    with pytest.raises(KeyError, match="towel-test"):
+        get_garment("towel-7")
+
+
+def test_fabrics_are_plausible():
+    for g in garment_library():
+        m = g.material
+        assert 0.08 <= m.mass_per_area_kg_m2 <= 0.5, g.name
+        assert 1e-6 <= m.bend_rigidity_n_m <= 2e-4, g.name
+    heavy = np.mean([g.material.bend_rigidity_n_m for g in garment_library() if g.category == "jeans"])
+    light = np.mean([g.material.bend_rigidity_n_m for g in garment_library() if g.category == "tshirt"])
+    assert heavy > 5 * light  # denim is far stiffer than jersey
+
+
+@pytest.mark.parametrize("name", [f"{c}-test" for c in CATEGORIES])
+def test_meshes_are_sewn_and_have_the_paper_grasp(name):
+    g = get_garment(name)
+    mesh = g.mesh()
+    assert g.default_grasp == DEFAULT_GRASP[g.category]
+    assert g.default_grasp in mesh.grasp_idx and len(mesh.grasp_idx[g.default_grasp]) >= 2
+    # The flat area is the outline's, to the lattice's resolution.
+    assert mesh.flat_area_m2 == pytest.approx(_polygon_area(g.outline_m), rel=0.12)
+    n_layer = int(np.sum(mesh.layer == 0))
+    if g.category == "towel":
+        assert not g.two_layers and mesh.n_vertices == n_layer
+        return
+    # Two layers joined at the seams: fewer vertices than two loose copies, more than one.
+    n_back = mesh.n_vertices - n_layer
+    assert 0.6 * n_layer < n_back < n_layer
+    # Each layer's triangles use shared (seam) vertices and their own; the back layer is not isolated.
+    back_tris = mesh.triangles[len(mesh.triangles) // 2:]
+    assert np.any(mesh.layer[back_tris] == 0) and np.any(mesh.layer[back_tris] == 1)
+    # The collar / waistband grasp takes the back layer only.
+    assert np.all(mesh.layer[mesh.grasp_idx[g.default_grasp]] == 1)
+
+
+def test_tshirt_has_the_eight_grasp_points_of_the_study():
+    mesh = get_garment("tshirt-test").mesh()
+    assert set(TSHIRT_GRASP_STUDY) <= set(mesh.grasp_idx)
+    one = mesh.grasp_idx["bottom_centre_1layer"]
+    two = mesh.grasp_idx["bottom_centre_2layer"]
+    assert set(one) < set(two)
+    assert set(mesh.layer[two]) == {0, 1} and set(mesh.layer[one]) == {1}
+    # Distinct places on the garment.
+    centres = {k: mesh.rest_m[mesh.grasp_idx[k], :2].mean(axis=0) for k in TSHIRT_GRASP_STUDY}
+    names = [k for k in TSHIRT_GRASP_STUDY if k != "bottom_centre_2layer"]
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            assert np.linalg.norm(centres[a] - centres[b]) > 0.04, (a, b)
+
+
+def test_refine_scales_the_mesh():
+    g = get_garment("towel-test")
+    coarse, fine = g.mesh(), g.mesh(1.5)
+    assert fine.n_vertices / coarse.n_vertices == pytest.approx(1.5**2, rel=0.2)
+    assert fine.flat_area_m2 == pytest.approx(coarse.flat_area_m2, rel=0.06)
+    with pytest.raises(ValueError, match="refine"):
+        g.mesh(0.0)
