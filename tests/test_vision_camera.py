@@ -158,3 +158,13 @@ def test_a_missing_capture_device_is_a_camera_error():
         OpenCVSource("/dev/video-does-not-exist")
     with pytest.raises(ValueError, match="index must be >= 0"):
         OpenCVSource(-1)
+
+
+def test_read_after_close_and_bad_health_limits_are_refused(tmp_path):
+    cv2.imwrite(str(tmp_path / "a.png"), _frames(1)[0])
+    src = ImageFolderSource(tmp_path)
+    src.close()
+    with pytest.raises(CameraError, match="read after close"):
+        src.read(1)
+    with pytest.raises(ValueError, match="frozen_reads must be >= 2 or None"):
+        CallableSource(lambda: _frames(1)[0], health=HealthLimits(frozen_reads=1))

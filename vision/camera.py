@@ -100,9 +100,10 @@ class _GrabWorker:
     call that never returns does not keep the process alive at exit.
     """
 
-    def __init__(self, fn: Callable[[], np.ndarray], name: str):
+    def __init__(self, fn: Callable[[], np.ndarray], name: str, on_exit: Callable[[], None]):
         self._fn = fn
         self._name = name
+        self._on_exit = on_exit
         self._requests: queue.Queue[object] = queue.Queue()
         self._results: queue.Queue[tuple[bool, object]] = queue.Queue()
         self._busy = False
@@ -115,6 +116,7 @@ class _GrabWorker:
                 self._results.put((True, self._fn()))
             except BaseException as exc:  # handed to the caller's thread, re-raised there
                 self._results.put((False, exc))
+        self._on_exit()  # here, after any grab in flight: never release a device mid-read
 
     def call(self, timeout_s: float) -> np.ndarray:
         if timeout_s <= 0:
@@ -139,6 +141,7 @@ class _GrabWorker:
         return value  # type: ignore[return-value]
 
     def close(self) -> None:
+        """Stop the thread once any grab in flight returns, then call ``on_exit``."""
         self._requests.put(None)
 
 
@@ -159,7 +162,7 @@ class _ThreadedSource:
 
     def __init__(self, health: HealthLimits):
         self._health = FrameHealth(health, self.name)
-        self._worker = _GrabWorker(self._grab, self.name)
+        self._worker = _GrabWorker(self._grab, self.name, self._release)
         self._closed = False
 
     def _grab(self) -> np.ndarray:
@@ -177,13 +180,12 @@ class _ThreadedSource:
         return frame
 
     def _release(self) -> None:
-        """Free the underlying device; called once from close()."""
+        """Free the underlying device; runs once in the grab thread after close()."""
 
     def close(self) -> None:
         if not self._closed:
             self._closed = True
             self._worker.close()
-            self._release()
 
     def __enter__(self):
         return self
