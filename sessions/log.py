@@ -51,7 +51,8 @@ class SqliteTrialLog:
             cur = self.store.db.execute(
                 f"SELECT {', '.join(_TRIAL_COLUMNS)} FROM trials WHERE session_id = ? ORDER BY idx",
                 [self.session_id])
-            return [row_to_record(row) for row in cur.fetchall()]
+            rows = cur.fetchall()
+        return rows_to_records(rows, self.store.path)
 
     def latest_snapshot(self, before_idx: int | None = None) -> dict | None:
         bound = before_idx if before_idx is not None else 2**62
@@ -209,14 +210,20 @@ def record_to_row(session_id: int, r: TrialRecord) -> dict[str, Any]:
     }
 
 
-def row_to_record(row: tuple) -> TrialRecord:
-    (idx, phase, arm, params, status, coverage, failure, message, invalid, invalid_reason, note, warnings,
-     durations, started_at, finished_at) = row
-    return TrialRecord(
-        idx=idx, phase=Phase(phase), params=json.loads(params), arm=arm, status=TrialStatus(status),
-        coverage=coverage, failure=FailureCode(failure) if failure else None, message=message,
-        invalid=bool(invalid), invalid_reason=invalid_reason, note=note, warnings=tuple(json.loads(warnings)),
-        durations_s=json.loads(durations), started_at=started_at, finished_at=finished_at)
+def rows_to_records(rows: list[tuple], path: Path) -> list[TrialRecord]:
+    """Trial rows (``_TRIAL_COLUMNS`` order) as records; a row that does not parse names the file."""
+    try:
+        return [TrialRecord(
+            idx=idx, phase=Phase(phase), params=json.loads(params), arm=arm, status=TrialStatus(status),
+            coverage=coverage, failure=FailureCode(failure) if failure else None, message=message,
+            invalid=bool(invalid), invalid_reason=invalid_reason, note=note,
+            warnings=tuple(json.loads(warnings)), durations_s=json.loads(durations), started_at=started_at,
+            finished_at=finished_at)
+            for (idx, phase, arm, params, status, coverage, failure, message, invalid, invalid_reason, note,
+                 warnings, durations, started_at, finished_at) in rows]
+    except ValueError as exc:
+        raise StoreError(f"cannot read trials from {path}: a stored trial is damaged or from an unknown "
+                         f"version ({exc})", path) from exc
 
 
 def dump_json(value: Any) -> str:

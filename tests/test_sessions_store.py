@@ -317,3 +317,15 @@ def test_boolean_masks_are_stored_as_0_255(store):
         log.commit(_done(0), {}, images={"mask": mask})
         stored = cv2.imread(str(log.image_paths(0)["mask"]), cv2.IMREAD_UNCHANGED)
     assert stored.dtype == np.uint8 and np.array_equal(stored, mask.astype(np.uint8) * 255)
+
+
+def test_a_damaged_trial_row_is_reported_with_the_file(store):
+    sid = store.create_session("towel-1", CONFIG, backend="twin")
+    with store.open_log(sid) as log:
+        log.begin(_record(0))
+        store.db.execute("UPDATE trials SET params = '{\"v23_max\": 2.2' WHERE idx = 0")  # truncated JSON
+        with pytest.raises(StoreError, match=r"from .*lab\.sqlite: a stored trial is damaged"):
+            log.records()
+        store.db.execute("UPDATE trials SET params = '{}', phase = 'warp' WHERE idx = 0")
+        with pytest.raises(StoreError, match="'warp' is not a valid Phase"):
+            log.records()
