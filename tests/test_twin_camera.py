@@ -71,6 +71,10 @@ def test_geometry_helpers_agree_and_the_view_covers_the_landing_area(cam):
     h = np.column_stack([pts, np.ones(len(pts))]) @ cam.table_homography.T
     assert h[:, :2] / h[:, 2:] == pytest.approx(px, abs=1e-9)
     assert px[4, 1] < px[0, 1]  # further from the robot (+y) is higher in the image
+    table = cam.table_polygon_px()
+    assert np.all((table >= 0) & (table <= [cam.config.width_px - 1, cam.config.height_px - 1]))
+    inside = cam.pixel_to_table(table)
+    assert np.all(np.abs(inside[:, 0]) <= 1.0 - 0.02 + 1e-6)  # the floor beyond x = +-1 m is left out
     k = cam.intrinsics
     assert k[0, 0] == k[1, 1] and k[0, 2] == cam.config.width_px / 2
 
@@ -82,7 +86,7 @@ def test_vision_agrees_with_ground_truth_within_two_points(cam, rgb):
     if rgb == "per-vertex":  # a print: the green varies from vertex to vertex
         tint = 1 + 0.1 * rng.standard_normal((flat.vertices_m.shape[0], 1))
         flat = TwinScene(flat.vertices_m, flat.triangles, np.clip(flat.rgb * tint, 0, 1), flat.flat_area_m2)
-    region = TableRegion(cam.table_to_pixel(TABLE_BOX), (cam.config.width_px, cam.config.height_px))
+    region = TableRegion(cam.table_polygon_px(), (cam.config.width_px, cam.config.height_px))
     calib, quality = auto_calibrate(cam.render(flat, rng), region)
     assert quality.ok, quality.warnings
     scenes = [_folded(flat, y) for y in (0.9, 0.75, 0.6)] + [_crumpled(flat, rng)]

@@ -118,6 +118,20 @@ class OverheadCamera:
         q = np.column_stack([p, np.ones(len(p))]) @ np.linalg.inv(self.table_homography).T
         return q[:, :2] / q[:, 2:]
 
+    def table_polygon_px(self, inset_m: float = 0.02) -> np.ndarray:
+        """The visible part of the table top (inset by ``inset_m``) as a convex pixel polygon: the region
+        to hand to vision's ``TableRegion`` for twin frames."""
+        c = self.config
+        (x0, x1), (y0, y1) = c.table_x_m, c.table_y_m
+        table = self.table_to_pixel(np.array([[x0 + inset_m, y1 - inset_m], [x1 - inset_m, y1 - inset_m],
+                                              [x1 - inset_m, y0 + inset_m], [x0 + inset_m, y0 + inset_m]]))
+        w, h = c.width_px - 1, c.height_px - 1
+        frame = np.array([[0, 0], [w, 0], [w, h], [0, h]], np.float32)
+        area, poly = cv2.intersectConvexConvex(table.astype(np.float32), frame)
+        if area <= 0 or poly is None:
+            raise ValueError("the table is not in the camera's view")
+        return poly.reshape(-1, 2).astype(np.float64)
+
     # -- rendering -------------------------------------------------------------------------------
 
     @cached_property
