@@ -130,7 +130,10 @@ def test_sigkill_at_random_times_then_resume_gives_the_uninterrupted_sequence(tm
         time.sleep(rng.uniform(0.0, 0.2))
         p.send_signal(signal.SIGKILL)
         p.communicate(timeout=60)
-        kills += p.returncode == -signal.SIGKILL
+        if p.returncode == 0:
+            break  # it finished before the kill came
+        assert p.returncode == -signal.SIGKILL
+        kills += 1
     assert kills >= 3  # the run takes longer than the delays: the kills landed mid-session
     records = log.records()
     interrupted = [r.idx for r in records if r.status in (TrialStatus.RUNNING, TrialStatus.INTERRUPTED)]
