@@ -88,9 +88,10 @@ def _check_kill(before, after, point):
 
 
 def _finish_and_compare(store, sid, reference, interrupted):
-    p = _child(store, sid)
-    _, err = p.communicate(timeout=60)
-    assert p.returncode == 0, err
+    if store.get_session(sid).status != "finished":  # (a timed kill may have come after the end)
+        p = _child(store, sid)
+        _, err = p.communicate(timeout=60)
+        assert p.returncode == 0, err
     records = store.open_log(sid, writer=False).records()
     assert [r.idx for r in records] == list(range(len(records)))  # no index lost or used twice
     assert sorted(r.idx for r in records if r.status is TrialStatus.INTERRUPTED) == sorted(interrupted)
