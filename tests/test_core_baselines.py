@@ -3,12 +3,17 @@ learner that proposes actions: CEM, Repeated(CEM), RandomSearch, BayesOpt, Repea
 Thompson bandit.
 
 Synthetic objective, plainly: a smooth bump over four of the seven unit coordinates, no garment.
+
+The GP fits run with OpenBLAS limited to one thread (threadpoolctl, a scikit-learn dependency): on this
+loaded two-core machine the default thread pool makes them 5-10x slower (scipy/scipy#22438), and the
+figures under test do not depend on the thread count.
 """
 
 import json
 
 import numpy as np
 import pytest
+from threadpoolctl import threadpool_limits
 
 from core.bandit import ThompsonBandit
 from core.baselines import BayesOpt, RandomSearch
@@ -17,6 +22,14 @@ from core.params import ParamSpace
 from core.repeat import Repeated, restore_learner
 
 SPACE = ParamSpace.paper()
+
+
+@pytest.fixture(autouse=True)
+def _single_threaded_blas():
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
+
+
 CENTRE = np.array([0.7, 0.3, 0.6, 0.4, 0.5, 0.5, 0.5])
 
 
@@ -39,7 +52,8 @@ def test_bo_finds_the_optimum_region_better_than_random_at_equal_trials():
     seeds = range(6)
     bo = np.array([run(BayesOpt(SPACE), s, 30) for s in seeds])
     rand = np.array([run(RandomSearch(SPACE), s, 30) for s in seeds])
-    # Measured here: BO 0.82-0.88, random 0.60-0.80 (true value of best()); optimum 0.9.
+    # Measured here (true value of best(), seeds 0-5): BO 0.82-0.88, mean 0.85; random 0.60-0.69, mean
+    # 0.65; the optimum is 0.9.
     assert np.sum(bo > rand) >= 5
     assert bo.mean() - rand.mean() > 0.05
 
