@@ -1,0 +1,162 @@
+"""The twin's world: its SimArm behaves like the UR5 driver and the garment follows physics."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+
+from core.params import ParamSpace
+from core.protocols import FailureCode
+from robot.arm import Arm, CyclePlan, Segment, SegmentKind
+from robot.config import MotionConfig, SafetyLimits
+from robot.executor import ArmFlingExecutor
+from robot.kinematics import fk
+from robot.primitives import plan_cycle, reset_configurations
+from robot.safety import SafetyChecker
+from robot.sim.camera import ground_truth_coverage
+from robot.sim.world import BASE_TO_WORLD_M, TwinConfig, TwinWorld
+from robot.trajectory import JointState, Limits, fixed_waypoints, plan_segment
+
+CONFIG = MotionConfig()
+SMALL = TwinConfig(refine=0.75)  # coarser meshes keep the tests quick
+ARMS = ParamSpace.paper().arms()
+
+
+def _executor(world: TwinWorld) -> ArmFlingExecutor:
+    return ArmFlingExecutor(world.arm, CONFIG, SafetyChecker(SafetyLimits.for_motion(CONFIG)))
+
+
+def _checked(world: TwinWorld, plan: CyclePlan):
+    return SafetyChecker(SafetyLimits.for_motion(CONFIG)).check_plan(plan, world.arm.joint_positions_rad())
+
+
+def _lower_plan(q_from: np.ndarray) -> CyclePlan:
+    """Merely lower the garment: a slow move from q_up straight to P4, no fling."""
+    dt = float(CONFIG.control_period_s)
+    p4 = JointState.at_rest(fixed_waypoints(CONFIG)["p4"])
+    traj = plan_segment("lower", JointState.at_rest(q_from), p4, Limits(0.5, 1.0, 10.0), dt,
+                        include_start=True, phase_sync=True)
+    return CyclePlan((Segment("lower", SegmentKind.STREAM, traj),), dt)
+
+
+def test_sim_arm_is_an_arm_with_the_config_period():
+    world = TwinWorld("towel-test", 0, CONFIG, SMALL)
+    assert isinstance(world.arm, Arm)
+    assert world.arm.control_period_s == CONFIG.control_period_s
+    np.testing.assert_allclose(world.arm.joint_positions_rad(), reset_configurations(CONFIG)[0])
+
+
+def test_contract_argument_order_is_accepted():
+    world = TwinWorld("towel-test", CONFIG, 3, sim_config=SMALL)
+    assert world.motion_config is CONFIG
+    again = TwinWorld("towel-test", 3, CONFIG, SMALL)
+    np.testing.assert_array_equal(world.cloth.x_m, again.cloth.x_m)
+
+
+def test_unknown_grasp_is_named():
+    with pytest.raises(ValueError, match="sleeve_hem"):
+        TwinWorld("towel-test", 0, CONFIG, TwinConfig(grasp="sleeve_hem"))
+
+
+def test_refuses_unchecked_and_moved_plans_and_moves_nothing():
+    world = TwinWorld("towel-test", 0, CONFIG, SMALL)
+    plan = plan_cycle(ARMS[0].centre, CONFIG)
+    before = world.cloth.x_m.copy()
+    assert world.arm.execute(plan).failure is FailureCode.SAFETY_REJECTED  # not a CheckedPlan
+    checked = _checked(world, plan)
+    world.arm.move_to(world.arm.joint_positions_rad() + 0.05)  # the arm is no longer where it was planned
+    result = world.arm.execute(checked)
+    assert result.failure is FailureCode.SAFETY_REJECTED and result.segments_done == 0
+    np.testing.assert_array_equal(world.cloth.x_m, before)
+
+
+def test_grasp_patch_tracks_the_tool():
+    world = TwinWorld("tshirt-test", 0, CONFIG, SMALL)
+    outcome = _executor(world).execute(ARMS[5].centre)
+    assert outcome.ok, outcome.message
+    q = world.arm.joint_positions_rad()
+    T = fk(q, CONFIG.robot_model, CONFIG.tool_length_m)
+    held = world.cloth.x_m[world.cloth.grasp_idx] - (T[:3, 3] + BASE_TO_WORLD_M)
+    local = world._jaw_local
+    np.testing.assert_allclose(np.linalg.norm(held, axis=1), np.linalg.norm(local, axis=1), atol=1e-9)
+    np.testing.assert_allclose(held @ T[:3, 2], local[:, 2], atol=1e-9)  # depth along the tool axis
+    # And mid-motion: the jaws sit on the samples the plan commanded.
+    plan = plan_cycle(ARMS[5].centre, CONFIG, start_q_rad=q)
+    checked = _checked(world, plan)
+    seg = plan.segments[0].trajectory
+    world._run_joint_samples(seg.q_rad[: len(seg.q_rad) // 2], seg.dt_s, world.arm)
+    np.testing.assert_allclose(world.cloth.x_m[world.cloth.grasp_idx],
+                               world.jaw_targets(seg.q_rad[len(seg.q_rad) // 2 - 1])[0], atol=1e-9)
+    assert checked.plan is plan
+
+
+def test_same_seed_same_result_and_seeds_differ():
+    finals = []
+    for seed in (4, 4, 5):
+        world = TwinWorld("towel-test", seed, CONFIG, SMALL)
+        assert _executor(world).execute(ARMS[1].centre).ok
+        finals.append(world.cloth.x_m.copy())
+    np.testing.assert_array_equal(finals[0], finals[1])
+    assert np.abs(finals[0] - finals[2]).max() > 1e-3
+
+
+def test_garment_settles_on_the_table_still_held():
+    world = TwinWorld("jeans-test", 1, CONFIG, SMALL)
+    outcome = _executor(world).execute(ARMS[1].centre)
+    assert outcome.ok, outcome.message
+    free = world.cloth.inv_mass > 0
+    assert np.median(world.cloth.x_m[free, 2]) < 0.03  # lying on the table
+    assert np.abs(world.cloth.v_m_s[free]).max() < 0.1  # and at rest
+    np.testing.assert_allclose(world.cloth.x_m[world.cloth.grasp_idx],
+                               world.jaw_targets(world.arm.joint_positions_rad())[0], atol=1e-9)
+    scene = world.scene()
+    assert scene.flat_area_m2 == world.mesh.flat_area_m2 and len(scene.occluders) == 6
+
+
+def test_a_fling_covers_more_than_merely_lowering():
+    flung, lowered = [], []
+    for seed in range(3):
+        world = TwinWorld("towel-test", seed, CONFIG, SMALL)
+        assert _executor(world).execute(ARMS[1].centre).ok
+        flung.append(ground_truth_coverage(world.scene(), 0.003))
+        world = TwinWorld("towel-test", seed, CONFIG, SMALL)
+        result = world.arm.execute(_checked(world, _lower_plan(world.arm.joint_positions_rad())))
+        assert result.ok, result.message
+        lowered.append(ground_truth_coverage(world.scene(), 0.003))
+    assert np.mean(flung) > np.mean(lowered) + 0.1
+
+
+def test_request_stop_halts_within_a_control_period():
+    world = TwinWorld("towel-test", 0, CONFIG, SMALL)
+    plan = plan_cycle(ARMS[0].centre, CONFIG)
+    checked = _checked(world, plan)
+    seen = []
+    real_step = world.cloth.step
+
+    def step_and_stop(targets):  # ask for a stop during the third control period
+        seen.append(len(targets))
+        real_step(targets)
+        if len(seen) == 3:
+            threading.Thread(target=world.arm.request_stop).start()
+            threading.Event().wait(0.05)
+
+    world.cloth.step = step_and_stop
+    result = world.arm.execute(checked)
+    assert result.failure is FailureCode.STOPPED
+    assert len(seen) == 3  # no further control period ran
+    assert max(seen) <= round(CONFIG.control_period_s / world.config.cloth.dt_s)
+
+
+def test_diverged_garment_is_reported_dropped_and_rehung():
+    world = TwinWorld("towel-test", 0, CONFIG, SMALL)
+    x = world.cloth.x_m.copy()
+    x[0] = np.nan
+    world.cloth.set_state(x)
+    outcome = _executor(world).execute(ARMS[0].centre)
+    assert outcome.failure is FailureCode.GARMENT_DROPPED, outcome.message
+    assert "diverged" in outcome.message
+    assert world.cloth.is_finite()
+    held = world.cloth.x_m[world.cloth.grasp_idx].mean(axis=0)
+    assert np.linalg.norm(world.cloth.x_m - held, axis=1).max() < 1.0  # re-hung from the jaws
