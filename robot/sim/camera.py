@@ -3,11 +3,14 @@
 Rendering, chosen for speed on two cores (no OpenGL here): the table is a fixed background image
 (computed once per camera: each pixel's ray meets the table plane, where a world-fixed texture is
 sampled, so a moved camera sees the same table); garment triangles are painted far-to-near (painter's
-order by camera depth: the top layer of a folded garment wins) with ``cv2.fillPoly`` at 1/16 px
+order by camera depth: the top layer of a folded garment wins) with ``cv2.fillConvexPoly`` at 1/16 px
 sub-pixel precision, each shaded by Lambert's law from its normal (two-sided: cloth has no back);
-the arm's capsules are painted last, over what they cover (the arm is above the garment it hides);
-then Gaussian sensor noise, drawn from a fixed noise tile at a random offset per frame (generating
-millions of normals per frame would cost more than the rest of the render).
+the arm's capsules are painted last, over what they cover (the arm is above the garment it hides).
+All of it on a canvas ``supersample`` times finer, box-filtered down, so outline pixels mix garment
+and table as a real sensor's do, and the rasteriser's habit of filling every pixel an edge touches
+(+0.5 canvas px around each outline) shrinks in output pixels.  Then Gaussian sensor noise, drawn
+from a fixed noise tile at a random offset per frame (generating millions of normals per frame would
+cost more than the rest of the render).
 
 ``ground_truth_coverage`` is independent of the camera: the garment's triangles projected straight
 down onto a 1 mm grid, their union's area (overlapping layers counted once) over the flat area.
@@ -52,6 +55,8 @@ class CameraConfig:
     diffuse: float = 0.55
     noise_std: float = 2.0  # grey levels
     seed: int = 0
+    supersample: int = 0  # render this many times finer and box-filter down; 0: 2 up to 1280 px wide,
+    # else 1 (the pixels are small enough already, and a 4K canvas at 2x would be 100 MB)
 
     def __post_init__(self) -> None:
         if not (16 <= self.width_px <= 3840 and 16 <= self.height_px <= 2160):
@@ -62,6 +67,8 @@ class CameraConfig:
         if self.position_m[2] <= 0:
             raise ValueError(f"CameraConfig.position_m must be above the table (z > 0), "
                              f"got {self.position_m}")
+        if self.supersample not in (0, 1, 2, 3, 4):
+            raise ValueError(f"CameraConfig.supersample must be 0 (auto) or 1..4, got {self.supersample}")
         if self.noise_std < 0 or self.texture_std < 0:
             raise ValueError("CameraConfig.noise_std and texture_std must be >= 0")
 
@@ -85,6 +92,10 @@ class OverheadCamera:
         f = (c.height_px / 2) / np.tan(np.deg2rad(c.vfov_deg) / 2)
         self.K = np.array([[f, 0, c.width_px / 2], [0, f, c.height_px / 2], [0, 0, 1.0]])
         self._light = np.asarray(c.light_dir, float) / np.linalg.norm(c.light_dir)
+        self.ss = c.supersample or (2 if c.width_px <= 1280 else 1)
+        # output pixel (centre convention) -> supersampled canvas pixel
+        half = (self.ss - 1) / 2
+        self._to_ss = np.array([[self.ss, 0, half], [0, self.ss, half], [0, 0, 1.0]])
 
     # -- geometry --------------------------------------------------------------------------------
 
@@ -144,13 +155,13 @@ class OverheadCamera:
         tex = cv2.GaussianBlur(tex, (0, 0), 2.5)
         tex *= c.texture_std / max(float(tex.std()), 1e-6)
         # Texture cell (i, j) -> table point (x0 + j res, y0 + i res) -> pixel: one perspective warp.
-        to_px = self.table_homography @ np.array([[res, 0, x0], [0, res, y0], [0, 0, 1.0]])
-        size = (c.width_px, c.height_px)
+        to_px = self._to_ss @ self.table_homography @ np.array([[res, 0, x0], [0, res, y0], [0, 0, 1.0]])
+        size = (c.width_px * self.ss, c.height_px * self.ss)
         blotch = cv2.warpPerspective(tex, to_px, size, flags=cv2.INTER_LINEAR,
                                      borderMode=cv2.BORDER_REPLICATE)
         table = np.ones(tex.shape, np.uint8)
         on_table = cv2.warpPerspective(table, to_px, size, flags=cv2.INTER_NEAREST) > 0
-        img = np.empty((c.height_px, c.width_px, 3), np.float32)
+        img = np.empty((size[1], size[0], 3), np.float32)
         for ch in range(3):  # BGR from RGB
             img[..., ch] = np.where(on_table, 255 * c.table_rgb[2 - ch] + blotch, 255 * c.floor_rgb[2 - ch])
         return np.clip(img, 0, 255).astype(np.uint8)
@@ -165,8 +176,9 @@ class OverheadCamera:
         return np.maximum(n, 0).astype(np.uint8), np.maximum(-n, 0).astype(np.uint8)
 
     def _garment_polys(self, scene: TwinScene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Triangles in painter's order: (M', 3, 2) int pixel points << _SHIFT, their order, depths."""
+        """Triangles in painter's order: (M', 3, 2) int canvas points << _SHIFT, their order, depths."""
         uv, depth = self.project(scene.vertices_m)
+        uv = uv * self.ss + (self.ss - 1) / 2
         tri = scene.triangles
         visible = np.all(depth[tri] > 1e-3, axis=1)
         order = np.flatnonzero(visible)
@@ -184,12 +196,12 @@ class OverheadCamera:
 
     def _paint_capsules(self, img: np.ndarray, scene: TwinScene, colour) -> None:
         """Paint the capsules far to near, each as its two end discs and the quad between them."""
-        f = self.K[0, 0]
+        f = self.K[0, 0] * self.ss
         caps = []
         for cap in scene.occluders:
             uv, d = self.project(np.stack([cap.p0_m, cap.p1_m]))
             if np.all(d > 1e-3):
-                caps.append((float(d.mean()), uv, f * cap.radius_m / d))
+                caps.append((float(d.mean()), uv * self.ss + (self.ss - 1) / 2, f * cap.radius_m / d))
         for _, uv, r in sorted(caps, key=lambda e: -e[0]):
             _paint_capsule(img, uv[0], uv[1], r[0], r[1], colour)
 
@@ -201,6 +213,7 @@ class OverheadCamera:
         for p, col in zip(pts, colours.tolist(), strict=True):
             cv2.fillConvexPoly(img, p, col, cv2.LINE_8, _SHIFT)
         self._paint_capsules(img, scene, tuple(255 * v for v in _ARM_RGB[::-1]))
+        img = self._downsample(img)
         if self.config.noise_std > 0:
             pos, neg = self._noise
             dy, dx = (int(v) for v in rng.integers(0, 64, 2))
@@ -212,12 +225,17 @@ class OverheadCamera:
     def garment_mask(self, scene: TwinScene) -> np.ndarray:
         """bool (H, W): pixels that show garment (the arm's capsules hide what they cover), no noise."""
         c = self.config
-        m = np.zeros((c.height_px, c.width_px), np.uint8)
+        m = np.zeros((c.height_px * self.ss, c.width_px * self.ss), np.uint8)
         pts, _, _ = self._garment_polys(scene)
         for p in pts:  # one call per triangle: a multi-polygon fillPoly would XOR the overlaps
             cv2.fillConvexPoly(m, p, 255, cv2.LINE_8, _SHIFT)
         self._paint_capsules(m, scene, 0)
-        return m > 0
+        return self._downsample(m) >= 128  # at least half the pixel shows garment
+
+    def _downsample(self, canvas: np.ndarray) -> np.ndarray:
+        if self.ss == 1:
+            return canvas
+        return cv2.resize(canvas, (self.config.width_px, self.config.height_px), interpolation=cv2.INTER_AREA)
 
 
 def _paint_capsule(img: np.ndarray, a: np.ndarray, b: np.ndarray, ra: float, rb: float, colour) -> None:
