@@ -33,6 +33,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from datetime import timedelta
 
 import numpy as np
 
@@ -287,14 +288,18 @@ class UR5Arm:
         return False
 
     def _stream(self, segments: list[Segment], durations: dict[str, float]) -> None:
+        """One servoJ per period on a fixed schedule (sample k at t0 + k dt: waitPeriod from the loop's
+        own start would add the loop's overhead to every period and stretch the fling); after a hiccup
+        of more than a period the schedule restarts from now rather than bursting samples to catch up."""
         c = self._control
         dt, la, gain = self._period_s, self.lookahead_time_s, self.gain
+        step = timedelta(seconds=dt)
         sends = self.last_stream_send_times_s = []
+        t_start = c.initPeriod()
         for seg in segments:
             t_seg = time.monotonic()
             rows = seg.trajectory.q_rad.tolist()
             for k, q in enumerate(rows):
-                t_start = c.initPeriod()
                 if self._take_stop():
                     c.servoStop(self.stop_decel_rad_s2)
                     raise _Abort(FailureCode.STOPPED, f"stopped by request in {seg.name} after {k} of "
@@ -310,6 +315,10 @@ class UR5Arm:
                     raise _Abort(FailureCode.CONNECTION_LOST, f"the controller refused servoJ in {seg.name}")
                 sends.append(time.monotonic())
                 c.waitPeriod(t_start)
+                t_start += step
+                now = c.initPeriod()
+                if now - t_start > step:
+                    t_start = now
             durations[seg.name] = time.monotonic() - t_seg
         c.servoStop(self.stop_decel_rad_s2)
 
