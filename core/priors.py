@@ -31,6 +31,7 @@ Choices the paper leaves open, made here:
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass
 
@@ -62,12 +63,12 @@ class ArmStats:
                 raise ValueError(f"{where}: {name} must be a non-empty string, got {value!r}")
         for name, least in (("arm", 0), ("n", 1)):
             value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < least:
+            if not isinstance(value, numbers.Integral) or isinstance(value, bool) or value < least:
                 raise ValueError(f"{where}: {name} must be a whole number >= {least}, got {value!r}"
                                  + ("; leave arms without trials out" if name == "n" else ""))
-        if not (isinstance(self.mean, int | float) and math.isfinite(self.mean)):
+        if not (isinstance(self.mean, numbers.Real) and math.isfinite(self.mean)):
             raise ValueError(f"{where}: mean coverage must be a finite number, got {self.mean!r}")
-        if not (isinstance(self.std, int | float) and math.isfinite(self.std) and self.std >= 0):
+        if not (isinstance(self.std, numbers.Real) and math.isfinite(self.std) and self.std >= 0):
             raise ValueError(f"{where}: std must be a finite number >= 0, got {self.std!r}")
 
     def to_dict(self) -> dict:

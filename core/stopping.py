@@ -114,6 +114,7 @@ class OneStepEIRule(_Rule):
         _check_threshold(self.name, self.threshold)
 
     def improvement(self, coverages: Sequence[float]) -> float:
+        _need_a_fling(self.name, coverages)
         return float(expected_improvement(self.mu, self.sigma, float(np.max(coverages))))
 
     def _decide(self, cov, rng):
@@ -141,6 +142,7 @@ class BudgetEIRule(_Rule):
 
     def improvement(self, coverages: Sequence[float], rng: np.random.Generator) -> float:
         """``1/L sum_i [max(r~_{j+1,i}..r~_{B,i}) - r_j]`` with ``j = len(coverages) < budget``."""
+        _need_a_fling(self.name, coverages)
         remaining = self.budget - len(coverages)
         if remaining < 1:
             raise ValueError(f"{self.name}: no fling left in the budget of {self.budget}")
@@ -182,6 +184,11 @@ def make_rule(config: Mapping, mu: float, sigma: float) -> StopRule:
     of ``a_best``'s coverage; settings left out take the defaults (budget 10, z = 1, thresholds 0.01,
     L = 1000: the paper's figures)."""
     return rule_from_dict({**config, "mu": float(mu), "sigma": float(sigma)})
+
+
+def _need_a_fling(name: str, coverages: Sequence[float]) -> None:
+    if len(coverages) == 0:
+        raise ValueError(f"{name}: the improvement is measured against a fling's coverage; none given")
 
 
 def _check_threshold(name: str, threshold: float) -> None:

@@ -60,8 +60,8 @@ def test_min_std_floor_is_configurable_and_the_prior_drives_a_bandit():
     prior = build_prior(RECORDS, 16, "all", min_std=0.05)
     assert prior.std[2] == 0.05
     bandit = ThompsonBandit(ParamSpace.paper(), prior)
-    mean, std = bandit.posterior()
-    assert mean[0] == pytest.approx(prior.mean[0]) and std[0] == pytest.approx(prior.std[0])
+    mean, scale = bandit.posterior_scale()  # before any trial: exactly the prior (its Normal scale)
+    assert mean == pytest.approx(prior.mean) and scale == pytest.approx(prior.std)
     assert ArmPrior.from_dict(json.loads(json.dumps(prior.to_dict()))) == prior
 
 
@@ -103,3 +103,8 @@ def test_bad_records_are_named(fields, message):
 def test_a_garment_in_two_categories_is_refused():
     with pytest.raises(ValueError, match="garment 'x' has records in two categories"):
         build_prior([rec("x", "towel", 0, 0.5), rec("x", "dress", 1, 0.5)], 2, "all")
+
+
+def test_numpy_numbers_are_accepted_as_record_fields():
+    r = ArmStats("towel-1", "towel", np.int64(3), np.float32(0.8), np.float64(0.05), np.int32(4))
+    assert build_prior([r], 4, "all").mean[3] == pytest.approx(0.8)

@@ -163,3 +163,10 @@ def test_bad_configuration_is_named(config, mu, sigma, message):
 def test_non_finite_coverage_is_refused():
     with pytest.raises(ValueError, match="finite numbers"):
         ZScoreRule(0.7, 0.05).should_stop([0.5, float("nan")], np.random.default_rng(0))
+
+
+def test_improvement_needs_a_fling():
+    with pytest.raises(ValueError, match="none given"):
+        OneStepEIRule(0.7, 0.05).improvement([])
+    with pytest.raises(ValueError, match="none given"):
+        BudgetEIRule(0.7, 0.05).improvement([], np.random.default_rng(0))
