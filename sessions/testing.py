@@ -10,9 +10,9 @@ Run as ``python -m sessions.testing COMMAND ...`` (the tests start it with ``sub
 
 - ``hold-lock DB SESSION``: open the session for writing, print ``ready``, wait until killed;
 - ``hold-exclusive DB``: hold an exclusive SQLite transaction on DB (another program locking the file);
-- ``run DB SESSION MAX_TRIALS [KILL]``: resume the session with ``core.runner.SessionRunner`` on the
-  synthetic executor and sensor; ``KILL`` = ``point:n`` sends SIGKILL to itself at the n-th (1-based)
-  arrival at ``point`` — see :data:`KILL_POINTS`.
+- ``run DB SESSION [KILL]``: resume the session with ``core.runner.SessionRunner`` on the synthetic
+  executor and sensor; ``KILL`` = ``point:n`` sends SIGKILL to itself at the n-th (1-based) arrival at
+  ``point`` — see :data:`KILL_POINTS`.  :func:`fork_resume` does the same in a forked child.
 """
 
 from __future__ import annotations
@@ -162,15 +162,17 @@ def drive(runner) -> None:
 
 
 # -- child-process commands -----------------------------------------------------------------------
-def _run(db: str, session: str, kill: str = "", move_s: str = "0.02") -> int:
+def resume_synthetic(db: str, session: int, kill: str = "", move_s: float = 0.02) -> int:
+    """Resume ``session`` (taking a stale lock over) and run it to its end on the synthetic pair; the
+    ``run`` command, and the body of :func:`fork_resume`."""
     from core.runner import SessionConfig, SessionRunner
     from sessions.store import Store
 
     switch = KillSwitch(kill or None)
     store = Store(db)
-    info = store.get_session(int(session))
+    info = store.get_session(session)
     config = SessionConfig.from_dict(info.config)
-    log = store.open_log(int(session), writer=True, take_over=True)
+    log = store.open_log(session, writer=True, take_over=True)
     switch.watch_commits(store.db.conn)
     begin = log.begin
 
@@ -178,12 +180,31 @@ def _run(db: str, session: str, kill: str = "", move_s: str = "0.02") -> int:
         switch.at("begin")
         begin(record)
     log.begin = begin_then  # instrument this child's log only
-    executor, sensor = synthetic_pair(config.seed, log.records(), move_s=float(move_s), kill=switch)
+    executor, sensor = synthetic_pair(config.seed, log.records(), move_s=move_s, kill=switch)
     print("started", flush=True)
     drive(SessionRunner(config, executor, sensor, log))
     log.set_status("finished", "synthetic run complete")
     log.close()
     return 0
+
+
+def fork_resume(db: str, session: int, kill: str) -> int:
+    """:func:`resume_synthetic` in a forked child process (no interpreter start-up: the kill tests
+    stay fast); returns its exit code, ``-9`` when the kill switch fired.  The parent must hold no
+    session lock while forking (a flock is shared with the child through the inherited descriptor)."""
+    pid = os.fork()
+    if pid == 0:
+        code = 1
+        try:
+            code = resume_synthetic(db, session, kill)
+        except BaseException:
+            import traceback
+
+            traceback.print_exc()
+        finally:
+            os._exit(code)
+    _, status = os.waitpid(pid, 0)
+    return os.waitstatus_to_exitcode(status)
 
 
 def _hold_lock(db: str, session: str) -> int:
@@ -211,7 +232,8 @@ def main(argv: list[str]) -> int:
     if command == "hold-exclusive":
         return _hold_exclusive(*rest)
     if command == "run":
-        return _run(*rest)
+        db, session, *kill = rest
+        return resume_synthetic(db, int(session), *kill)
     raise SystemExit(f"unknown command {command!r}")
 
 

@@ -1,8 +1,9 @@
 """Resume after real SIGKILLs: while planning, while the arm moves, while committing, and at random times.
 
-Each test kills a child process (``python -m sessions.testing run``) that drives ``core.runner.SessionRunner``
-on the synthetic executor and sensor, resumes it in a new process, and compares the final trial sequence
-with an uninterrupted in-process run of the same configuration and seed.
+Each test kills a child process that drives ``core.runner.SessionRunner`` on the synthetic executor and
+sensor — forked from the test at fixed points, or a fresh ``python -m sessions.testing run`` at random
+times — resumes it in a fresh interpreter, and compares the final trial sequence with an uninterrupted
+in-process run of the same configuration and seed.
 """
 
 import copy
@@ -20,7 +21,7 @@ from core.cem import CEMConfig
 from core.protocols import FailureCode, Phase, TrialStatus
 from core.runner import SessionConfig, SessionRunner
 from sessions.store import Store
-from sessions.testing import drive, synthetic_pair
+from sessions.testing import drive, fork_resume, synthetic_pair
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = SessionConfig(algorithm="mab+cem", stop=TrainingStopRule(max_trials=6),
@@ -107,9 +108,7 @@ def test_sigkill_at_each_point_then_resume_gives_the_uninterrupted_sequence(tmp_
     log = store.open_log(sid, writer=False)
     for spec in kills:
         before = log.records()
-        p = _child(store, sid, spec)
-        _, err = p.communicate(timeout=60)
-        assert p.returncode == -signal.SIGKILL, f"{spec}: {err}"
+        assert fork_resume(str(store.path), sid, spec) == -signal.SIGKILL, spec
         after = log.records()
         _check_kill(before, after, spec.split(":")[0])
         if not spec.startswith("begin"):
