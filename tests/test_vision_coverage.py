@@ -159,3 +159,11 @@ def test_camera_coverage_sensor_over_a_callable_source(red):
     dark = CameraCoverageSensor(CallableSource(lambda: np.zeros((H, W, 3), np.uint8), name="cam0"), calib)
     with pytest.raises(CameraError, match="cam0: black frame"):
         dark.measure()
+
+
+def test_the_bench_baseline_measures_the_same_thing(red):
+    from vision.bench import naive_coverage
+
+    calib, flat_px, rng = red
+    frame, truth = synthetic_frame(H, W, LAID[1], rng, shadow=False)
+    assert naive_coverage(frame, calib) == pytest.approx(truth.sum() / flat_px, abs=0.015)
