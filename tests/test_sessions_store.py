@@ -254,6 +254,11 @@ def test_read_only_log_refuses_writes_and_sessions_list_progress(store):
     info = store.list_sessions(garment="towel-1")[0]
     assert info.status == "paused" and info.holder is None and info.needs_resume
     store.set_session_status(sid, "finished", "stop rule met")
+    # A single statement outside db.atomic() commits by itself (sqlite-utils 4): another connection sees it.
+    other = sqlite3.connect(store.path)
+    assert other.execute("SELECT status, status_reason FROM sessions WHERE id = ?", [sid]).fetchone() == (
+        "finished", "stop rule met")
+    other.close()
     with pytest.raises(StoreError, match="is finished"):
         store.open_log(sid)
     assert store.get_session(sid).finished_at is not None
