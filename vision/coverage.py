@@ -3,12 +3,13 @@
 Paper (Sec. IV): coverage = visible garment area / area of the garment laid flat.  Choices the paper
 leaves open, made here:
 
-* **Working resolution.**  The mask is computed on the table region's bounding box, box-filtered down
+* **Working resolution.**  The mask is computed on the table region's bounding box, filtered down
   by a power of two ``scale`` until it has about ``CoverageSettings.work_pixels`` pixels (a 4K frame:
-  4x4 blocks), and each working pixel counts for ``scale**2`` camera pixels (or the mm^2 it covers on
-  the table, for a metric region).  Box filtering averages a block's colours, so a block counts as
-  garment when its mean colour is in range: boundary blocks are split roughly evenly and the area
-  error stays well under a coverage point (``tests/test_vision_coverage.py`` checks 0.5 points
+  4x4 blocks, each represented by the mean of its central 2x2; full HD: 2x2 means), and each working
+  pixel counts for ``scale**2`` camera pixels (or the mm^2 it covers on the table, for a metric
+  region).  A block counts as garment when its mean colour is in range: outline blocks are split
+  roughly evenly (the fitted ranges put the table-side bounds midway) and the area error stays
+  well under a coverage point (``tests/test_vision_coverage.py`` checks 0.5 points
   against the full-resolution count), for about a tenth of the full-resolution cost.  The reference
   area is measured by this same pipeline (``auto_calibrate``), so a flat garment reads 100 %.
 * **Blobs.**  The largest connected component plus every other piece of at least ``min_piece_frac``
@@ -112,9 +113,12 @@ def downsample(frame: np.ndarray, region: TableRegion, work_pixels: int) -> tupl
     x0, y0, x1, y1 = geom.crop
     small = frame[y0:y1, x0:x1]
     s = geom.scale
-    while s > 1:  # INTER_AREA at exactly 1/2 is OpenCV's fast 2x2 mean; chained it is the s x s mean
+    while s >= 4:  # INTER_LINEAR at exactly 1/4 is the mean of each 4x4 block's central 2x2: a third of
+        # the cost of two 2x2 means, centred where the geometry puts the block's centre (4j + 1.5)
+        small = cv2.resize(small, (small.shape[1] // 4, small.shape[0] // 4), interpolation=cv2.INTER_LINEAR)
+        s //= 4
+    if s == 2:  # INTER_AREA at exactly 1/2 is OpenCV's fast 2x2 mean
         small = cv2.resize(small, (small.shape[1] // 2, small.shape[0] // 2), interpolation=cv2.INTER_AREA)
-        s //= 2
     return small, geom
 
 
