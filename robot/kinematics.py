@@ -125,15 +125,30 @@ def arm_points_m(q_samples_rad, model: str = "ur5",
     q = np.asarray(q_samples_rad, dtype=float)
     if q.ndim != 2 or q.shape[1] != 6:
         raise ValueError(f"joint samples must have shape (N, 6), got {q.shape}")
+    return arm_points_by_joint_m(np.ascontiguousarray(q.T), model, tool_length_m).transpose(2, 0, 1)
+
+
+def arm_points_by_joint_m(q_by_joint_rad: np.ndarray, model: str = "ur5",
+                          tool_length_m: float = DEFAULT_TOOL_LENGTH_M, tcp_only: bool = False,
+                          float32_trig: bool = False) -> np.ndarray:
+    """:func:`arm_points_m` for joints given as rows, (6, N) -> (5, 3, N) (or (1, 3, N) with
+    ``tcp_only``): contiguous rows keep numpy's trig and arithmetic fast for long streams.
+
+    ``float32_trig``: sines and cosines in single precision (numpy vectorises those, ~14x faster than
+    double here), the rest in double; positions are then off by < 1e-6 m within 2 m of the base (the
+    safety checker's use: its clearances are centimetres).
+    """
+    q = q_by_joint_rad
     dh = dh_params(model)
     d1, d4, d5, d6 = dh.d[0], dh.d[3], dh.d[4], dh.d[5]
     a2, a3 = dh.a[1], dh.a[2]
-    c1, s1 = np.cos(q[:, 0]), np.sin(q[:, 0])
-    q23 = q[:, 1] + q[:, 2]
-    q234 = q23 + q[:, 3]
-    c2, s2, c23, s23 = np.cos(q[:, 1]), np.sin(q[:, 1]), np.cos(q23), np.sin(q23)
-    c234, s234 = np.cos(q234), np.sin(q234)
-    c5, s5 = np.cos(q[:, 4]), np.sin(q[:, 4])
+    q23 = q[1] + q[2]
+    q234 = q23 + q[3]
+    angles = np.stack((q[0], q[1], q23, q234, q[4]))
+    if float32_trig:
+        angles = angles.astype(np.float32)
+    cos, sin = np.cos(angles).astype(float, copy=False), np.sin(angles).astype(float, copy=False)
+    (c1, c2, c23, c234, c5), (s1, s2, s23, s234, s5) = cos, sin
     # In-plane reach r along h = (c1, s1, 0) and height z; n = (s1, -c1, 0) is the joint-2..4 axis.
     r_elbow = a2 * c2
     z_elbow = d1 + a2 * s2
@@ -142,26 +157,27 @@ def arm_points_m(q_samples_rad, model: str = "ur5",
     r_w2 = r_w1 + d5 * s234  # z4 = s234 h - c234 e_z
     z_w2 = z_w1 - d5 * c234
     # z5 = c5 n - s5 x4 with x4 = c234 h + s234 e_z
-    z5_r, z5_n, z5_z = -s5 * c234, c5, -s5 * s234
-    out = np.empty((q.shape[0], 5, 3))
+    z5_r, z5_z = -s5 * c234, -s5 * s234
     tip = d6 + tool_length_m
-    for k, (r, n_off, z) in enumerate((
-        (r_elbow, 0.0, z_elbow),
-        (r_w1, d4, z_w1),
-        (r_w2, d4, z_w2),
-        (r_w2 + d6 * z5_r, d4 + d6 * z5_n, z_w2 + d6 * z5_z),
-        (r_w2 + tip * z5_r, d4 + tip * z5_n, z_w2 + tip * z5_z),
-    )):
-        out[:, k, 0] = r * c1 + n_off * s1
-        out[:, k, 1] = r * s1 - n_off * c1
-        out[:, k, 2] = z
+    points = [(r_w2 + tip * z5_r, d4 + tip * c5, z_w2 + tip * z5_z)]
+    if not tcp_only:
+        points = [(r_elbow, 0.0, z_elbow), (r_w1, d4, z_w1), (r_w2, d4, z_w2),
+                  (r_w2 + d6 * z5_r, d4 + d6 * c5, z_w2 + d6 * z5_z), *points]
+    out = np.empty((len(points), 3, q.shape[1]))
+    for k, (r, n_off, z) in enumerate(points):
+        out[k, 0] = r * c1 + n_off * s1
+        out[k, 1] = r * s1 - n_off * c1
+        out[k, 2] = z
     return out
 
 
 def tcp_positions_m(q_samples_rad, model: str = "ur5",
                     tool_length_m: float = DEFAULT_TOOL_LENGTH_M) -> np.ndarray:
     """Tool-point positions (N, 3) in the base frame for joint samples (N, 6)."""
-    return arm_points_m(q_samples_rad, model, tool_length_m)[:, 4, :]
+    q = np.asarray(q_samples_rad, dtype=float)
+    if q.ndim != 2 or q.shape[1] != 6:
+        raise ValueError(f"joint samples must have shape (N, 6), got {q.shape}")
+    return arm_points_by_joint_m(np.ascontiguousarray(q.T), model, tool_length_m, tcp_only=True)[0].T
 
 
 # -- the planar map of the fling -------------------------------------------------------------------

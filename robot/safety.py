@@ -23,7 +23,7 @@ import numpy as np
 
 from robot.arm import CheckedPlan, CyclePlan, SegmentKind
 from robot.config import JOINT_NAMES, SafetyLimits
-from robot.kinematics import POINT_NAMES, arm_points_m
+from robot.kinematics import POINT_NAMES, arm_points_by_joint_m
 
 _APPROVED: dict[int, weakref.ref] = {}
 
@@ -132,89 +132,106 @@ class SafetyChecker:
                                               limit=float(lims.min()))
 
     def _check_samples(self, s: _Stream, q_now: np.ndarray) -> None:
+        """All sample checks on the (6, N) stream; each is one reduction unless it finds something."""
         lim = self.limits
         dt = s.dt
         for arr, what in ((s.q, "position"), (s.qd, "velocity"), (s.qdd, "acceleration")):
-            bad = ~np.isfinite(arr)
-            if bad.any():
-                k, j = _first(bad)
-                s.fail(k, JOINT_NAMES[j], what, arr[k, j], float("nan"), f"{what} {arr[k, j]} is not finite")
-        off = np.abs(s.q[0] - q_now)
+            if not np.isfinite(arr).all():
+                j, k = _first(~np.isfinite(arr))
+                s.fail(k, JOINT_NAMES[j], what, arr[j, k], float("nan"), f"{what} {arr[j, k]} is not finite")
+        off = np.abs(s.q[:, 0] - q_now)
         if off.max() > lim.continuity_tol_rad:
             j = int(np.argmax(off))
             s.fail(0, JOINT_NAMES[j], "start offset", off[j], lim.continuity_tol_rad,
-                   f"starts at {s.q[0, j]:.4f} rad but the arm is at {q_now[j]:.4f} rad: "
-                   f"off by {off[j]:.4f} rad, "
-                   f"more than the continuity limit {lim.continuity_tol_rad:.4f} rad")
+                   f"starts at {s.q[j, 0]:.4f} rad but the arm is at {q_now[j]:.4f} rad: "
+                   f"off by {off[j]:.4f} rad, more than the continuity limit "
+                   f"{lim.continuity_tol_rad:.4f} rad")
         for k, when in ((0, "starts"), (s.n - 1, "ends")):
-            j = int(np.argmax(np.abs(s.qd[k])))
-            if abs(s.qd[k, j]) > lim.start_speed_tol_rad_s:
-                s.fail(k, JOINT_NAMES[j], "rest velocity", s.qd[k, j], lim.start_speed_tol_rad_s,
-                       f"{when} moving at {s.qd[k, j]:.4f} rad/s; a plan {when} at rest "
+            j = int(np.argmax(np.abs(s.qd[:, k])))
+            if abs(s.qd[j, k]) > lim.start_speed_tol_rad_s:
+                s.fail(k, JOINT_NAMES[j], "rest velocity", s.qd[j, k], lim.start_speed_tol_rad_s,
+                       f"{when} moving at {s.qd[j, k]:.4f} rad/s; a plan {when} at rest "
                        f"(limit {lim.start_speed_tol_rad_s:g} rad/s)")
-        self._over(s, s.q < self._qmin, s.q, self._qmin, "position", "rad", below=True)
-        self._over(s, s.q > self._qmax, s.q, self._qmax, "position", "rad")
-        self._over(s, np.abs(s.qd) > self._vmax, s.qd, self._vmax, "velocity", "rad/s")
-        step_v = np.diff(s.q, axis=0) / dt
-        self._over(s, np.abs(step_v) > self._vmax, step_v, self._vmax, "step velocity", "rad/s", offset=1)
-        self._over(s, np.abs(s.qdd) > self._amax, s.qdd, self._amax, "acceleration", "rad/s^2")
-        step_a = np.diff(s.qd, axis=0) / dt
-        self._over(s, np.abs(step_a) > self._amax, step_a, self._amax, "step acceleration", "rad/s^2",
-                   offset=1)
+        self._over(s, s.q, self._qmin, "position", "rad", below=True)
+        self._over(s, s.q, self._qmax, "position", "rad", absolute=False)
+        self._over(s, s.qd, self._vmax, "velocity", "rad/s")
+        step_v = np.diff(s.q, axis=1)
+        step_v /= dt
+        self._over(s, step_v, self._vmax, "step velocity", "rad/s", offset=1)
+        self._over(s, s.qdd, self._amax, "acceleration", "rad/s^2")
+        step_a = np.diff(s.qd, axis=1)
+        step_a /= dt
+        self._over(s, step_a, self._amax, "step acceleration", "rad/s^2", offset=1)
         # Samples must agree: q steps with the trapezoid of qd, qd steps with the trapezoid of qdd.
-        q_gap = np.abs(step_v * dt - (s.qd[1:] + s.qd[:-1]) * (dt / 2))
-        self._over(s, q_gap > lim.consistency_tol_rad, q_gap, lim.consistency_tol_rad,
-                   "position step vs. sampled velocity", "rad", offset=1)
-        v_gap = np.abs(step_a * dt - (s.qdd[1:] + s.qdd[:-1]) * (dt / 2))
-        self._over(s, v_gap > lim.consistency_tol_rad_s, v_gap, lim.consistency_tol_rad_s,
-                   "velocity step vs. sampled acceleration", "rad/s", offset=1)
+        q_gap = (step_v - (s.qd[:, 1:] + s.qd[:, :-1]) / 2) * dt
+        self._over(s, q_gap, lim.consistency_tol_rad, "position step vs. sampled velocity", "rad", offset=1)
+        v_gap = (step_a - (s.qdd[:, 1:] + s.qdd[:, :-1]) / 2) * dt
+        self._over(s, v_gap, lim.consistency_tol_rad_s, "velocity step vs. sampled acceleration", "rad/s",
+                   offset=1)
         self._check_workspace(s)
 
     def _check_workspace(self, s: _Stream) -> None:
-        pts = arm_points_m(s.q, self.limits.robot_model, self.limits.tool_length_m)  # (N, 5, 3)
-        for bad, side in ((pts < self._box_lo, "below"), (pts > self._box_hi, "above")):
-            if not bad.any():
+        pts = arm_points_by_joint_m(s.q, self.limits.robot_model, self.limits.tool_length_m,
+                                    float32_trig=True)  # (5, 3, N), < 1 um off
+        for ext, bound, side in ((pts.min(axis=2), self._box_lo, "below"),
+                                 (pts.max(axis=2), self._box_hi, "above")):
+            out = ext < bound if side == "below" else ext > bound
+            if not out.any():
                 continue
-            flat = bad.reshape(s.n, -1)
-            k = int(np.argmax(flat.any(axis=1)))
-            c = int(np.argmax(flat[k]))
-            p, axis = divmod(c, 3)
-            limit = (self._box_lo if side == "below" else self._box_hi)[p, axis]
+            # earliest sample at which any point leaves the box on any axis
+            hits = [(int(np.argmax(pts[p, a] < bound[p, a] if side == "below" else pts[p, a] > bound[p, a])),
+                     p, a) for p, a in zip(*np.nonzero(out), strict=True)]
+            k, p, axis = min(hits)
+            limit = bound[p, axis]
             where = ("the table clearance" if side == "below" and axis == 2 else "the workspace box")
-            s.fail(k, POINT_NAMES[p], f"{'xyz'[axis]} position", pts[k, p, axis], limit,
-                   f"{'xyz'[axis]} {pts[k, p, axis]:.3f} m is {side} {where} limit {limit:.3f} m "
+            s.fail(k, POINT_NAMES[p], f"{'xyz'[axis]} position", pts[p, axis, k], limit,
+                   f"{'xyz'[axis]} {pts[p, axis, k]:.3f} m is {side} {where} limit {limit:.3f} m "
                    f"(base frame; table plane z {self.limits.table_z_m:.3f} m)")
 
     @staticmethod
-    def _over(s: _Stream, bad: np.ndarray, values: np.ndarray, limit: np.ndarray | float, what: str,
-              unit: str, below: bool = False, offset: int = 0) -> None:
-        if not bad.any():
+    def _over(s: _Stream, values: np.ndarray, limit: np.ndarray | float, what: str, unit: str,
+              below: bool = False, absolute: bool = True, offset: int = 0) -> None:
+        """Fail at the earliest sample where ``values`` (6, M) exceeds ``limit`` in magnitude (or, with
+        ``absolute=False``, in value; with ``below``, falls below it)."""
+        lim = np.broadcast_to(np.asarray(limit, dtype=float), (6,))
+        if below:
+            bad_rows = values.min(axis=1) < lim
+        elif absolute:
+            bad_rows = np.maximum(values.max(axis=1), -values.min(axis=1)) > lim
+        else:
+            bad_rows = values.max(axis=1) > lim
+        if not bad_rows.any():
             return
-        k, j = _first(bad)
-        lim = float(np.broadcast_to(limit, (6,))[j])
+        rows = np.flatnonzero(bad_rows)
+        sub = values[rows]
+        mask = sub < lim[rows, None] if below else (np.abs(sub) if absolute else sub) > lim[rows, None]
+        i, k = _first(mask)
+        j = int(rows[i])
+        v = float(values[j, k])
         verb = "is below limit" if below else "exceeds limit"
-        v = float(values[k, j])
         shown = v if what == "position" else abs(v)
-        s.fail(k + offset, JOINT_NAMES[j], what, v, lim, f"{what} {shown:.4g} {unit} {verb} {lim:.4g} {unit}")
+        s.fail(k + offset, JOINT_NAMES[j], what, v, float(lim[j]),
+               f"{what} {shown:.4g} {unit} {verb} {lim[j]:.4g} {unit}")
 
 
 def _first(bad: np.ndarray) -> tuple[int, int]:
-    """Earliest sample (then lowest joint) where ``bad`` (N, 6) is set."""
-    k = int(np.argmax(bad.any(axis=1)))
-    return k, int(np.argmax(bad[k]))
+    """(row, column) of the earliest column (then lowest row) set in ``bad`` (rows = joints)."""
+    k = int(np.argmax(bad.any(axis=0)))
+    return int(np.argmax(bad[:, k])), k
 
 
 class _Stream:
-    """All samples of a plan concatenated, with the map back to (segment, time within it)."""
+    """All samples of a plan concatenated, joints as rows, with the map back to (segment, time)."""
 
     def __init__(self, plan: CyclePlan) -> None:
         segs = plan.segments
         self.plan = plan
         self.dt = float(plan.dt_s)
-        self.q = np.concatenate([s.trajectory.q_rad for s in segs])
-        self.qd = np.concatenate([s.trajectory.qd_rad_s for s in segs])
-        self.qdd = np.concatenate([s.trajectory.qdd_rad_s2 for s in segs])
-        self.n = self.q.shape[0]
+        # (6, N) in C order: joints as contiguous rows, which keeps the reductions and the trig fast
+        self.n = sum(s.trajectory.n_samples for s in segs)
+        self.q, self.qd, self.qdd = (
+            np.concatenate([getattr(s.trajectory, name).T for s in segs], axis=1, out=np.empty((6, self.n)))
+            for name in ("q_rad", "qd_rad_s", "qdd_rad_s2"))
         self._starts = np.cumsum([0] + [s.trajectory.n_samples for s in segs])
 
     def locate(self, k: int) -> tuple[str, float]:
