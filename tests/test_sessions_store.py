@@ -332,5 +332,5 @@ def test_a_damaged_trial_row_is_reported_with_the_file(store):
         with pytest.raises(StoreError, match=r"from .*lab\.sqlite: a stored trial is damaged"):
             log.records()
         store.db.execute("UPDATE trials SET params = '{}', phase = 'warp' WHERE idx = 0")
-        with pytest.raises(StoreError, match="'warp' is not a valid Phase"):
+        with pytest.raises(StoreError, match="bad value 'warp'"):
             log.records()
