@@ -23,6 +23,7 @@ leaves open, made here:
 
 from __future__ import annotations
 
+import threading
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -62,14 +63,16 @@ class Geometry:
 
 
 _GEOMETRY: OrderedDict[tuple, Geometry] = OrderedDict()
+_GEOMETRY_LOCK = threading.Lock()  # the runner's thread and the console's may measure at once
 
 
 def _geometry(region: TableRegion, work_pixels: int) -> Geometry:
     key = (region.key(), work_pixels)
-    geom = _GEOMETRY.get(key)
-    if geom is not None:
-        _GEOMETRY.move_to_end(key)
-        return geom
+    with _GEOMETRY_LOCK:
+        geom = _GEOMETRY.get(key)
+        if geom is not None:
+            _GEOMETRY.move_to_end(key)
+            return geom
     w, h = region.frame_size
     bx0, by0, bx1, by1 = region.bbox()
     scale = 1
@@ -101,9 +104,10 @@ def _geometry(region: TableRegion, work_pixels: int) -> Geometry:
         ys = y0 + np.arange(hs) * scale + (scale - 1) / 2
         weights = (region.area_weights(xs, ys) * scale**2).astype(np.float32)
     geom = Geometry(scale, (x0, y0, x1, y1), region_mask, ring, weights, int(cv2.countNonZero(region_mask)))
-    _GEOMETRY[key] = geom
-    while len(_GEOMETRY) > 8:
-        _GEOMETRY.popitem(last=False)
+    with _GEOMETRY_LOCK:
+        _GEOMETRY[key] = geom
+        while len(_GEOMETRY) > 8:
+            _GEOMETRY.popitem(last=False)
     return geom
 
 
