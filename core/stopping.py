@@ -78,6 +78,13 @@ class _Rule:
     def to_dict(self) -> dict:
         return {"rule": self.name, **asdict(self)}
 
+    @classmethod
+    def from_dict(cls, d: Mapping) -> StopRule:
+        rule = rule_from_dict(d)
+        if not isinstance(rule, cls):
+            raise ValueError(f"{cls.__name__}.from_dict given a {d.get('rule')!r} rule")
+        return rule
+
 
 @dataclass(frozen=True)
 class ZScoreRule(_Rule):

@@ -138,7 +138,13 @@ def test_every_rule_stops_at_the_budget_and_round_trips_through_json(config):
     rule = make_rule(config, mu=0.7, sigma=0.05)
     assert rule.should_stop([0.1] * 4, np.random.default_rng(0)) == (True, "budget of 4 fling(s) reached")
     assert rule_from_dict(json.loads(json.dumps(rule.to_dict()))) == rule
+    assert type(rule).from_dict(rule.to_dict()) == rule
     assert rule.to_dict()["rule"] == config["rule"]
+
+
+def test_from_dict_of_one_rule_refuses_another():
+    with pytest.raises(ValueError, match=r"ZScoreRule\.from_dict given a 'budget_ei' rule"):
+        ZScoreRule.from_dict(BudgetEIRule(0.7, 0.05).to_dict())
 
 
 def test_factory_defaults_are_the_papers():
