@@ -19,10 +19,12 @@ Choices the paper leaves open, made here for BO:
 - Hyperparameters are fitted by L-BFGS-B on the log marginal likelihood with at most ``max_fun_evals``
   evaluations per proposal, warm-started from the previous proposal's optimum: the optimisation is
   amortised over the trials, which keeps a proposal with 200 observations near 100 ms on two cores (a
-  cold full fit takes ~0.3 s).  Warm starts alone can stay in the "everything is noise" optimum that a
-  handful of initial points supports (seen on synthetic tests: flat GP, arbitrary incumbent), so while
-  there are at most ``restart_until`` observations (where a fit costs a few ms) each fit also starts
-  from the default hyperparameters and the higher likelihood wins.  The fitted hyperparameters are part
+  cold full fit takes ~0.3 s) -- with OpenBLAS single-threaded: its default thread pool makes the fits
+  5-10x slower on a loaded machine (scipy/scipy#22438; ``OPENBLAS_NUM_THREADS=1``).
+- Warm starts alone can stay in the "everything is noise" optimum that a handful of initial points
+  supports (seen on synthetic tests: flat GP, arbitrary incumbent), so while there are at most
+  ``restart_until`` observations (where a fit costs a few ms) each fit also starts from the default
+  hyperparameters and the higher likelihood wins.  The fitted hyperparameters are part
   of the state, so a restored learner makes exactly the proposals the uninterrupted one would; nothing
   in the fit is random.
 """
