@@ -352,7 +352,7 @@ class FlingLabApp(App[int]):
             self.dashboard = build_dashboard(self._view, self.records, space, title=self.ctl.session_title,
                                              state=self._state, message=self._message)
         for screen in self._panels():
-            if screen.is_mounted:
+            if screen.is_mounted:  # a screen mounted later reads app.dashboard in its on_mount
                 screen.update_dashboard(self.dashboard)
 
     @property

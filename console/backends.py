@@ -61,8 +61,10 @@ class Backend:
     source: Any  # vision.camera.FrameSource
     make_sensor: Callable[[Any, Any], CoverageSensor]  # (HSVCalibration, TableRegion) -> sensor
     default_region: Callable[[tuple[int, int]], Any]  # frame size (w, h) -> vision.table.TableRegion
-    lay_flat: Callable[[], None] | None = None  # the twin lays its garment flat; a person does on the UR5
-    recover: Callable[[], str] | None = None  # guided protective-stop recovery (operator confirms first)
+    # A frame of the garment laid flat (calibration).  The twin renders its garment flat with the arm
+    # out of view; None on the UR5, where a person lays it flat and the next camera frame is used.
+    flat_frame: Callable[[], np.ndarray] | None = None
+    recover: Callable[[], str] | None = None  # guided protective-stop recovery (operator confirmed)
     limits_text: str = ""
     closers: list[Callable[[], None]] = field(default_factory=list)
 
@@ -72,26 +74,27 @@ class Backend:
         self.closers.clear()
 
 
+# The part of the twin's table the overhead camera sees (world frame, m): TL, TR, BR, BL from above.
+TWIN_TABLE_BOX_M = np.array([[-0.9, 1.45], [0.9, 1.45], [0.9, -0.35], [-0.9, -0.35]])
+
+
 def _sensor_factory(source) -> Callable[[Any, Any], CoverageSensor]:
     from vision.coverage import CameraCoverageSensor
 
     return lambda calibration, region: CameraCoverageSensor(source, calibration, region)
 
 
-def _region_factory() -> Callable[[tuple[int, int]], Any]:
-    from vision.table import TableRegion
-
-    return TableRegion.whole_frame
-
-
-def _motion_stack(arm) -> tuple[FlingExecutor, str]:
+def _motion_stack(arm_factory: Callable[[Any, Any], Any]) -> tuple[Any, FlingExecutor, str]:
+    """(arm, executor, limits text): one MotionConfig and the SafetyLimits made for it, shared by the
+    arm and the executor's checker (one place for each limit)."""
+    from robot.config import MotionConfig, SafetyLimits
     from robot.executor import ArmFlingExecutor
     from robot.safety import SafetyChecker
 
-    from robot.config import MotionConfig, SafetyLimits
-
-    config, limits = MotionConfig(), SafetyLimits()
-    return ArmFlingExecutor(arm, config, SafetyChecker(limits)), describe_limits(limits)
+    config = MotionConfig()
+    checker = SafetyChecker(SafetyLimits.for_motion(config))
+    arm = arm_factory(config, checker)
+    return arm, ArmFlingExecutor(arm, config, checker), describe_limits(checker.limits)
 
 
 def describe_limits(limits: Any) -> str:
@@ -110,58 +113,72 @@ def describe_limits(limits: Any) -> str:
 
 
 def build_twin(options: BackendOptions, garment: str, seed: int) -> Backend:
-    from robot.sim.camera import OverheadCamera
-    from robot.sim.world import TwinWorld
+    from dataclasses import replace
 
+    from robot.sim.camera import OverheadCamera
     from robot.sim.garments import get_garment
+    from robot.sim.world import TwinConfig, TwinWorld
     from vision.camera import CallableSource, open_source
+    from vision.table import TableRegion
 
     try:
         spec = get_garment(garment)
     except (KeyError, LookupError, ValueError) as exc:
         raise BackendError(f"garment {garment!r} is not in the twin's library: {exc}") from exc
-    world = TwinWorld(spec, **options.twin_overrides, seed=seed)
-    executor, limits_text = _motion_stack(world.arm)
+    sim_config = TwinConfig(**options.twin_overrides)
+
+    worlds: list[TwinWorld] = []
+
+    def make_arm(config, checker):
+        worlds.append(TwinWorld(spec, seed, config, sim_config, limits=checker.limits))
+        return worlds[0].arm  # the SimArm: the same Arm interface as the UR5 driver
+
+    _, executor, limits_text = _motion_stack(make_arm)
+    world = worlds[0]
+    camera = OverheadCamera()
+    rng = np.random.default_rng(seed + 1)
     if options.camera in (None, "twin"):
-        camera = OverheadCamera()
-        rng = np.random.default_rng(seed + 1)
         source = CallableSource(lambda: camera.render(world.scene(), rng), name="twin overhead camera")
     else:
         source = open_source(options.camera)
+
+    def flat_frame() -> np.ndarray:
+        scene = world.scene()
+        return camera.render(replace(scene, vertices_m=world.flat_state(), occluders=()), rng)
+
+    def table_region(frame_size: tuple[int, int]):
+        return TableRegion(camera.table_to_pixel(TWIN_TABLE_BOX_M), frame_size)
+
     return Backend(
         kind="twin", label=options.label, executor=executor, source=source,
-        make_sensor=_sensor_factory(source), default_region=_region_factory(),
-        lay_flat=lambda: world.lay_flat(), recover=None, limits_text=limits_text,
-        closers=[source.close],
+        make_sensor=_sensor_factory(source), default_region=table_region,
+        flat_frame=flat_frame if options.camera in (None, "twin") else None, recover=None,
+        limits_text=limits_text, closers=[source.close],
     )
 
 
 def build_ur5(options: BackendOptions, garment: str, seed: int) -> Backend:
     from robot.ur5 import UR5Arm
-
     from vision.camera import open_source
+    from vision.table import TableRegion
 
     if not options.host:
         raise BackendError("--robot ur5 needs --host")
     try:
-        arm = UR5Arm(options.host)
+        arm, executor, limits_text = _motion_stack(
+            lambda config, checker: UR5Arm(options.host, checker=checker))
     except Exception as exc:
         raise BackendError(f"cannot connect to the UR controller at {options.host}: {exc}") from exc
-    executor, limits_text = _motion_stack(arm)
     try:
         source = open_source(options.camera)
     except Exception as exc:
-        close = getattr(arm, "close", None)
-        if close:
-            close()
+        arm.close()
         raise BackendError(f"--camera {options.camera!r}: {exc}") from exc
-    closers = [source.close]
-    if hasattr(arm, "close"):
-        closers.insert(0, arm.close)
     return Backend(
         kind="ur5", label=options.label, executor=executor, source=source,
-        make_sensor=_sensor_factory(source), default_region=_region_factory(),
-        lay_flat=None, recover=arm.recover_protective_stop, limits_text=limits_text, closers=closers,
+        make_sensor=_sensor_factory(source), default_region=TableRegion.whole_frame,
+        flat_frame=None, recover=lambda: arm.recover_protective_stop(confirm=None),
+        limits_text=limits_text, closers=[arm.close, source.close],
     )
 
 

@@ -309,14 +309,20 @@ class Controller:
         overlay[mask] = (overlay[mask] * 0.55 + np.array((255, 160, 0)) * 0.45).astype(np.uint8)
         return Preview(frame, overlay, None, ())
 
+    def _flat(self) -> np.ndarray:
+        """A frame of the garment laid flat: the twin renders one; on the UR5 the operator has laid it
+        flat and this is the next camera frame."""
+        backend = self.ensure_backend()
+        if backend.flat_frame is None:
+            return self._grab()
+        self._grab()  # sets the frame size and the default region
+        return backend.flat_frame()
+
     def auto_calibrate(self) -> None:
-        """Lay the garment flat (the twin does it; on the UR5 the operator has), grab a frame, fit."""
+        """Fit HSV ranges and the 100 % reference from one frame of the garment laid flat."""
         from vision.calibration import auto_calibrate
 
-        backend = self.ensure_backend()
-        if backend.lay_flat is not None:
-            backend.lay_flat()
-        frame = self._grab()
+        frame = self._flat()
         cal, quality = auto_calibrate(frame, self._region, garment=self.garment.name)
         self._calibration, self._quality, self._flat_frame = cal, quality, frame
         r = cal.ranges[0]
@@ -328,10 +334,7 @@ class Controller:
 
         from vision.coverage import measure_coverage
 
-        backend = self.ensure_backend()
-        if backend.lay_flat is not None:
-            backend.lay_flat()
-        frame = self._grab()
+        frame = self._flat()
         cal = self._calibration_from_ranges(keep_reference=False)
         unit = "reference_area_mm2" if self._region.metric else "reference_area_px"
         probe = measure_coverage(frame, dc_replace(cal, **{unit: 1.0}), self._region)  # area in its unit
@@ -421,13 +424,13 @@ class Controller:
         return config
 
     def _informed_prior(self, kind: str, garment: GarmentChoice, config):
-        from core.priors import build_prior
-        from sessions.priors import arm_stats
+        """All-Garment or Category prior from the finished training sessions in this database (the
+        garment being learned left out of its own prior)."""
+        from sessions.priors import prior_for
 
-        stats = [s for s in arm_stats(self.store) if s.garment != garment.name]
         try:
-            category = garment.category if kind == "category" else None
-            return build_prior(stats, config.space.n_arms, kind, category)
+            return prior_for(self.store, config.space.n_arms, kind,
+                             garment.category if kind == "category" else None, exclude_garment=garment.name)
         except ValueError as exc:
             raise SettingsError(f"prior {kind!r}: {exc}") from exc
 
@@ -552,9 +555,16 @@ class Controller:
         return backend.recover()
 
     def export(self, fmt: str) -> str:
+        """Write the open session's trials and summary beside the database; returns the file's path."""
         from sessions.export import export_session
+        from sessions.paths import data_dir_for
 
-        return str(export_session(self.store, self.session_id, fmt))
+        text = export_session(self.store, self.session_id, fmt)
+        folder = data_dir_for(self.store.path) / "exports"
+        folder.mkdir(parents=True, exist_ok=True)
+        path = folder / f"session-{self.session_id:04d}.{fmt}"
+        path.write_text(text)
+        return str(path)
 
 
 class _NoExecutor:

@@ -118,10 +118,14 @@ def open_for_resume(ctl: Controller, session_id: int, err: Console) -> None:
         ctl.open_session(session_id, take_over=True)
 
 
-def run_headless(args, *, backend_factory=build_backend, config_overrides: dict | None = None) -> int:
+def run_headless(args, *, backend_factory=build_backend, config_overrides: dict | None = None,
+                 twin_overrides: dict | None = None) -> int:
+    """The CLI's ``run --headless``; the keyword arguments are for tests and benchmarks (a small twin,
+    a short session)."""
     err = Console(stderr=True)
     try:
-        options = BackendOptions(robot=args.robot, host=args.host, camera=args.camera)
+        options = BackendOptions(robot=args.robot, host=args.host, camera=args.camera,
+                                 twin_overrides=dict(twin_overrides or {}))
     except BackendError as exc:
         err.print(f"[red]flinglab: {exc}[/red]")
         return 2

@@ -60,10 +60,12 @@ class LearningScreen(Screen):
         self.query_one("#pause", Button).label = "Resume" if d.paused else "Pause"
 
     def clear_log(self) -> None:
-        self.query_one("#event-log", RichLog).clear()
+        for log in self.query("#event-log").results(RichLog):  # none before the screen is composed
+            log.clear()
 
     def log_line(self, line: str) -> None:
-        self.query_one("#event-log", RichLog).write(line)
+        for log in self.query("#event-log").results(RichLog):
+            log.write(line)
 
     # -- operator actions -----------------------------------------------------------------------
     @on(Button.Pressed, "#pause")
