@@ -237,30 +237,37 @@ class TwinWorld:
         return np.c_[uv[:, 0] + centre_xy_m[0], uv[:, 1] + centre_xy_m[1], z]
 
     # -- physics driven by the arm ------------------------------------------------------------------
+    def physics_samples(self, q_samples: np.ndarray, dt_s: float, q_now: np.ndarray) -> np.ndarray:
+        """Joint samples at the control period -> joint positions at the end of each physics step,
+        linearly interpolated (what servoJ does between set points), starting from ``q_now``."""
+        h = self.config.cloth.dt_s
+        q_samples = np.asarray(q_samples, dtype=float)
+        if not np.array_equal(q_samples[0], q_now):
+            # A segment after the first starts one period after the previous one ended (robot.arm).
+            q_samples = np.vstack([q_now, q_samples])
+        n = len(q_samples)
+        if n < 2:
+            return q_samples[:0]
+        duration = (n - 1) * dt_s
+        n_steps = max(1, round(duration / h))
+        pos = np.arange(1, n_steps + 1) * (duration / n_steps) / dt_s
+        i0 = np.minimum(pos.astype(np.int64), n - 2)
+        frac = (pos - i0)[:, None]
+        return q_samples[i0] * (1.0 - frac) + q_samples[i0 + 1] * frac
+
     def _run_joint_samples(self, q_samples: np.ndarray, dt_s: float, arm: SimArm):
         """Step the cloth along joint samples, one control period per call into the cloth, so that a
         stop request halts within one period.  Returns None or (FailureCode, message)."""
-        h = self.config.cloth.dt_s
-        q_samples = np.asarray(q_samples, dtype=float)
-        here = arm.joint_positions_rad()
-        if not np.array_equal(q_samples[0], here):
-            # A segment after the first starts one period after the previous one ended (robot.arm).
-            q_samples = np.vstack([here, q_samples])
-        n = len(q_samples)
-        if n < 2:
+        q_steps = self.physics_samples(q_samples, dt_s, arm.joint_positions_rad())
+        n_steps = len(q_steps)
+        if n_steps == 0:
             return None
-        duration = (n - 1) * dt_s
-        n_steps = max(1, round(duration / h))
-        t = np.arange(1, n_steps + 1) * (duration / n_steps)
-        pos = t / dt_s
-        i0 = np.minimum(pos.astype(np.int64), n - 2)
-        frac = (pos - i0)[:, None]
-        q_steps = q_samples[i0] * (1.0 - frac) + q_samples[i0 + 1] * frac
         targets = self.jaw_targets(q_steps)
-        per_period = max(1, round(arm.control_period_s / h))
+        per_period = max(1, round(arm.control_period_s / self.config.cloth.dt_s))
         for start in range(0, n_steps, per_period):
             if arm._stopped():
-                arm.move_to(q_steps[max(start - 1, 0)])
+                if start > 0:
+                    arm.move_to(q_steps[start - 1])
                 return FailureCode.STOPPED, "stop requested; the arm halted"
             stop = min(start + per_period, n_steps)
             self.cloth.step(targets[start:stop])

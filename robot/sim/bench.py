@@ -1,0 +1,396 @@
+"""``flinglab bench twin``: speed of a whole fling cycle on the twin, and (``--fidelity``) whether its
+outcome landscape is real physics.
+
+Speed: wall time per whole cycle (reset + shakes + fling + settle) per category, one process, the
+default step, warm; the JIT's cold start apart (a compile into an empty numba cache, in a child
+process); and the same step through :func:`numpy_step`, a plain-numpy reference of the same algorithm
+(the Gauss–Seidel sweep vectorised over each colour batch, which is the same sweep since constraints of
+one colour share no vertex), over a short segment of the same episode, scaled per step (said so).
+
+Fidelity (issue 7 item 5): the 16 bandit arms x ``--seeds`` seeds on a towel and a T-shirt, per arm
+mean and std of ground-truth coverage, and the landscape's statistics: permutation test on the
+best-worst gap (arm labels shuffled), eta squared, best minus median, the best arm's per-trial std; then
+the same at half the step and on a 1.5x finer mesh (``--convergence-seeds``): permutation p, Spearman
+correlation of the 16 arm means with the default run, and the ratio of the best-median gaps.  Trials
+run in ``--processes`` worker processes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from multiprocessing import get_context
+
+import numpy as np
+
+from core.params import ParamSpace
+from robot.sim.cloth import Cloth, ClothConfig
+from robot.sim.garments import CATEGORIES
+
+TARGETS = {
+    "perm_p_max": 0.01,
+    "eta2_min": 0.30,
+    "best_minus_median_min": 0.05,
+    "best_std_range": (0.02, 0.10),
+    "spearman_min": 0.7,
+    "gap_ratio_min": 2 / 3,
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--fidelity", action="store_true", help="the 16-arm landscape and its convergence")
+    parser.add_argument("--seeds", type=int, default=20, help="seeds per arm in the default run (fidelity)")
+    parser.add_argument(
+        "--convergence-seeds", type=int, default=10, help="seeds per arm at h/2 and 1.5x mesh"
+    )
+    parser.add_argument("--no-convergence", action="store_true", help="skip the h/2 and finer-mesh runs")
+    parser.add_argument(
+        "--garments", default="towel-test,tshirt-test", help="fidelity garments, comma-separated"
+    )
+    parser.add_argument("--permutations", type=int, default=2000)
+    parser.add_argument("--processes", type=int, default=2, help="worker processes for fidelity trials")
+    parser.add_argument("--cycles", type=int, default=5, help="cycles per category (speed)")
+    parser.add_argument("--numpy-steps", type=int, default=300, help="steps of the numpy reference (speed)")
+
+
+def run(args: argparse.Namespace) -> dict:
+    if args.fidelity:
+        return fidelity(args)
+    return speed(args)
+
+
+# -- one trial ----------------------------------------------------------------------------------------
+
+
+def trial(garment: str, arm: int, seed: int, dt_s: float | None = None, refine: float = 1.0) -> float:
+    """Coverage of one fling cycle of bandit arm ``arm`` on a fresh world seeded ``seed`` (NaN: failed)."""
+    from robot.config import MotionConfig, SafetyLimits
+    from robot.executor import ArmFlingExecutor
+    from robot.safety import SafetyChecker
+    from robot.sim.camera import ground_truth_coverage
+    from robot.sim.world import TwinConfig, TwinWorld
+
+    cloth = ClothConfig() if dt_s is None else ClothConfig(dt_s=dt_s)
+    config = MotionConfig()
+    world = TwinWorld(garment, seed, config, TwinConfig(cloth=cloth, refine=refine))
+    executor = ArmFlingExecutor(world.arm, config, SafetyChecker(SafetyLimits.for_motion(config)))
+    outcome = executor.execute(ParamSpace.paper().arms()[arm].centre)
+    if not outcome.ok:
+        return float("nan")
+    return ground_truth_coverage(world.scene(), resolution_m=0.002)
+
+
+def _trial_job(job: tuple) -> tuple[int, int, float]:
+    garment, arm, seed, dt_s, refine = job
+    return arm, seed, trial(garment, arm, seed, dt_s, refine)
+
+
+def landscape(
+    garment: str,
+    seeds: int,
+    processes: int,
+    dt_s: float | None = None,
+    refine: float = 1.0,
+) -> np.ndarray:
+    """(16, seeds) coverages; trial seeds are 1000 + k so that every run pairs the same reset states."""
+    n_arms = ParamSpace.paper().n_arms
+    jobs = [(garment, a, 1000 + s, dt_s, refine) for a in range(n_arms) for s in range(seeds)]
+    cov = np.full((n_arms, seeds), np.nan)
+    if processes > 1:
+        with get_context("spawn").Pool(processes) as pool:
+            results = pool.map(_trial_job, jobs, chunksize=2)
+    else:
+        results = [_trial_job(j) for j in jobs]
+    for arm, seed, c in results:
+        cov[arm, seed - 1000] = c
+    return cov
+
+
+# -- statistics ---------------------------------------------------------------------------------------
+
+
+def landscape_stats(cov: np.ndarray, permutations: int, rng: np.random.Generator) -> dict:
+    """Permutation p of the best-worst gap of arm means (labels shuffled), eta squared, and the rest."""
+    ok = ~np.isnan(cov)
+    labels = np.repeat(np.arange(cov.shape[0]), cov.shape[1])[ok.ravel()]
+    values = cov.ravel()[ok.ravel()]
+    counts = np.bincount(labels, minlength=cov.shape[0])
+    means = np.bincount(labels, values, minlength=cov.shape[0]) / counts
+    gap = float(means.max() - means.min())
+    hits = 0
+    for _ in range(permutations):
+        m = np.bincount(labels, rng.permutation(values), minlength=cov.shape[0]) / counts
+        hits += (m.max() - m.min()) >= gap
+    grand = values.mean()
+    eta2 = float(np.sum(counts * (means - grand) ** 2) / np.sum((values - grand) ** 2))
+    best = int(np.argmax(means))
+    best_vals = values[labels == best]
+    return {
+        "arm_means": means.round(4).tolist(),
+        "arm_stds": [float(np.std(values[labels == a], ddof=1)) for a in range(cov.shape[0])],
+        "failed_trials": int((~ok).sum()),
+        "best_arm": best,
+        "best_mean": float(means[best]),
+        "median_arm_mean": float(np.median(means)),
+        "worst_mean": float(means.min()),
+        "best_minus_worst": gap,
+        "best_minus_median": float(means[best] - np.median(means)),
+        "best_arm_std": float(np.std(best_vals, ddof=1)),
+        "perm_p": (hits + 1) / (permutations + 1),
+        "permutations": permutations,
+        "eta2": eta2,
+        "mean_coverage": float(grand),
+    }
+
+
+def spearman(a, b) -> float:
+    ra = np.argsort(np.argsort(a)).astype(float)
+    rb = np.argsort(np.argsort(b)).astype(float)
+    return float(np.corrcoef(ra, rb)[0, 1])
+
+
+def fidelity(args: argparse.Namespace) -> dict:
+    rng = np.random.default_rng(0)
+    space = ParamSpace.paper()
+    labels = [a.label(space) for a in space.arms()]
+    out: dict = {
+        "targets": TARGETS,
+        "seeds": args.seeds,
+        "convergence_seeds": args.convergence_seeds,
+        "dt_s": ClothConfig().dt_s,
+        "garments": {},
+    }
+    t_start = time.perf_counter()
+    for garment in args.garments.split(","):
+        t0 = time.perf_counter()
+        cov = landscape(garment, args.seeds, args.processes)
+        st = landscape_stats(cov, args.permutations, rng)
+        g = {
+            "default": st,
+            "arms": [
+                {"arm": k, "label": labels[k], "mean": st["arm_means"][k], "std": round(st["arm_stds"][k], 4)}
+                for k in range(len(labels))
+            ],
+            "wall_s": {"default": time.perf_counter() - t0},
+        }
+        g["checks"] = {
+            "perm_p<0.01": st["perm_p"] < TARGETS["perm_p_max"],
+            "eta2>=0.30": st["eta2"] >= TARGETS["eta2_min"],
+            "best-median>=0.05": st["best_minus_median"] >= TARGETS["best_minus_median_min"],
+            "best_std_in_[0.02,0.10]": TARGETS["best_std_range"][0]
+            <= st["best_arm_std"]
+            <= TARGETS["best_std_range"][1],
+        }
+        if not args.no_convergence:
+            variants = {"half_step": {"dt_s": ClothConfig().dt_s / 2}, "mesh_1.5x": {"refine": 1.5}}
+            for name, kw in variants.items():
+                t0 = time.perf_counter()
+                cv = landscape(garment, args.convergence_seeds, args.processes, **kw)
+                sv = landscape_stats(cv, args.permutations, rng)
+                sv["spearman_vs_default"] = spearman(sv["arm_means"], st["arm_means"])
+                sv["gap_ratio_vs_default"] = sv["best_minus_median"] / max(st["best_minus_median"], 1e-12)
+                g[name] = {k: v for k, v in sv.items() if k != "arm_stds"}
+                g["wall_s"][name] = time.perf_counter() - t0
+                g["checks"][f"{name}: perm_p<0.01"] = sv["perm_p"] < TARGETS["perm_p_max"]
+                g["checks"][f"{name}: spearman>=0.7"] = sv["spearman_vs_default"] >= TARGETS["spearman_min"]
+                g["checks"][f"{name}: gap_ratio>=2/3"] = (
+                    sv["gap_ratio_vs_default"] >= TARGETS["gap_ratio_min"]
+                )
+        out["garments"][garment] = g
+    names = list(out["garments"])
+    if "towel-test" in names and "tshirt-test" in names:
+        towel = out["garments"]["towel-test"]["default"]["best_mean"]
+        shirt = out["garments"]["tshirt-test"]["default"]["best_mean"]
+        out["towel_best_above_tshirt_best"] = towel > shirt
+    out["wall_s"] = time.perf_counter() - t_start
+    return out
+
+
+# -- speed --------------------------------------------------------------------------------------------
+
+
+def numpy_step(cloth: Cloth, targets: np.ndarray) -> None:
+    """The cloth's step in plain numpy: the same operations as ``robot.sim.cloth.simulate``, the
+    Gauss–Seidel sweep done one colour batch at a time (no two constraints of a batch share a vertex,
+    so a batch's vectorised update equals the sequential one).  A reference for the speed ratio only."""
+    c, t = cloth.config, cloth.topology
+    h = c.dt_s
+    gamma = c.damping_tau_s / h
+    w = cloth.inv_mass
+    x, v = cloth.x_m, cloth.v_m_s
+    edges, hinges, tris = t.edges, t.hinges, t.drag_triangles
+    e_batches = _batches(edges)
+    h_batches = _batches(hinges)
+    e_alpha = t.edge_compliance / h**2
+    e_den = np.where(w[edges].sum(1) > 0, 1.0 / ((1 + gamma) * w[edges].sum(1) + e_alpha), 0.0)
+    h_alpha = t.hinge_compliance / h**2
+    wk = (w[hinges] * t.hinge_k**2).sum(1)
+    h_den = np.where(wk > 0, 1.0 / ((1 + gamma) * wk + h_alpha), 0.0)
+    free = w > 0
+    for s in range(len(targets)):
+        a, b, cc = x[tris[:, 0]], x[tris[:, 1]], x[tris[:, 2]]
+        n = np.cross(b - a, cc - a)
+        twice = np.linalg.norm(n, axis=1)
+        n /= np.maximum(twice, 1e-14)[:, None]
+        vel = (v[tris[:, 0]] + v[tris[:, 1]] + v[tris[:, 2]]) / 3.0
+        vn = np.sum(vel * n, axis=1)
+        tang = vel - vn[:, None] * n
+        vt = np.linalg.norm(tang, axis=1)
+        an = 0.5 * c.air_density_kg_m3 * 0.5 * twice * c.drag_normal_cd * np.abs(vn)
+        at = 0.5 * c.air_density_kg_m3 * 0.5 * twice * c.drag_tangential_cd * vt
+        f = -(an[:, None] * vn[:, None] * n + at[:, None] * tang) / 3.0
+        k_max = w[tris].sum(1) * h * (an + at) / 3.0
+        f *= np.where(k_max <= 1.0, 1.0, 1.0 / np.maximum(k_max, 1e-300))[:, None]
+        dv = np.zeros_like(x)
+        for k in range(3):
+            np.add.at(dv, tris[:, k], h * w[tris[:, k], None] * f)
+        v[free] += dv[free]
+        v[free, 2] -= h * c.gravity_m_s2
+        p = x + h * v
+        p[cloth.grasp_idx] = targets[s]
+        lam_e = np.zeros(len(edges))
+        lam_h = np.zeros((len(hinges), 3))
+        for _ in range(c.iterations):
+            for sl in e_batches:
+                i, j = edges[sl, 0], edges[sl, 1]
+                d = p[i] - p[j]
+                length = np.linalg.norm(d, axis=1)
+                inv = 1.0 / np.maximum(length, 1e-12)
+                rate = np.sum(d * ((p[i] - x[i]) - (p[j] - x[j])), axis=1) * inv
+                dl = (t.edge_rest_m[sl] - length - e_alpha[sl] * lam_e[sl] - gamma * rate) * e_den[sl]
+                lam_e[sl] += dl
+                p[i] += (w[i] * dl * inv)[:, None] * d
+                p[j] -= (w[j] * dl * inv)[:, None] * d
+            for sl in h_batches:
+                idx, kk = hinges[sl], t.hinge_k[sl]
+                cvec = np.einsum("hk,hkd->hd", kk, p[idx])
+                rvec = np.einsum("hk,hkd->hd", kk, p[idx] - x[idx])
+                dl = (-cvec - h_alpha[sl, None] * lam_h[sl] - gamma * rvec) * h_den[sl, None]
+                lam_h[sl] += dl
+                for k in range(4):
+                    p[idx[:, k]] += (w[idx[:, k]] * kk[:, k])[:, None] * dl
+        low = free & (p[:, 2] < c.contact_offset_m)
+        depth = c.contact_offset_m - p[low, 2]
+        p[low, 2] = c.contact_offset_m
+        slip = p[low, :2] - x[low, :2]
+        mag = np.linalg.norm(slip, axis=1)
+        limit = c.friction_mu * depth
+        scale = np.where(mag <= limit, 1.0, limit / np.maximum(mag, 1e-300))
+        p[low, :2] -= scale[:, None] * slip
+        v[:] = (p - x) / h
+        x[:] = p
+
+
+def _batches(constraints: np.ndarray) -> list[slice]:
+    """Consecutive runs of constraints that share no vertex (the cloth stores them in colour order)."""
+    out, start, used = [], 0, set()
+    for k, row in enumerate(constraints.tolist()):
+        if used.intersection(row):
+            out.append(slice(start, k))
+            start, used = k, set()
+        used.update(row)
+    out.append(slice(start, len(constraints)))
+    return out
+
+
+def _cold_start_s() -> float:
+    """Seconds to compile the cloth kernel into an empty numba cache, in a child process."""
+    code = (
+        "import time; t=time.perf_counter(); from robot.sim.world import TwinWorld; "
+        "TwinWorld('towel-test', 0); print(time.perf_counter()-t)"
+    )
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        t0 = time.perf_counter()
+        out = subprocess.run(
+            [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+        )
+        total = time.perf_counter() - t0
+    return float(out.stdout.strip().splitlines()[-1]) if out.stdout.strip() else total
+
+
+def speed(args: argparse.Namespace) -> dict:
+    from robot.config import MotionConfig, SafetyLimits
+    from robot.executor import ArmFlingExecutor
+    from robot.primitives import plan_cycle
+    from robot.safety import SafetyChecker
+    from robot.sim.world import TwinWorld
+
+    config = MotionConfig()
+    arms = ParamSpace.paper().arms()
+    t0 = time.perf_counter()
+    TwinWorld("towel-test", 0)  # loads the cached kernel (or compiles it)
+    out: dict = {
+        "dt_s": ClothConfig().dt_s,
+        "warm_start_s": time.perf_counter() - t0,
+        "jit_cold_start_s": _cold_start_s(),
+        "categories": {},
+    }
+    for cat in CATEGORIES:
+        world = TwinWorld(f"{cat}-test", 0, config)
+        executor = ArmFlingExecutor(world.arm, config, SafetyChecker(SafetyLimits.for_motion(config)))
+        walls, sims = [], []
+        for k in range(args.cycles):
+            t0 = time.perf_counter()
+            outcome = executor.execute(arms[(5 * k) % len(arms)].centre)
+            walls.append(time.perf_counter() - t0)
+            sims.append(
+                sum(
+                    v
+                    for n, v in outcome.durations_s.items()
+                    if n.startswith("arm_") and not n.endswith("_wall")
+                )
+            )
+        steps = np.array(sims) / world.config.cloth.dt_s
+        # The numpy reference: the same state and the same jaw targets, the first steps of a fling.
+        world.reset_garment(np.random.default_rng(1))
+        plan = plan_cycle(arms[1].centre, config, start_q_rad=world.arm.joint_positions_rad())
+        for seg in plan.segments:
+            if seg.name.startswith("fling_p2"):
+                break
+            world._run_joint_samples(seg.trajectory.q_rad, seg.trajectory.dt_s, world.arm)
+        cloth = world.cloth
+        q_steps = world.physics_samples(
+            seg.trajectory.q_rad, seg.trajectory.dt_s, world.arm.joint_positions_rad()
+        )
+        targets = world.jaw_targets(q_steps[: args.numpy_steps])
+        x0, v0 = cloth.x_m.copy(), cloth.v_m_s.copy()
+        t0 = time.perf_counter()
+        numpy_step(cloth, targets)
+        numpy_per_step = (time.perf_counter() - t0) / len(targets)
+        x_np = cloth.x_m.copy()
+        cloth.set_state(x0, v0)
+        t0 = time.perf_counter()
+        cloth.step(targets)
+        numba_per_step = (time.perf_counter() - t0) / len(targets)
+        agree = float(np.abs(cloth.x_m - x_np).max())
+        out["categories"][cat] = {
+            "garment": world.garment.name,
+            "vertices": cloth.n_vertices,
+            "triangles": len(world.mesh.triangles),
+            "cycle_wall_s": [round(w, 4) for w in walls],
+            "cycle_wall_median_s": statistics.median(walls),
+            "cycle_sim_s_median": statistics.median(sims),
+            "steps_per_cycle_median": float(np.median(steps)),
+            "numba_us_per_step": 1e6 * statistics.median(np.array(walls) / steps),
+            "numpy_reference_us_per_step": 1e6 * numpy_per_step,
+            "numpy_reference_steps_timed": len(targets),
+            "numpy_cycle_estimate_s": numpy_per_step * float(np.median(steps)),
+            "numpy_over_numba_same_segment": numpy_per_step / numba_per_step,
+            "numpy_vs_numba_max_abs_diff_m": agree,
+        }
+    cats = out["categories"].values()
+    out["median_cycle_wall_s_over_categories"] = statistics.median(c["cycle_wall_median_s"] for c in cats)
+    out["numpy_ratio_median"] = statistics.median(c["numpy_over_numba_same_segment"] for c in cats)
+    out["note"] = (
+        "cycle = reset (+ the move back to q_up after the first) + shakes + fling + settle, one "
+        "process, warm kernel; the numpy reference ran the first numpy_reference_steps_timed steps "
+        "of a P2->P3 fling from the same state as the kernel; numpy_cycle_estimate_s is its per-step "
+        "time x the cycle's steps (scaled, not run)"
+    )
+    return out
