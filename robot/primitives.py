@@ -139,6 +139,7 @@ class _FixedPart:
     segments: tuple[Segment, ...]
     shake_period_s: dict[str, float]
     peak_tcp_speed_m_s: float
+    peak_speed_rad_s: dict[str, list[float]]
 
 
 @functools.lru_cache(maxsize=32)
@@ -156,7 +157,11 @@ def _fixed_part(config: MotionConfig, include_start: bool) -> _FixedPart:
         for a in (seg.trajectory.q_rad, seg.trajectory.qd_rad_s, seg.trajectory.qdd_rad_s2):
             a.setflags(write=False)
     peak = peak_tcp_speed_m_s(np.concatenate([s.trajectory.q_rad for s in segs]), config)
-    return _FixedPart(tuple(segs), periods, peak)
+    return _FixedPart(tuple(segs), periods, peak, {s.name: _peak_speeds(s) for s in segs})
+
+
+def _peak_speeds(seg: Segment) -> list[float]:
+    return np.abs(seg.trajectory.qd_rad_s).max(axis=0).tolist()
 
 
 def plan_cycle(params: Params, config: MotionConfig, start_q_rad=None) -> CyclePlan:
@@ -184,6 +189,7 @@ def plan_cycle(params: Params, config: MotionConfig, start_q_rad=None) -> CycleP
     fling = plan_fling(p, config, JointState.at_rest(q_up), include_start=False)
     segments += [Segment(n, SegmentKind.STREAM, t) for n, t in fling.segments.items()]
     peaks_tcp += [fixed.peak_tcp_speed_m_s, fling.peak_tcp_speed_m_s]
+    known = {**fixed.peak_speed_rad_s, **{n: v.tolist() for n, v in fling.peak_speed_rad_s.items()}}
 
     meta = {
         "params": p,
@@ -194,7 +200,7 @@ def plan_cycle(params: Params, config: MotionConfig, start_q_rad=None) -> CycleP
                           **{k: v.tolist() for k, v in fling.waypoints_rad.items()}},
         # A segment after the first starts one period after its predecessor ends (robot.arm).
         "durations_s": {s.name: (s.trajectory.n_samples - (k == 0)) * dt for k, s in enumerate(segments)},
-        "peak_speed_rad_s": {s.name: np.abs(s.trajectory.qd_rad_s).max(axis=0).tolist() for s in segments},
+        "peak_speed_rad_s": {s.name: known[s.name] if s.name in known else _peak_speeds(s) for s in segments},
         "peak_tcp_speed_m_s": max(peaks_tcp),
         "fling_peak_tcp_speed_m_s": fling.peak_tcp_speed_m_s,
         "fling_duration_s": sum(t.n_samples for t in fling.segments.values()) * dt,  # from q_up

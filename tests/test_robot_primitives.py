@@ -127,3 +127,23 @@ def test_unreachable_waypoints_raise():
         plan_cycle(p, MotionConfig(p4_y_m=1.1))
     with pytest.raises(UnreachableError, match="not in the fling plane"):
         plan_cycle(p, MotionConfig(q_up_rad=(0.0, -1.5, 1.5, -1.5, -1.5, 0.0)))
+
+
+def test_motion_config_defaults_validation_and_plain_data():
+    assert MotionConfig().control_period_s == 0.008
+    assert MotionConfig(robot_model="ur5e").control_period_s == 0.002
+    with pytest.raises(ValueError, match="robot_model 'ur10' is not one of ur5, ur5e"):
+        MotionConfig(robot_model="ur10")
+    with pytest.raises(ValueError, match=r"MotionConfig\.accel_rad_s2 must be a positive finite number"):
+        MotionConfig(accel_rad_s2=-1.0)
+    with pytest.raises(ValueError, match="shake_repeats"):
+        MotionConfig(shake_repeats=0)
+    with pytest.raises(ValueError, match="q_up_rad must be 6 finite joint values"):
+        MotionConfig(q_up_rad=(0.0, 1.0))
+    cfg = MotionConfig(robot_model="ur5e", p4_y_m=0.25, q_down_rad=(-1.57, -1.2, 2.0, -2.4, -1.57, 0.0))
+    assert MotionConfig.from_dict(cfg.to_dict()) == cfg
+    limits = SafetyLimits.for_motion(cfg, margin_frac=0.05)
+    assert (limits.robot_model, limits.tool_length_m, limits.margin_frac) == ("ur5e", 0.15, 0.05)
+    assert SafetyLimits.from_dict(limits.to_dict()) == limits
+    with pytest.raises(ValueError, match="joint_min_rad >= joint_max_rad for elbow"):
+        SafetyLimits(joint_min_rad=(-6, -6, 4, -6, -6, -6))
