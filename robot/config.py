@@ -65,8 +65,9 @@ class MotionConfig:
     the tool down rather than (0.15, -0.17) at pitch -60 deg: with the UR5's real wrist (0.25 m from
     wrist 1 to the grasp point, not the probe's 0.15 m) that P4 folds the elbow to 164 deg and the
     joint-space P3 -> P4 stroke swings the tool point through the table (down to 0.15 m below its
-    surface at the parameter-range corners) and the elbow to 2 cm above it.  At (0.20, -0.17) tool
-    down the tool point stays >= 7 cm and the links >= 22 cm above the table over the whole range.
+    surface at the parameter-range corners) and the elbow down to it.  At (0.20, -0.17) tool down,
+    over every corner of the 7-D and 9-D ranges, the whole cycle keeps the tool point >= 7 cm (UR5;
+    5.8 cm on a UR5e) and the other arm points >= 20 cm above the table.
     """
 
     robot_model: str = "ur5"
