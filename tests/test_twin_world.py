@@ -128,25 +128,31 @@ def test_a_fling_covers_more_than_merely_lowering():
     assert np.mean(flung) > np.mean(lowered) + 0.1
 
 
-def test_request_stop_halts_within_a_control_period():
+def test_request_stop_halts_at_the_next_control_period():
     world = TwinWorld("towel-test", 0, CONFIG, SMALL)
     plan = plan_cycle(ARMS[0].centre, CONFIG)
     checked = _checked(world, plan)
-    seen = []
+    per_period = round(CONFIG.control_period_s / world.config.cloth.dt_s)
+    done = []
     real_step = world.cloth.step
 
-    def step_and_stop(targets):  # ask for a stop during the third control period
-        seen.append(len(targets))
-        real_step(targets)
-        if len(seen) == 3:
-            threading.Thread(target=world.arm.request_stop).start()
-            threading.Event().wait(0.05)
+    def step(targets, flag=None, every=1):  # the kernel call, with the stop arriving from another thread
+        stopper = threading.Timer(0.005, world.arm.request_stop)
+        stopper.start()
+        n = real_step(targets, flag, every)
+        stopper.join()
+        done.append((n, len(targets), every))
+        return n
 
-    world.cloth.step = step_and_stop
+    world.cloth.step = step
     result = world.arm.execute(checked)
-    assert result.failure is FailureCode.STOPPED
-    assert len(seen) == 3  # no further control period ran
-    assert max(seen) <= round(CONFIG.control_period_s / world.config.cloth.dt_s)
+    assert result.failure is FailureCode.STOPPED and result.segments_done == 0
+    n, total, every = done[0]
+    assert len(done) == 1 and every == per_period
+    assert 0 < n < total and n % per_period == 0  # it stopped on a control-period boundary
+    q_steps = world.physics_samples(plan.segments[0].trajectory.q_rad, plan.segments[0].trajectory.dt_s,
+                                    checked.start_q_rad)
+    np.testing.assert_allclose(world.arm.joint_positions_rad(), q_steps[n - 1])  # and stays there
 
 
 def test_diverged_garment_is_reported_dropped_and_rehung():

@@ -194,7 +194,7 @@ def build_topology(rest_m: np.ndarray, triangles: np.ndarray, material: ClothMat
 # -- the jitted step ----------------------------------------------------------------------------------
 
 
-@numba.njit(cache=True, fastmath=True)
+@numba.njit(cache=True, fastmath=True, error_model="numpy")
 def _drag(x, v, tris, rho, cd_n, cd_t, h, inv_mass, dv):
     """Add one step's drag velocity change to ``dv`` (zeroed by the caller)."""
     for t in range(tris.shape[0]):
@@ -239,7 +239,7 @@ def _drag(x, v, tris, rho, cd_n, cd_t, h, inv_mass, dv):
             dv[i, 2] += s * fz
 
 
-@numba.njit(cache=True, fastmath=True)
+@numba.njit(cache=True, fastmath=True, error_model="numpy")
 def _self_collide(p, layer, rest, radius, cell_start, cell_items, cell_of, order_tmp):
     """Push apart vertex pairs closer than ``radius`` (spatial hash, 27 neighbouring cells).
 
@@ -305,14 +305,16 @@ def _self_collide(p, layer, rest, radius, cell_start, cell_items, cell_of, order
                         p[j, 2] -= corr * ez
 
 
-@numba.njit(cache=True, fastmath=True)
+@numba.njit(cache=True, fastmath=True, error_model="numpy", nogil=True)
 def simulate(x, v, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k, hinge_compl, tris,
              grasp_idx, grasp_targets, h, iterations, gravity, rho, cd_n, cd_t, tau, mu, offset,
-             self_collision, sc_radius, layer, rest):
+             self_collision, sc_radius, layer, rest, stop_flag, check_every):
     """Advance ``x``, ``v`` (in place) by ``grasp_targets.shape[0]`` steps of ``h`` seconds.
 
     ``grasp_targets[s]`` holds the positions of the kinematic vertices ``grasp_idx`` at the end of
-    step ``s``.  Returns the number of steps done (all of them) — the caller checks finiteness.
+    step ``s``.  Every ``check_every`` steps the kernel looks at ``stop_flag[0]`` (another thread may
+    set it: the kernel runs without the GIL) and returns early when it is non-zero.  Returns the
+    number of steps done; the caller checks finiteness.
     """
     n = x.shape[0]
     n_edges = edges.shape[0]
@@ -346,6 +348,8 @@ def simulate(x, v, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k, hing
     order_tmp = np.zeros(table, dtype=np.int64)
     n_steps = grasp_targets.shape[0]
     for s in range(n_steps):
+        if s % check_every == 0 and stop_flag[0] != 0:
+            return s
         dv[:, :] = 0.0
         _drag(x, v, tris, rho, cd_n, cd_t, h, inv_mass, dv)
         for i in range(n):
@@ -485,6 +489,7 @@ class Cloth:
         self.inv_mass[self.grasp_idx] = 0.0
         self.x_m = self.rest_m.copy()
         self.v_m_s = np.zeros_like(self.x_m)
+        self._no_stop = np.zeros(1, dtype=np.int8)
 
     @property
     def n_vertices(self) -> int:
@@ -501,18 +506,24 @@ class Cloth:
         self.x_m = np.ascontiguousarray(x_m).copy()
         self.v_m_s = np.zeros_like(self.x_m) if v_m_s is None else np.ascontiguousarray(v_m_s).copy()
 
-    def step(self, grasp_targets_m: np.ndarray) -> None:
-        """Run one step per row of ``grasp_targets_m`` (shape (S, len(grasp_idx), 3))."""
+    def step(self, grasp_targets_m: np.ndarray, stop_flag: np.ndarray | None = None,
+             check_every: int = 1) -> int:
+        """Run one step per row of ``grasp_targets_m`` (shape (S, len(grasp_idx), 3)); returns the steps
+        done, fewer when ``stop_flag[0]`` (an int8 array another thread may set) became non-zero —
+        it is looked at every ``check_every`` steps."""
         targets = np.ascontiguousarray(grasp_targets_m, dtype=np.float64)
         if targets.ndim != 3 or targets.shape[1:] != (len(self.grasp_idx), 3):
             raise ValueError(f"grasp targets must have shape (S, {len(self.grasp_idx)}, 3), "
                              f"got {targets.shape}")
+        flag = self._no_stop if stop_flag is None else stop_flag
         c, t = self.config, self.topology
-        simulate(self.x_m, self.v_m_s, self.inv_mass, t.edges, t.edge_rest_m, t.edge_compliance,
-                 t.hinges, t.hinge_k, t.hinge_compliance, t.drag_triangles, self.grasp_idx, targets,
-                 c.dt_s, c.iterations, c.gravity_m_s2, c.air_density_kg_m3, c.drag_normal_cd,
-                 c.drag_tangential_cd, c.damping_tau_s, c.friction_mu, c.contact_offset_m,
-                 c.self_collision, c.self_collision_radius_m, self.layer, self.rest_m)
+        return int(simulate(self.x_m, self.v_m_s, self.inv_mass, t.edges, t.edge_rest_m,
+                            t.edge_compliance, t.hinges, t.hinge_k, t.hinge_compliance, t.drag_triangles,
+                            self.grasp_idx, targets,
+                            c.dt_s, c.iterations, c.gravity_m_s2, c.air_density_kg_m3, c.drag_normal_cd,
+                            c.drag_tangential_cd, c.damping_tau_s, c.friction_mu, c.contact_offset_m,
+                            c.self_collision, c.self_collision_radius_m, self.layer, self.rest_m, flag,
+                            max(1, int(check_every))))
 
     def hold(self, n_steps: int) -> None:
         """Run ``n_steps`` with the jaws where they are."""

@@ -96,7 +96,7 @@ class SimArm:
         self._config = config
         self._limits = limits
         self._q = q_up_rad(config)
-        self._stop = threading.Event()
+        self._stop_flag = np.zeros(1, dtype=np.int8)  # read by the cloth kernel every control period
         self._lock = threading.Lock()
 
     @property
@@ -108,7 +108,7 @@ class SimArm:
             return self._q.copy()
 
     def request_stop(self) -> None:
-        self._stop.set()
+        self._stop_flag[0] = 1
 
     def move_to(self, q_rad: np.ndarray) -> None:
         """Teleport (tests and resets only): the world moves the jaws with it."""
@@ -125,7 +125,7 @@ class SimArm:
             SafetyChecker(self._limits).check_start(checked, self.joint_positions_rad())
         except SafetyViolation as exc:
             return ArmResult(FailureCode.SAFETY_REJECTED, f"refused before moving: {exc}")
-        self._stop.clear()
+        self._stop_flag[0] = 0
         world = self._world
         durations: dict[str, float] = {}
         for k, seg in enumerate(checked.plan.segments):
@@ -144,7 +144,7 @@ class SimArm:
         return ArmResult(None, "", len(checked.plan.segments), durations)
 
     def _stopped(self) -> bool:
-        return self._stop.is_set()
+        return bool(self._stop_flag[0])
 
 
 class TwinWorld:
@@ -256,22 +256,20 @@ class TwinWorld:
         return q_samples[i0] * (1.0 - frac) + q_samples[i0 + 1] * frac
 
     def _run_joint_samples(self, q_samples: np.ndarray, dt_s: float, arm: SimArm):
-        """Step the cloth along joint samples, one control period per call into the cloth, so that a
-        stop request halts within one period.  Returns None or (FailureCode, message)."""
+        """Step the cloth along joint samples in one call into the kernel, which looks at the arm's stop
+        flag every control period, so that a stop request halts within one period.  Returns None or
+        (FailureCode, message)."""
         q_steps = self.physics_samples(q_samples, dt_s, arm.joint_positions_rad())
         n_steps = len(q_steps)
         if n_steps == 0:
             return None
         targets = self.jaw_targets(q_steps)
         per_period = max(1, round(arm.control_period_s / self.config.cloth.dt_s))
-        for start in range(0, n_steps, per_period):
-            if arm._stopped():
-                if start > 0:
-                    arm.move_to(q_steps[start - 1])
-                return FailureCode.STOPPED, "stop requested; the arm halted"
-            stop = min(start + per_period, n_steps)
-            self.cloth.step(targets[start:stop])
-            arm.move_to(q_steps[stop - 1])
+        done = self.cloth.step(targets, arm._stop_flag, per_period)
+        if done > 0:
+            arm.move_to(q_steps[done - 1])
+        if done < n_steps:
+            return FailureCode.STOPPED, "stop requested; the arm halted"
         return self._check_garment()
 
     def _settle(self, arm: SimArm) -> tuple[float, tuple | None]:
