@@ -12,16 +12,15 @@ prior guess ``noise_std0`` worth ``noise_dof0`` pseudo-observations::
 
     sigma^2 = (noise_dof0 * noise_std0^2 + sum_k sum_i (r_ki - rbar_k)^2) / (noise_dof0 + N - K_seen)
 
-Given sigma, the posterior of ``m_k`` is the conjugate Normal: precision ``1/s0_k^2 + n_k/sigma^2``
-(``posterior_scale``).  The pooled estimate itself is uncertain while few arms have repeats, so it is not
-plugged in as if known: its posterior is scaled-inverse-chi^2 with ``nu = noise_dof0 + N - K_seen``
-degrees of freedom, and integrating it out makes each arm mean's posterior a Student-t with ``nu``
-degrees of freedom around the same mean (exact when the prior variance scales with sigma^2, a close
-approximation with the paper's fixed N(0.5, 1) prior).  Thompson draws come from that Student-t, and the
-std that EI and the console see is its std, ``scale * sqrt(nu / (nu - 2))``; ``noise_dof0 > 2`` keeps it
-finite.  Measured on 16 synthetic arms 5 points apart with 5 % noise (tests/test_core_bandit.py), plugging
-the estimate in picked the best arm in 88 % of 200 runs at the paper's EI stop; the Student-t in 95 %,
-for about two more trials.
+The pooled estimate is itself uncertain while few arms have repeats, so it is not plugged in as if
+known: its posterior is scaled-inverse-chi^2 with ``nu = noise_dof0 + N - K_seen`` degrees of freedom,
+whose mean ``sigma^2 * nu / (nu - 2)`` (``effective_noise_var``; ``noise_dof0 > 2`` keeps it finite) is
+the noise variance of the conjugate Normal update: precision ``1/s0_k^2 + n_k / effective_noise_var``.
+Only the data's share of the posterior widens, so an informed prior's std is kept as given.  Thompson
+draws come from a Student-t with ``nu`` degrees of freedom scaled to the same std: heavier tails while
+the noise is poorly known.  Measured on 16 synthetic arms 5 points apart with 5 % noise
+(tests/test_core_bandit.py): plugging the pooled estimate in as known picked the best arm in 88 % of 200
+runs at the paper's EI stop, this model in 95 %, for about two more trials (23.7 on average).
 
 Why pooled rather than per-arm Normal-Inverse-Gamma: with the paper's budgets (10-50 trials over 16
 arms) most arms are pulled once or twice, where a per-arm variance is either undefined or wildly
@@ -125,8 +124,9 @@ class ThompsonBandit:
 
     # -- Learner protocol -------------------------------------------------------------------------
     def propose(self, rng: np.random.Generator) -> Proposal:
-        mean, scale = self.posterior_scale()
-        draws = mean + scale * rng.standard_t(self.noise_dof(), size=mean.size)
+        mean, std = self.posterior()
+        nu = self.noise_dof()
+        draws = mean + std * np.sqrt((nu - 2.0) / nu) * rng.standard_t(nu, size=mean.size)
         arm = int(np.argmax(draws))
         self._pending = arm
         return Proposal(self.arms[arm].centre, arm)
@@ -161,29 +161,24 @@ class ThompsonBandit:
         within_ss = float(np.sum(np.where(seen, self.total_sq - self.n * means**2, 0.0)))
         return (self.noise_dof0 * self.noise_std0**2 + max(within_ss, 0.0)) / self.noise_dof()
 
-    def posterior_scale(self) -> tuple[np.ndarray, np.ndarray]:
-        """Posterior mean of each arm's mean coverage and its conjugate Normal std given the pooled noise
-        (the scale of the Student-t posterior)."""
+    def effective_noise_var(self) -> float:
+        """Posterior mean of the noise variance: the pooled estimate times nu / (nu - 2)."""
+        nu = self.noise_dof()
+        return self.noise_var() * nu / (nu - 2.0)
+
+    def posterior(self) -> tuple[np.ndarray, np.ndarray]:
+        """Posterior mean and std of each arm's mean coverage."""
         mu0 = np.asarray(self.prior.mean)
         prec0 = 1.0 / np.asarray(self.prior.std) ** 2
-        noise_prec = 1.0 / self.noise_var()
+        noise_prec = 1.0 / self.effective_noise_var()
         prec = prec0 + self.n * noise_prec
         mean = (mu0 * prec0 + self.total * noise_prec) / prec
         return mean, 1.0 / np.sqrt(prec)
 
-    def _t_factor(self) -> float:
-        nu = self.noise_dof()
-        return float(np.sqrt(nu / (nu - 2.0)))
-
-    def posterior(self) -> tuple[np.ndarray, np.ndarray]:
-        """Posterior mean and std of each arm's mean coverage (the Student-t's std)."""
-        mean, scale = self.posterior_scale()
-        return mean, scale * self._t_factor()
-
     def predictive_std(self) -> np.ndarray:
         """Std of one future trial's coverage on each arm: posterior-mean uncertainty and noise together."""
-        _, scale = self.posterior_scale()
-        return np.sqrt(scale**2 + self.noise_var()) * self._t_factor()
+        _, std = self.posterior()
+        return np.sqrt(std**2 + self.effective_noise_var())
 
     def best_arm(self) -> int:
         mean, _ = self.posterior()
@@ -218,5 +213,8 @@ class ThompsonBandit:
         bandit.n = np.asarray(state["n"], dtype=np.int64)
         bandit.total = np.asarray(state["total"], dtype=float)
         bandit.total_sq = np.asarray(state["total_sq"], dtype=float)
+        k = len(bandit.arms)
+        if not bandit.n.shape == bandit.total.shape == bandit.total_sq.shape == (k,):
+            raise ValueError(f"bandit state holds {bandit.n.size} arm counts, the grid has {k} arms")
         bandit._pending = state["pending"]
         return bandit

@@ -20,6 +20,8 @@ def expected_improvement(mu: np.ndarray | float, sigma: np.ndarray | float, best
     sigma = np.asarray(sigma, dtype=float)
     if np.any(sigma < 0) or not np.all(np.isfinite(sigma)):
         raise ValueError("expected_improvement: sigma must be finite and >= 0")
+    if not (np.all(np.isfinite(mu)) and np.isfinite(best)):
+        raise ValueError("expected_improvement: mu and best must be finite")
     gap = mu - best
     with np.errstate(divide="ignore", invalid="ignore"):
         z = np.where(sigma > 0, gap / np.where(sigma > 0, sigma, 1.0), 0.0)

@@ -189,7 +189,13 @@ class ParamSpace:
         missing = [n for n in self.names if n not in params]
         if missing:
             raise ParamError(f"missing parameter(s): {', '.join(missing)}")
-        bounds = bounds or self.bounds()
+        if bounds is None:
+            bounds = self.bounds()
+        else:
+            self._check_names(bounds, what="bound")
+            unbounded = [n for n in self.names if n not in bounds]
+            if unbounded:
+                raise ParamError(f"bounds miss parameter(s): {', '.join(unbounded)}")
         out: Params = {}
         for r in self.ranges:
             raw = params[r.name]
@@ -247,14 +253,20 @@ class ParamSpace:
     @classmethod
     def from_dict(cls, data: Mapping) -> ParamSpace:
         try:
-            items = data["ranges"]
-            return cls(tuple(
-                ParamRange(d["name"], float(d["low"]), float(d["high"]), str(d.get("unit", "")),
-                           int(d.get("cells", 1)))
-                for d in items
-            ))
-        except (KeyError, TypeError) as exc:
-            raise ParamError(f"malformed parameter space: missing or wrong field {exc}") from None
+            items = list(data["ranges"])
+        except (KeyError, TypeError):
+            raise ParamError("malformed parameter space: no 'ranges' list") from None
+        ranges = []
+        for i, d in enumerate(items):
+            where = f"parameter space range {i} ({d.get('name', '?') if isinstance(d, Mapping) else d!r})"
+            try:
+                ranges.append(ParamRange(str(d["name"]), float(d["low"]), float(d["high"]),
+                                         str(d.get("unit", "")), int(d.get("cells", 1))))
+            except KeyError as exc:
+                raise ParamError(f"{where}: missing field {exc}") from None
+            except (TypeError, ValueError, AttributeError) as exc:
+                raise ParamError(f"{where}: {exc}") from None
+        return cls(tuple(ranges))
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict())

@@ -16,7 +16,6 @@ from collections.abc import Mapping
 import numpy as np
 
 from core.bandit import ThompsonBandit
-from core.baselines import BayesOpt, RandomSearch
 from core.cem import CEM
 from core.learner import Learner, Proposal
 from core.params import Params, ParamSpace
@@ -102,6 +101,9 @@ class Repeated:
 
 def restore_learner(state: Mapping, space: ParamSpace) -> Learner:
     """Rebuild any core learner from its ``to_state()`` data, dispatching on ``state["kind"]``."""
+    # Imported here: the baselines pull in scikit-learn (~0.6 s), which a bandit session never needs.
+    from core.baselines import BayesOpt, RandomSearch
+
     kinds = {"thompson": ThompsonBandit, "cem": CEM, "random": RandomSearch, "bayesopt": BayesOpt,
              "repeated": Repeated}
     kind = state.get("kind")

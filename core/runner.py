@@ -213,7 +213,10 @@ class SessionPlan:
 
     def _elite_model(self) -> tuple[float, float]:
         trials = np.asarray(self.elite_coverages)
-        sigma = float(trials.std(ddof=1)) if trials.size > 1 else float(np.sqrt(self.bandit.noise_var()))
+        if trials.size > 1:
+            sigma = float(trials.std(ddof=1))
+        else:  # one elite trial (elites = repeats = 1): the bandit's noise is the best guess
+            sigma = float(np.sqrt(self.bandit.effective_noise_var()))
         return float(trials.mean()), max(sigma, 1e-3)
 
     def _start_execution(self, params: Params, arm: int | None, model: tuple[float, float],

@@ -56,7 +56,10 @@ def test_posterior_is_the_conjugate_normal_result_given_the_pooled_noise():
     dof = sum(len(v) - 1 for v in data.values())
     noise_var = (3.0 * 0.08**2 + ss) / (3.0 + dof)
     assert bandit.noise_var() == pytest.approx(noise_var)
-    mean, std = bandit.posterior_scale()
+    nu = 3.0 + dof  # the noise variance enters through its posterior mean (module docstring)
+    noise_var *= nu / (nu - 2)
+    assert bandit.effective_noise_var() == pytest.approx(noise_var)
+    mean, std = bandit.posterior()
     for k in range(16):
         r = np.array(data.get(k, []))
         m0, s0 = prior.mean[k], prior.std[k]
@@ -71,12 +74,7 @@ def test_posterior_is_the_conjugate_normal_result_given_the_pooled_noise():
             cond_mean, cond_var = m0, s0**2
         assert mean[k] == pytest.approx(cond_mean, abs=1e-12)
         assert std[k] == pytest.approx(np.sqrt(cond_var), rel=1e-9)
-    # Integrating the pooled variance out: Student-t with nu = dof0 + within-arm dof, same mean.
-    nu = 3.0 + dof
-    t_mean, t_std = bandit.posterior()
-    assert t_mean == pytest.approx(mean)
-    assert t_std == pytest.approx(std * np.sqrt(nu / (nu - 2)))
-    assert bandit.predictive_std() == pytest.approx(np.sqrt((std**2 + noise_var) * nu / (nu - 2)))
+    assert bandit.predictive_std() == pytest.approx(np.sqrt(std**2 + noise_var))
 
 
 def run_to_stop(seed: int, means: np.ndarray) -> tuple[bool, int, str]:

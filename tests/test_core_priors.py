@@ -60,7 +60,7 @@ def test_min_std_floor_is_configurable_and_the_prior_drives_a_bandit():
     prior = build_prior(RECORDS, 16, "all", min_std=0.05)
     assert prior.std[2] == 0.05
     bandit = ThompsonBandit(ParamSpace.paper(), prior)
-    mean, scale = bandit.posterior_scale()  # before any trial: exactly the prior (its Normal scale)
+    mean, scale = bandit.posterior()  # before any trial: exactly the prior
     assert mean == pytest.approx(prior.mean) and scale == pytest.approx(prior.std)
     assert ArmPrior.from_dict(json.loads(json.dumps(prior.to_dict()))) == prior
 
