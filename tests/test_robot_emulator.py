@@ -115,11 +115,11 @@ def test_control_script_uploaded_on_30003_and_running(emu):
 def test_movej_reaches_the_target_with_the_given_speed(emu):
     target = [0.3, -1.3, 1.4, -1.7, -1.5, 0.2]
     with clients(emu.host) as ur:
-        assert ur.c.moveJ(target, 1.05, 1.4)
+        assert ur.c.moveJ(target, 3.05, 9.5)
         assert ur.r.getActualQ() == pytest.approx(target, abs=1e-9)
     (move,) = [m for m in emu.received()["commands"] if m["name"] == "movej"]
     assert move["q"] == pytest.approx(target)
-    assert (move["speed"], move["accel"], move["asynchronous"]) == (1.05, 1.4, False)
+    assert (move["speed"], move["accel"], move["asynchronous"]) == (3.05, 9.5, False)
 
 
 def test_async_movej_returns_before_the_arm_arrives(emu):

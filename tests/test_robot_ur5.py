@@ -19,7 +19,7 @@ from core.params import ParamSpace
 from core.protocols import FailureCode
 from robot.arm import CyclePlan, SegmentKind
 from robot.config import MotionConfig, SafetyLimits
-from robot.emulator.testing import EmulatorProcess
+from robot.emulator.testing import EmulatorError, EmulatorProcess
 from robot.primitives import plan_cycle, reset_configurations
 from robot.safety import SafetyChecker
 from robot.ur5 import RecoveryError, UR5Arm, URConnectionError
@@ -68,16 +68,20 @@ def streams_only(arm: UR5Arm, config: MotionConfig):
     return arm.checker.check_plan(CyclePlan(streams, plan.dt_s), arm.joint_positions_rad())
 
 
-def when_servo_count(emu: EmulatorProcess, n: int, action) -> dict:
-    """Run ``action()`` from another thread once the emulator has received ``n`` servoJ commands."""
+def when_servo_count(emu: EmulatorProcess, n: int, action, what: str = "servo") -> dict:
+    """Run ``action()`` from another thread once the emulator's record holds ``n`` entries of ``what``
+    (servoJ commands by default)."""
     out: dict = {}
 
     def run() -> None:
         deadline = time.monotonic() + 20
-        while emu.counts()["servo"] < n and time.monotonic() < deadline:
-            time.sleep(0.003)
-        out["t"] = time.monotonic()
-        action()
+        try:
+            while emu.counts()[what] < n and time.monotonic() < deadline:
+                time.sleep(0.003)
+            action()
+            out["t"] = time.monotonic()  # after: the request is certainly in effect by then
+        except EmulatorError as e:  # the test ended (and stopped the emulator) first
+            out["error"] = str(e)
 
     out["thread"] = threading.Thread(target=run, daemon=True)
     out["thread"].start()
@@ -164,13 +168,21 @@ def test_stop_request_takes_effect_within_one_control_period(controller):
     assert len(stops) == 1 and stops[0]["t"] > rec["servo"][-1][0]
 
 
-def test_stop_requested_between_cycles_is_not_lost():
+def test_stop_between_cycles_is_not_lost_and_a_stop_during_a_reset_halts_the_move():
     with rig() as (emu, arm, config):
-        checked = streams_only(arm, config)
+        checked = whole_cycle(arm, config)
         arm.request_stop()
         result = arm.execute(checked)
         assert result.failure is FailureCode.STOPPED and "nothing was sent" in result.message
-        assert emu.counts()["servo"] == 0
+        assert [c["name"] for c in emu.received()["commands"]] == ["set_watchdog"]  # no moveJ
+        when_servo_count(emu, 2, arm.request_stop, what="commands")  # set_watchdog, then the first movej
+        result = arm.execute(checked)
+        assert result.failure is FailureCode.STOPPED and "reset_down" in result.message
+        time.sleep(0.05)
+        rec, state = emu.received(), emu.state()
+    assert [c["name"] for c in rec["commands"]] == ["set_watchdog", "movej", "stopj"]
+    assert state["q_rad"] != pytest.approx(checked.plan.segments[0].trajectory.end_rad.tolist(), abs=1e-3)
+    assert not rec["servo"]
 
 
 def test_protective_stop_mid_fling_aborts_sends_nothing_more_and_recovers_with_confirmation():
@@ -216,8 +228,8 @@ def test_emergency_stop_mid_stream_is_reported_and_not_recovered_here():
 
 
 def test_watchdog_expires_when_the_driver_stalls():
-    with rig(watchdog_min_hz=20.0) as (emu, arm, config):
-        time.sleep(0.4)  # idle for 8 watchdog periods: the keep-alive feeds it
+    with rig() as (emu, arm, config):  # watchdog at 10 Hz, fed every 25 ms while idle
+        time.sleep(0.5)  # idle for 5 watchdog periods: the keep-alive feeds it
         assert emu.state()["program_running"]
         with arm._lock:  # what a stalled cycle holds: the keep-alive stands aside
             assert _wait(lambda: not emu.state()["program_running"], 2.0)
