@@ -4,6 +4,12 @@ the work.  Modules are imported only for the command that needs them, so ``fling
 
 from __future__ import annotations
 
+import os
+
+# Multi-threaded OpenBLAS makes scipy's small dense solves (the GP baseline) 7x slower on two cores
+# (scipy#22438); set before numpy is first imported.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import argparse
 import importlib
 import json
@@ -21,14 +27,18 @@ BENCH_TARGETS = {
 }
 
 
-def _add_backend_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--robot", choices=("twin", "ur5"), default="twin",
+def _add_backend_options(p: argparse.ArgumentParser, *, top: bool = True) -> None:
+    # A subcommand repeats the options (so they may follow it) without resetting what came before it.
+    def default(value):
+        return value if top else argparse.SUPPRESS
+
+    p.add_argument("--robot", choices=("twin", "ur5"), default=default("twin"),
                    help="arm backend: the built-in digital twin (default) or a real UR5 over ur_rtde")
-    p.add_argument("--host", default=None, help="UR controller address (with --robot ur5)")
-    p.add_argument("--camera", default=None,
+    p.add_argument("--host", default=default(None), help="UR controller address (with --robot ur5)")
+    p.add_argument("--camera", default=default(None),
                    help="camera: 'twin' (default on the twin), a device index or /dev path, a video file "
                         "or an image folder")
-    p.add_argument("--db", default=None,
+    p.add_argument("--db", default=default(None),
                    help="session database (default: $FLINGLAB_DB or <data dir>/flinglab.sqlite)")
 
 
@@ -42,7 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     run = sub.add_parser("run", help="run a learning session without the console")
-    _add_backend_options(run)
+    _add_backend_options(run, top=False)
     run.add_argument("--headless", action="store_true", required=True,
                      help="no console; rich progress on the terminal")
     run.add_argument("--garment", default="towel-test", help="twin garment name, or a name for a real one")
@@ -68,7 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("session", help="session id")
     export.add_argument("--format", choices=("csv", "json"), default="csv")
     export.add_argument("--out", default=None, help="output file (default: stdout)")
-    export.add_argument("--db", default=None)
+    export.add_argument("--db", default=argparse.SUPPRESS, help="session database (as for the console)")
     return parser
 
 
