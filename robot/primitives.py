@@ -203,7 +203,7 @@ def plan_cycle(params: Params, config: MotionConfig, start_q_rad=None) -> CycleP
         "peak_speed_rad_s": {s.name: known[s.name] if s.name in known else _peak_speeds(s) for s in segments},
         "peak_tcp_speed_m_s": max(peaks_tcp),
         "fling_peak_tcp_speed_m_s": fling.peak_tcp_speed_m_s,
-        "fling_duration_s": sum(t.n_samples for t in fling.segments.values()) * dt,  # from q_up
+        "fling_duration_s": fling.duration_s,  # from q_up
         "shake_period_s": dict(fixed.shake_period_s),
         "wrist_limits_raised": list(fling.wrist_limits_raised),
     }

@@ -11,9 +11,9 @@ Choices the paper leaves open: the arm is at rest at P1, P2 and P4; at P3 wrist 
 a_theta and the other joints are at rest (DESIGN.md's probe); P1 -> P2 is limited by
 ``MotionConfig.v12_rad_s``; the 7-D fling uses ``MotionConfig.accel_rad_s2`` on P2 -> P3 and P3 -> P4.
 Where (v_theta, a_theta) cannot be reached within the segment's limits, wrist 1's own limit on that
-segment is raised just enough, never above the safety limits (see :func:`_wrist_limits`), and the plan's
-meta says so.  Durations are whole control periods (Ruckig's discrete durations), so every segment ends
-exactly on its target state at a sample.
+segment is raised just enough (see :func:`_wrist_limits`; over the paper's ranges to at most 2 rad/s and
+20 rad/s^2, which the safety limits admit) and the plan's meta says so.  Durations are whole control
+periods (Ruckig's discrete durations), so every segment ends exactly on its target state at a sample.
 
 Sample convention (``robot.arm``): the samples of all segments of a plan, concatenated, are the command
 stream at the control period; a segment after the first starts one period after the previous one ended.
@@ -204,10 +204,7 @@ class FlingTrajectory:
     peak_speed_rad_s: dict[str, np.ndarray]  # per segment, per joint
     peak_tcp_speed_m_s: float
     wrist_limits_raised: tuple[str, ...]
-
-    @property
-    def duration_s(self) -> float:
-        return sum(s.duration_s for s in self.segments.values())
+    duration_s: float  # from the start state to P4 (later segments start one period after a join)
 
 
 def plan_fling(params: Params, config: MotionConfig, start: JointState | None = None,
@@ -243,6 +240,7 @@ def plan_fling(params: Params, config: MotionConfig, start: JointState | None = 
     segs: dict[str, JointTrajectory] = {}
     state = start if start is not None else JointState.at_rest(wp["p1"])
     first = start is None if include_start is None else include_start
+    n_periods = -1 if first else 0
     pull_back = Limits(config.v12_rad_s, config.accel_rad_s2, jerk)
     steps = [("fling_p1_p2", JointState.at_rest(wp["p2"]), pull_back),
              ("fling_p2_p3", JointState(wp["p3"], p3_qd, p3_qdd), Limits(v23, acc23, jerk)),
@@ -252,11 +250,12 @@ def plan_fling(params: Params, config: MotionConfig, start: JointState | None = 
     for name, target, limits in steps:
         seg = plan_segment(name, state, target, limits, dt, include_start=first)
         segs[name] = seg
+        n_periods += seg.n_samples
         state = JointState.last_of(seg)
         first = False
     peaks = {n: np.abs(s.qd_rad_s).max(axis=0) for n, s in segs.items()}
     peak_tcp = peak_tcp_speed_m_s(np.concatenate([s.q_rad for s in segs.values()]), config)
-    return FlingTrajectory(segs, wp, peaks, peak_tcp, tuple(raised))
+    return FlingTrajectory(segs, wp, peaks, peak_tcp, tuple(raised), n_periods * dt)
 
 
 def peak_tcp_speed_m_s(q_samples_rad: np.ndarray, config: MotionConfig) -> float:

@@ -150,4 +150,6 @@ def test_start_elsewhere_adds_a_move_to_p1():
     moved = plan_fling(SPACE7.centre(), CFG, start, include_start=True)
     assert list(moved.segments) == ["fling_to_p1", "fling_p1_p2", "fling_p2_p3", "fling_p3_p4"]
     np.testing.assert_allclose(moved.segments["fling_to_p1"].q_rad[0], p1 + 0.05)
+    n = sum(s.n_samples for s in moved.segments.values())
+    assert moved.duration_s == pytest.approx((n - 1) * CFG.control_period_s)
     assert fling.peak_tcp_speed_m_s > 0.5
