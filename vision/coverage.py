@@ -58,8 +58,10 @@ class Geometry:
     crop: tuple[int, int, int, int]  # x0, y0, x1, y1 in camera pixels (multiples of scale apart)
     region_mask: np.ndarray
     ring: np.ndarray
+    ring_idx: np.ndarray  # flat indices of the ring's pixels
     weights_mm2: np.ndarray | None
     region_px: int
+    full: bool  # the region covers the whole crop: no masking needed
 
 
 _GEOMETRY: OrderedDict[tuple, Geometry] = OrderedDict()
@@ -103,7 +105,9 @@ def _geometry(region: TableRegion, work_pixels: int) -> Geometry:
         xs = x0 + np.arange(ws) * scale + (scale - 1) / 2
         ys = y0 + np.arange(hs) * scale + (scale - 1) / 2
         weights = (region.area_weights(xs, ys) * scale**2).astype(np.float32)
-    geom = Geometry(scale, (x0, y0, x1, y1), region_mask, ring, weights, int(cv2.countNonZero(region_mask)))
+    region_px = int(cv2.countNonZero(region_mask))
+    geom = Geometry(scale, (x0, y0, x1, y1), region_mask, ring, np.flatnonzero(ring), weights, region_px,
+                    region_px == ws * hs)
     with _GEOMETRY_LOCK:
         _GEOMETRY[key] = geom
         while len(_GEOMETRY) > 8:
@@ -141,7 +145,8 @@ def segment(frame: np.ndarray, ranges: tuple[HSVRange, ...], region: TableRegion
             settings: CoverageSettings, reference_area: float | None = None) -> Segmentation:
     small, geom = downsample(frame, region, settings.work_pixels)
     mask = threshold_bgr(small, ranges)
-    cv2.bitwise_and(mask, geom.region_mask, dst=mask)
+    if not geom.full:
+        cv2.bitwise_and(mask, geom.region_mask, dst=mask)
     selected = cv2.countNonZero(mask) / max(geom.region_px, 1)
     if selected < 0.01 or selected > settings.whole_table_frac:  # nothing found, or everything: black?
         lv = settings.black_level
@@ -155,8 +160,7 @@ def segment(frame: np.ndarray, ranges: tuple[HSVRange, ...], region: TableRegion
         before = cv2.countNonZero(mask)
         mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, k)
         specks = before - cv2.countNonZero(mask)
-        mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, k)
-        cv2.bitwise_and(mask, geom.region_mask, dst=mask)
+        mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, k)  # may add a pixel outside a concave border
     try:  # 16-bit labels: OpenCV's fastest path here (measured 2-3x over 32-bit under load)
         n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8, ltype=cv2.CV_16U)
     except cv2.error:  # more than 65535 components
@@ -181,7 +185,7 @@ def segment(frame: np.ndarray, ranges: tuple[HSVRange, ...], region: TableRegion
         area = kept_px * px_area
     else:
         area = float(cv2.mean(geom.weights_mm2, mask=kept)[0]) * kept_px
-    touches = cv2.countNonZero(cv2.bitwise_and(kept, geom.ring)) > 0
+    touches = bool(kept.ravel()[geom.ring_idx].any())
     return Segmentation(area, kept, selected, int(np.count_nonzero(~keep)),
                         float((areas[~keep].sum() + specks) / max(kept_px, 1.0)), touches, geom)
 
