@@ -108,6 +108,8 @@ class SafetyChecker:
         return a
 
     def _check_structure(self, plan: CyclePlan) -> None:
+        if not isinstance(plan, CyclePlan):
+            raise SafetyViolation(f"expected a CyclePlan, got {type(plan).__name__}")
         if not plan.segments:
             raise SafetyViolation("the plan has no segments")
         if not (math.isfinite(plan.dt_s) and plan.dt_s > 0):
