@@ -43,12 +43,19 @@ def _check_positive(obj: object, *names: str) -> None:
             raise ValueError(f"{type(obj).__name__}.{name} must be a positive finite number, got {value!r}")
 
 
-def _check_joint_tuple(obj: object, name: str, allow_none: bool = False) -> None:
+def _check_joint_tuple(obj: object, name: str, allow_none: bool = False, size: int = 6) -> None:
+    """Check a per-joint field and store it as a tuple of floats (configs are hashable: caches)."""
     value = getattr(obj, name)
     if value is None and allow_none:
         return
-    if len(value) != 6 or not all(math.isfinite(float(v)) for v in value):
-        raise ValueError(f"{type(obj).__name__}.{name} must be 6 finite joint values, got {value!r}")
+    try:
+        values = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        values = ()
+    if len(values) != size or not all(math.isfinite(v) for v in values):
+        what = "6 finite joint values" if size == 6 else f"{size} finite numbers"
+        raise ValueError(f"{type(obj).__name__}.{name} must be {what}, got {value!r}")
+    object.__setattr__(obj, name, values)
 
 
 @dataclass(frozen=True)
@@ -111,9 +118,7 @@ class MotionConfig:
         if not isinstance(self.shake_repeats, int) or self.shake_repeats < 1:
             raise ValueError(f"MotionConfig.shake_repeats must be a whole number >= 1, "
                              f"got {self.shake_repeats!r}")
-        if len(self.p2_planar_deg) != 3:
-            raise ValueError(f"MotionConfig.p2_planar_deg must be (shoulder, elbow, wrist), "
-                             f"got {self.p2_planar_deg!r}")
+        _check_joint_tuple(self, "p2_planar_deg", size=3)  # (shoulder, elbow, wrist)
         _check_joint_tuple(self, "q_up_rad", allow_none=True)
         _check_joint_tuple(self, "q_down_rad", allow_none=True)
 
@@ -180,6 +185,8 @@ class SafetyLimits:
         _check_model(self.robot_model)
         for name in ("joint_min_rad", "joint_max_rad", "max_speed_rad_s", "max_accel_rad_s2"):
             _check_joint_tuple(self, name)
+        _check_joint_tuple(self, "workspace_min_m", size=2)
+        _check_joint_tuple(self, "workspace_max_m", size=3)
         bad = [i for i in range(6) if not self.joint_min_rad[i] < self.joint_max_rad[i]]
         if bad:
             raise ValueError(f"SafetyLimits: joint_min_rad >= joint_max_rad for {JOINT_NAMES[bad[0]]}")

@@ -140,7 +140,8 @@ def test_motion_config_defaults_validation_and_plain_data():
         MotionConfig(shake_repeats=0)
     with pytest.raises(ValueError, match="q_up_rad must be 6 finite joint values"):
         MotionConfig(q_up_rad=(0.0, 1.0))
-    cfg = MotionConfig(robot_model="ur5e", p4_y_m=0.25, q_down_rad=(-1.57, -1.2, 2.0, -2.4, -1.57, 0.0))
+    cfg = MotionConfig(robot_model="ur5e", p4_y_m=0.25, q_down_rad=[-1.57, -1.2, 2.0, -2.4, -1.57, 0.0])
+    assert cfg.q_down_rad == (-1.57, -1.2, 2.0, -2.4, -1.57, 0.0) and hash(cfg)  # stored as a tuple
     assert MotionConfig.from_dict(cfg.to_dict()) == cfg
     limits = SafetyLimits.for_motion(cfg, margin_frac=0.05)
     assert (limits.robot_model, limits.tool_length_m, limits.margin_frac) == ("ur5e", 0.15, 0.05)
