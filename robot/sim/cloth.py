@@ -69,8 +69,8 @@ class ClothConfig:
     iterations: int = 1
     gravity_m_s2: float = 9.81
     air_density_kg_m3: float = 1.2
-    drag_normal_cd: float = 0.75  # DESIGN.md probe 2: light drag; a flat plate face-on is ~1.1
-    drag_tangential_cd: float = 0.02  # skin friction of a rough plate, both faces
+    drag_normal_cd: float = 1.2  # a thin flat plate face-on (square plate 1.17; Hoerner)
+    drag_tangential_cd: float = 0.02  # skin friction of a rough plate, both faces (Hoerner)
     damping_tau_s: float = 0.002  # stiffness-proportional damping time constant (probe 3)
     friction_mu: float = 0.3  # cotton on a laminate table top, ~0.2–0.4
     contact_offset_m: float = 0.0015  # half the fabric thickness
