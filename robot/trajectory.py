@@ -183,10 +183,12 @@ def _wrist_limits(speed_rad_s: float, accel_rad_s2: float, jerk_rad_s3: float, v
                   a_rad_s2: float, arriving: bool) -> tuple[float, float]:
     """Wrist-1 speed and acceleration limits of a segment that admit its boundary state (v, a) at P3.
 
-    Ruckig needs |a| <= the acceleration limit.  With a jerk limit j, arriving at (v, a) with v and a
-    of opposite signs (slowing into P3), or leaving it with equal signs (still speeding up), passes
-    through speed |v| + a^2 / (2 j), so the speed limit must admit that too.  The 1e-6 headroom keeps
-    the state strictly inside the limits, where Ruckig's profiles are well conditioned.
+    Ruckig refuses a target acceleration above the limit (9-D: a_theta = 20 with a23_max = 10).  With
+    a jerk limit j, arriving at (v, a) with v and a of opposite signs (slowing into P3), or leaving it
+    with equal signs (still speeding up), passes through speed |v| + a^2 / (2 j), so the speed limit
+    must admit that too (leaving, Ruckig would otherwise add a brake phase above the limit on its own;
+    raising it says so openly).  The 1e-6 headroom is a precaution: Ruckig accepted states exactly at
+    the limit in every case tried.
     """
     overshoot = (v_rad_s * a_rad_s2 < 0) if arriving else (v_rad_s * a_rad_s2 > 0)
     need_speed = abs(v_rad_s) + (a_rad_s2 * a_rad_s2 / (2 * jerk_rad_s3) if overshoot else 0.0)
