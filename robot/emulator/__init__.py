@@ -16,7 +16,7 @@ def serve_forever(host: str = "127.0.0.1", controller: str = "cb3") -> int:
     from robot.emulator.server import EmulatorServer, check_loopback
 
     try:
-        server = EmulatorServer(check_loopback(host), controller)
+        server = EmulatorServer(check_loopback(host), controller, record_limit=1000)  # nobody reads it
     except (OSError, ValueError) as e:
         print(f"flinglab emulate-ur: {e}", file=sys.stderr)
         return 2

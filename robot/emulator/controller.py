@@ -27,7 +27,8 @@ from __future__ import annotations
 import math
 import re
 import time
-from dataclasses import dataclass, field
+from collections import deque
+from dataclasses import dataclass
 
 CMD_MOVEJ = 1
 CMD_SPEEDJ = 9
@@ -127,27 +128,33 @@ class _Move:
         return self.elapsed_s >= self.duration_s
 
 
-@dataclass
 class Record:
-    """What the emulator received, as plain data (it crosses a process boundary)."""
+    """What the emulator received, as plain data (it crosses a process boundary).  Each part keeps its
+    newest ``limit`` entries, so a long ``flinglab emulate-ur`` rehearsal does not grow without bound."""
 
-    commands: list[dict] = field(default_factory=list)  # discrete commands the script ran
-    servo: list[list[float]] = field(default_factory=list)  # [t, q0..q5, speed, accel, time, lookahead, gain]
-    inputs: list[tuple[float, int, int]] = field(default_factory=list)  # (t, recipe id, command id)
-    scripts: list[dict] = field(default_factory=list)
-    dashboard: list[dict] = field(default_factory=list)
-    events: list[dict] = field(default_factory=list)  # faults injected, watchdog expiry, program start/stop
+    PARTS = ("commands", "servo", "inputs", "scripts", "dashboard", "events")
+
+    def __init__(self, limit: int = 200_000) -> None:
+        self.limit = limit
+        self.commands: deque[dict] = deque(maxlen=limit)  # regular commands the script ran
+        self.servo: deque[list[float]] = deque(maxlen=limit)  # [t, q0..q5, v, a, time, lookahead, gain]
+        self.inputs: deque[tuple[float, int, int]] = deque(maxlen=limit)  # (t, recipe id, command id)
+        self.scripts: deque[dict] = deque(maxlen=limit)
+        self.dashboard: deque[dict] = deque(maxlen=limit)
+        self.events: deque[dict] = deque(maxlen=limit)  # faults, watchdog expiry, program start/stop
 
     def to_dict(self) -> dict:
-        return {"commands": self.commands, "servo": self.servo, "inputs": self.inputs,
-                "scripts": self.scripts, "dashboard": self.dashboard, "events": self.events}
+        return {name: list(getattr(self, name)) for name in self.PARTS}
+
+    def counts(self) -> dict:
+        return {name: len(getattr(self, name)) for name in self.PARTS}
 
 
 class Controller:
     """Robot + safety system + the control script's register behaviour, stepped once per period."""
 
     def __init__(self, model: ControllerModel, *, q0_rad=(0.0, -1.57, 1.57, -1.57, -1.57, 0.0),
-                 unlock_delay_s: float = 5.0) -> None:
+                 unlock_delay_s: float = 5.0, record_limit: int = 200_000) -> None:
         self.model = model
         self.unlock_delay_s = unlock_delay_s
         self.t0 = time.monotonic()
@@ -174,7 +181,7 @@ class Controller:
         self.watchdog_last = 0.0
         self.late_cycles = 0
         self.late_delay_s = 0.0
-        self.record = Record()
+        self.record = Record(record_limit)
 
     # ---- state the RTDE outputs report -------------------------------------------------------------
     def now(self) -> float:

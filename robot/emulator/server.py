@@ -22,7 +22,7 @@ import time
 from dataclasses import dataclass, field
 
 from robot.emulator import rtde_wire as wire
-from robot.emulator.controller import Controller, ControllerModel
+from robot.emulator.controller import Controller, ControllerModel, Record
 
 RTDE_PORT = 30004
 DASHBOARD_PORT = 29999
@@ -73,10 +73,10 @@ class EmulatorServer:
     """Binds the three UR ports on ``host`` and runs until :meth:`stop` (or a ``stop`` request)."""
 
     def __init__(self, host: str, controller: str = "cb3", *, unlock_delay_s: float = 5.0,
-                 q0_rad: tuple[float, ...] | None = None, control=None) -> None:
+                 q0_rad: tuple[float, ...] | None = None, record_limit: int = 200_000, control=None) -> None:
         self.host = check_loopback(host)
         self.model = ControllerModel.named(controller)
-        kwargs = {"unlock_delay_s": unlock_delay_s}
+        kwargs = {"unlock_delay_s": unlock_delay_s, "record_limit": record_limit}
         if q0_rad is not None:
             kwargs["q0_rad"] = q0_rad
         self.ctrl = Controller(self.model, **kwargs)
@@ -320,12 +320,12 @@ class EmulatorServer:
         if op == "received":
             return self.ctrl.record.to_dict()
         if op == "counts":
-            return {name: len(items) for name, items in self.ctrl.record.to_dict().items()}
+            return self.ctrl.record.counts()
         if op == "state":
             return {**self.ctrl.state(), "overruns": self.overruns,
                     "clients": sorted(c.kind for c in self.clients.values())}
         if op == "clear":
-            self.ctrl.record.__init__()
+            self.ctrl.record = Record(self.ctrl.record.limit)
             return None
         if op == "stop":
             self.running = False
