@@ -92,9 +92,10 @@ def fault_time(rec: dict, kind: str) -> float:
     return next(e["t"] for e in rec["events"] if e["event"] == "fault" and e["kind"] == kind)
 
 
-@pytest.mark.parametrize(("controller", "period_s"), [("cb3", 0.008), ("e-series", 0.002)])
-def test_connect_takes_the_period_from_the_controller_and_arms_the_watchdog(controller, period_s):
-    with rig(controller) as (emu, arm, config):
+@pytest.mark.parametrize(("controller", "frequency_hz", "period_s"),
+                         [("cb3", None, 0.008), ("e-series", None, 0.002), ("e-series", 125.0, 0.008)])
+def test_connect_takes_the_period_from_the_controller_or_the_caller(controller, frequency_hz, period_s):
+    with rig(controller, frequency_hz=frequency_hz) as (emu, arm, config):
         assert arm.control_period_s == period_s
         q_up, _ = reset_configurations(config)
         assert arm.joint_positions_rad() == pytest.approx(q_up)
