@@ -226,8 +226,12 @@ def _hue_bounds(h: np.ndarray, margin: int) -> tuple[int, int]:
 
 
 def auto_calibrate(flat_frame: np.ndarray, region: TableRegion | None = None, garment: str = "",
-                   settings: AutoSettings | None = None) -> tuple[HSVCalibration, CalibrationQuality]:
-    """Fit HSV ranges and the 100 % reference area from one frame of the garment laid fully flat."""
+                   settings: AutoSettings | None = None, rng: np.random.Generator | None = None,
+                   ) -> tuple[HSVCalibration, CalibrationQuality]:
+    """Fit HSV ranges and the 100 % reference area from one frame of the garment laid fully flat.
+
+    ``rng`` picks the pixels the 2-means runs on (default: a fixed seed, so a frame always gives the
+    same calibration)."""
     from vision.coverage import CoverageSettings, downsample, segment  # coverage imports this module
 
     cfg = settings or AutoSettings()
@@ -241,7 +245,7 @@ def auto_calibrate(flat_frame: np.ndarray, region: TableRegion | None = None, ga
     if h.size < 100:
         raise CalibrationError(f"the table region holds only {h.size} pixels at the working scale")
     feats = _features(h, s, v)
-    rng = np.random.default_rng(0)
+    rng = rng or np.random.default_rng(0)
     pick = rng.choice(feats.shape[0], size=min(cfg.samples, feats.shape[0]), replace=False)
     centres, lab_s = _two_means(feats[pick])
     d = ((feats[:, None, :] - centres[None].astype(np.float32)) ** 2).sum(axis=2)

@@ -10,7 +10,8 @@ leaves open, made here:
   region).  A block counts as garment when its mean colour is in range: outline blocks are split
   roughly evenly (the fitted ranges put the table-side bounds midway) and the area error stays
   well under a coverage point (``tests/test_vision_coverage.py`` checks 0.5 points
-  against the full-resolution count), for about a tenth of the full-resolution cost.  The reference
+  against the full-resolution count), in a fifth to a twentieth of the time of a naive
+  full-resolution pass (``flinglab bench vision`` measures both).  The reference
   area is measured by this same pipeline (``auto_calibrate``), so a flat garment reads 100 %.
 * **Blobs.**  The largest connected component plus every other piece of at least ``min_piece_frac``
   of the reference area (a garment split in two by the arm still counts whole; specks do not).
@@ -167,7 +168,7 @@ def segment(frame: np.ndarray, ranges: tuple[HSVRange, ...], region: TableRegion
         n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8, ltype=cv2.CV_32S)
     px_area = float(geom.scale**2)
     if n < 2:
-        return Segmentation(0.0, mask, selected, 0, float(specks > 0), False, geom)
+        return Segmentation(0.0, mask, selected, 0, float(specks > 0), False, geom)  # all specks, if any
     areas = stats[1:, cv2.CC_STAT_AREA].astype(np.float64)
     if reference_area is not None:
         mean_px = px_area if geom.weights_mm2 is None else float(geom.weights_mm2.mean())
