@@ -488,6 +488,8 @@ class SessionRunner:
                     reading = self.sensor.measure()
                 except CameraError as exc:
                     failure, message = FailureCode.CAMERA_FAILED, str(exc)
+                except ValueError as exc:  # e.g. a calibration that masks the whole table
+                    failure, message = FailureCode.CAMERA_FAILED, f"coverage could not be measured: {exc}"
             if failure is None and self._aborted.is_set():
                 failure, message = FailureCode.STOPPED, "stopped by the operator"
             record.finished_at = self._clock()

@@ -36,12 +36,14 @@ class SyntheticLandscape:
     """
 
     def __init__(self, seed: int = 7, fail_at: set[int] | None = None, crash_at: int | None = None,
-                 camera_fails_at: set[int] | None = None) -> None:
+                 camera_fails_at: set[int] | None = None,
+                 calibration_fails_at: set[int] | None = None) -> None:
         self.seed = seed
         self.cycles = 0
         self.fail_at = fail_at or set()
         self.crash_at = crash_at
         self.camera_fails_at = camera_fails_at or set()
+        self.calibration_fails_at = calibration_fails_at or set()
         self.executed: list[dict] = []
         self._last = 0.0
         self.stop_requests = 0
@@ -66,6 +68,8 @@ class SyntheticLandscape:
     def measure(self):
         if self.cycles - 1 in self.camera_fails_at:
             raise CameraError("synthetic: no frame within 2.0 s")
+        if self.cycles - 1 in self.calibration_fails_at:
+            raise ValueError("synthetic: the HSV ranges select 97 % of the table")
         return CoverageReading(self._last)
 
 
@@ -178,13 +182,18 @@ def test_arm_fault_pauses_and_the_next_trial_redoes_the_same_action():
     assert runner.step().params == failed.params
 
 
-def test_camera_failure_is_a_failed_trial_not_a_crash():
-    world = SyntheticLandscape(camera_fails_at={2})
+def test_camera_or_calibration_failure_is_a_failed_trial_not_a_crash():
+    world = SyntheticLandscape(camera_fails_at={2}, calibration_fails_at={3})
     runner = make_runner(small_config(), world)
     runner.run()
     assert runner.records[2].failure is FailureCode.CAMERA_FAILED
     assert "no frame" in runner.records[2].message
     assert runner.paused
+    runner.unpause()
+    runner.run()
+    assert runner.records[3].failure is FailureCode.CAMERA_FAILED
+    assert "97 % of the table" in runner.records[3].message
+    assert runner.records[3].params == runner.records[2].params  # both redo the same action
 
 
 def test_mark_last_invalid_restores_the_learner_and_redoes_the_action():
