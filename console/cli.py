@@ -73,6 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     emu = sub.add_parser("emulate-ur", help="run a loopback UR controller emulator (RTDE, dashboard, script)")
     emu.add_argument("--host", default="127.0.0.1", help="loopback address to bind (127.0.0.0/8 only)")
+    emu.add_argument("--controller", choices=("cb3", "e-series"), default="cb3",
+                     help="controller to emulate: CB3 (125 Hz) or e-Series (500 Hz)")
 
     export = sub.add_parser("export", help="write a session's trials and summary")
     export.add_argument("session", help="session id")
@@ -122,7 +124,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "emulate-ur":
             from robot.emulator import serve_forever
 
-            return serve_forever(args.host)
+            return serve_forever(args.host, controller=args.controller)
         if args.command == "export":
             from sessions.export import export_cli
 

@@ -45,7 +45,11 @@ class ArmFlingExecutor:
 
     def execute(self, params: Params) -> FlingOutcome:
         t0 = time.perf_counter()
-        q_now = self.arm.joint_positions_rad()
+        try:
+            q_now = self.arm.joint_positions_rad()
+        except Exception as exc:  # a driver that lost the controller; the protocol says: never raise
+            return self._refused(FailureCode.CONNECTION_LOST, f"could not read the joints, nothing sent: "
+                                 f"{type(exc).__name__}: {exc}", t0)
         try:
             plan = plan_cycle(params, self._config_for_arm(), start_q_rad=q_now)
         except UnreachableError as exc:

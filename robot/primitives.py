@@ -113,16 +113,17 @@ def plan_shake(name: str, config: MotionConfig, q_centre_rad: np.ndarray, q_a_ra
     ends = [q_centre_rad, *([q_a_rad, q_b_rad] * config.shake_repeats), q_centre_rad]
     ends = [q for k, q in enumerate(ends) if k == 0 or np.abs(q - ends[k - 1]).max() > 1e-12]
     strokes: dict[tuple, JointTrajectory] = {}  # identical strokes are planned once
-    parts = []
-    for k in range(1, len(ends)):
-        first = include_start and k == 1
-        key = (ends[k - 1].tobytes(), ends[k].tobytes(), first)
+
+    def stroke(q_from: np.ndarray, q_to: np.ndarray, first: bool = False) -> JointTrajectory:
+        key = (q_from.tobytes(), q_to.tobytes(), first)
         if key not in strokes:
-            strokes[key] = plan_segment(name, JointState.at_rest(ends[k - 1]), JointState.at_rest(ends[k]),
-                                        lim, dt, include_start=first, phase_sync=True)
-        parts.append(strokes[key])
-    period = sum(strokes[(x.tobytes(), y.tobytes(), False)].n_samples
-                 for x, y in ((q_a_rad, q_b_rad), (q_b_rad, q_a_rad))) * dt
+            strokes[key] = plan_segment(name, JointState.at_rest(q_from), JointState.at_rest(q_to), lim, dt,
+                                        include_start=first, phase_sync=True)
+        return strokes[key]
+
+    parts = [stroke(ends[k - 1], ends[k], include_start and k == 1) for k in range(1, len(ends))]
+    # One period = a -> b -> a, planned here even when a single repeat never runs b -> a.
+    period = (stroke(q_a_rad, q_b_rad).n_samples + stroke(q_b_rad, q_a_rad).n_samples) * dt
     return _concat(parts, dt), period
 
 

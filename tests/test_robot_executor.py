@@ -10,7 +10,7 @@ from core.protocols import FailureCode, FlingExecutor
 from robot.arm import ArmResult, CheckedPlan
 from robot.config import MotionConfig, SafetyLimits
 from robot.executor import ArmFlingExecutor
-from robot.primitives import reset_configurations
+from robot.primitives import plan_cycle, reset_configurations
 from robot.safety import SafetyChecker
 
 CFG = MotionConfig()
@@ -109,3 +109,20 @@ def test_limits_for_another_robot_or_tool_are_refused():
         ArmFlingExecutor(arm, CFG, SafetyChecker(SafetyLimits(tool_length_m=0.10)))
     with pytest.raises(ValueError, match="ur5e"):
         ArmFlingExecutor(arm, dataclasses.replace(CFG, robot_model="ur5e"), SafetyChecker(SafetyLimits()))
+
+
+def test_a_lost_controller_is_an_outcome_not_an_exception():
+    class DroppedArm(FakeArm):
+        def joint_positions_rad(self):
+            raise ConnectionError("RTDE receive interface is not connected")
+
+    arm = DroppedArm(reset_configurations(CFG)[0])
+    out = _executor(arm).execute(PARAMS)
+    assert out.failure is FailureCode.CONNECTION_LOST
+    assert "not connected" in out.message and arm.executed == []
+
+
+def test_a_single_shake_repeat_plans_with_its_period():
+    plan = plan_cycle(PARAMS, dataclasses.replace(CFG, shake_repeats=1))
+    assert set(plan.meta["shake_period_s"]) == {"vertical", "horizontal"}
+    assert all(p > 0 for p in plan.meta["shake_period_s"].values())
