@@ -369,11 +369,13 @@ def _failure_kind(exc: BaseException) -> str:
 def create_app(*, robot: str = "twin", host: str | None = None, camera: str | None = None,
                db: str | None = None,
                backend_factory: Callable[[BackendOptions, str, int], Backend] = build_backend,
-               config_overrides: dict | None = None, twin_overrides: dict | None = None) -> FlingLabApp:
+               config_overrides: dict | None = None, twin_overrides: dict | None = None,
+               ur5_overrides: dict | None = None) -> FlingLabApp:
     """The console, for the CLI and the tests alike.  ``config_overrides`` are merged into every new
     session's ``SessionConfig.to_dict()`` (e.g. a low trial cap for tests); ``backend_factory`` lets a
     test supply its own executor and sensor."""
-    options = BackendOptions(robot=robot, host=host, camera=camera, twin_overrides=dict(twin_overrides or {}))
+    options = BackendOptions(robot=robot, host=host, camera=camera, twin_overrides=dict(twin_overrides or {}),
+                             ur5_overrides=dict(ur5_overrides or {}))
     controller = Controller(options, db, backend_factory=backend_factory, config_overrides=config_overrides,
                             operator=os.environ.get("USER", ""))
     return FlingLabApp(controller)

@@ -33,7 +33,8 @@ class BackendOptions:
     robot: str = "twin"
     host: str | None = None
     camera: str | None = None
-    twin_overrides: dict = field(default_factory=dict)  # e.g. a small mesh for tests (TwinWorld config)
+    twin_overrides: dict = field(default_factory=dict)  # TwinConfig fields, e.g. a coarse mesh for tests
+    ur5_overrides: dict = field(default_factory=dict)  # UR5Arm keyword arguments (gain, watchdog, ...)
 
     def __post_init__(self) -> None:
         if self.robot not in BACKENDS:
@@ -112,13 +113,24 @@ def describe_limits(limits: Any) -> str:
     return "\n".join(lines)
 
 
+def open_camera(spec: str):
+    """``--camera``: a device as given; a video file or an image folder is replayed in a loop (rehearsal
+    and tests: a session needs more frames than a short recording holds)."""
+    from pathlib import Path
+
+    from vision.camera import open_source
+
+    replay = Path(spec.strip()).exists() and not spec.strip().startswith("/dev/")
+    return open_source(spec, loop=True) if replay else open_source(spec)
+
+
 def build_twin(options: BackendOptions, garment: str, seed: int) -> Backend:
     from dataclasses import replace
 
     from robot.sim.camera import OverheadCamera
     from robot.sim.garments import get_garment
     from robot.sim.world import TwinConfig, TwinWorld
-    from vision.camera import CallableSource, open_source
+    from vision.camera import CallableSource
     from vision.table import TableRegion
 
     try:
@@ -140,7 +152,7 @@ def build_twin(options: BackendOptions, garment: str, seed: int) -> Backend:
     if options.camera in (None, "twin"):
         source = CallableSource(lambda: camera.render(world.scene(), rng), name="twin overhead camera")
     else:
-        source = open_source(options.camera)
+        source = open_camera(options.camera)
 
     def flat_frame() -> np.ndarray:
         scene = world.scene()
@@ -159,18 +171,17 @@ def build_twin(options: BackendOptions, garment: str, seed: int) -> Backend:
 
 def build_ur5(options: BackendOptions, garment: str, seed: int) -> Backend:
     from robot.ur5 import UR5Arm
-    from vision.camera import open_source
     from vision.table import TableRegion
 
     if not options.host:
         raise BackendError("--robot ur5 needs --host")
     try:
         arm, executor, limits_text = _motion_stack(
-            lambda config, checker: UR5Arm(options.host, checker=checker))
+            lambda config, checker: UR5Arm(options.host, checker=checker, **options.ur5_overrides))
     except Exception as exc:
         raise BackendError(f"cannot connect to the UR controller at {options.host}: {exc}") from exc
     try:
-        source = open_source(options.camera)
+        source = open_camera(options.camera)
     except Exception as exc:
         arm.close()
         raise BackendError(f"--camera {options.camera!r}: {exc}") from exc
