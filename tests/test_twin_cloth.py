@@ -28,7 +28,7 @@ def _top_centre(rest: np.ndarray, k: int = 2) -> np.ndarray:
 
 def _hanging(config: ClothConfig | None = None, height=1.5) -> Cloth:
     rest, tris = _sheet()
-    cloth = Cloth(rest, tris, TOWEL, config, grasp_idx=_top_centre(rest))
+    cloth = Cloth.held_at_vertices(rest, tris, TOWEL, _top_centre(rest), config)
     x = rest.copy()
     x[:, 2] = height + rest[:, 1] - rest[:, 1].max()
     x[:, 1] = 0.0
@@ -63,8 +63,9 @@ def test_no_blow_up_at_3_m_s():
     t = np.arange(1, round(1.2 / h) + 1) * h
     speed = 3.0 * np.clip(t / 0.2, 0.0, 1.0)  # ramp up over 0.2 s
     angle = np.cumsum(speed * h) / 0.5
-    centre = cloth.x_m[cloth.grasp_idx].mean(axis=0) - [0.0, 0.5, 0.0]
-    offsets = cloth.x_m[cloth.grasp_idx] - cloth.x_m[cloth.grasp_idx].mean(axis=0)
+    held = cloth.attached_points_m()
+    centre = held.mean(axis=0) - [0.0, 0.5, 0.0]
+    offsets = held - held.mean(axis=0)
     path = centre + 0.5 * np.stack([np.zeros_like(angle), np.cos(angle), np.sin(angle)], axis=1)
     cloth.step(path[:, None, :] + offsets[None])
     assert cloth.is_finite()
@@ -80,26 +81,41 @@ def test_same_seed_same_result():
     for _ in range(2):
         cloth = _hanging()
         rng = np.random.default_rng(7)
-        cloth.set_state(cloth.x_m + rng.normal(0, 0.01, cloth.x_m.shape) * (cloth.inv_mass > 0)[:, None])
+        cloth.set_state(cloth.x_m + rng.normal(0, 0.01, cloth.x_m.shape))
         cloth.hold(400)
         runs.append(cloth.x_m.copy())
     np.testing.assert_array_equal(runs[0], runs[1])
 
 
+def test_jaw_points_follow_their_targets_also_between_vertices():
+    rest, tris = _sheet()
+    top = _top_centre(rest, 2)
+    # A point a third of the way between two top vertices, and one inside a triangle.
+    tri = tris[np.flatnonzero(np.isin(tris, top).sum(axis=1) == 2)[0]]
+    idx = np.array([[top[0], top[1], top[1]], tri])
+    w = np.array([[2 / 3, 1 / 3, 0.0], [0.2, 0.3, 0.5]])
+    cloth = Cloth(rest, tris, TOWEL, None, idx, w)
+    start = cloth.attached_points_m()
+    path = start[None] + np.linspace(0, 1, 300)[:, None, None] * np.array([0.0, 0.2, 0.3])
+    cloth.step(path)
+    np.testing.assert_allclose(cloth.attached_points_m(), path[-1], atol=1e-12)
+    assert cloth.is_finite() and cloth.max_strain() < 0.5
+
+
 def test_grasp_vertices_follow_their_targets():
     cloth = _hanging()
-    start = cloth.x_m[cloth.grasp_idx].copy()
+    start = cloth.attached_points_m()
     steps = np.linspace(0, 1, 200)[:, None, None] * np.array([0.3, -0.2, 0.1]) + start[None]
     cloth.step(steps)
-    np.testing.assert_allclose(cloth.x_m[cloth.grasp_idx], steps[-1], atol=1e-12)
-    free = np.setdiff1d(np.arange(cloth.n_vertices), cloth.grasp_idx)
+    np.testing.assert_allclose(cloth.attached_points_m(), steps[-1], atol=1e-12)
+    free = np.setdiff1d(np.arange(cloth.n_vertices), cloth.held_vertices)
     assert np.linalg.norm(cloth.x_m[free].mean(axis=0) - start.mean(axis=0)) > 0.05  # the rest follows
 
 
 def _swing_decay_per_s(dt_s: float) -> float:
     """Energy decay rate (1/s) of a sheet swinging from its jaws, measured from 0.3 s to 1.3 s."""
     cloth = _hanging(ClothConfig(dt_s=dt_s))
-    pivot = cloth.x_m[cloth.grasp_idx].mean(axis=0)
+    pivot = cloth.attached_points_m().mean(axis=0)
     a = math.radians(40.0)
     rot = np.array([[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]])
     cloth.set_state((cloth.x_m - pivot) @ rot.T + pivot)

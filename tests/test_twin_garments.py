@@ -64,7 +64,12 @@ def test_meshes_are_sewn_and_have_the_paper_grasp(name):
     g = get_garment(name)
     mesh = g.mesh()
     assert g.default_grasp == DEFAULT_GRASP[g.category]
-    assert g.default_grasp in mesh.grasp_idx and len(mesh.grasp_idx[g.default_grasp]) >= 2
+    jaw = mesh.grasps[g.default_grasp]
+    assert len(jaw.idx) == 6 and len(jaw.vertices) >= 3
+    np.testing.assert_allclose(jaw.weights.sum(axis=1), 1.0)
+    # The held points are where the pads are: reconstructed from their triangles, on the pattern.
+    np.testing.assert_allclose(np.einsum("ak,akd->ad", jaw.weights, mesh.rest_m[jaw.idx, :2]), jaw.uv_m,
+                               atol=0.6 * g.spacing_m)
     # The flat area is the outline's, to the lattice's resolution.
     assert mesh.flat_area_m2 == pytest.approx(_polygon_area(g.outline_m), rel=0.12)
     n_layer = int(np.sum(mesh.layer == 0))
@@ -78,18 +83,22 @@ def test_meshes_are_sewn_and_have_the_paper_grasp(name):
     back_tris = mesh.triangles[len(mesh.triangles) // 2:]
     assert np.any(mesh.layer[back_tris] == 0) and np.any(mesh.layer[back_tris] == 1)
     # The collar / waistband grasp takes the back layer only.
-    assert np.all(mesh.layer[mesh.grasp_idx[g.default_grasp]] == 1)
+    assert np.all(jaw.layer == 1)
+    assert np.all(mesh.layer[jaw.vertices] == 1) or g.category == "towel"
 
 
 def test_tshirt_has_the_eight_grasp_points_of_the_study():
     mesh = get_garment("tshirt-test").mesh()
-    assert set(TSHIRT_GRASP_STUDY) <= set(mesh.grasp_idx)
-    one = mesh.grasp_idx["bottom_centre_1layer"]
-    two = mesh.grasp_idx["bottom_centre_2layer"]
-    assert set(one) < set(two)
-    assert set(mesh.layer[two]) == {0, 1} and set(mesh.layer[one]) == {1}
+    assert set(TSHIRT_GRASP_STUDY) <= set(mesh.grasps)
+    one = mesh.grasps["bottom_centre_1layer"]
+    two = mesh.grasps["bottom_centre_2layer"]
+    assert set(one.vertices) < set(two.vertices)
+    assert set(two.layer) == {0, 1} and set(one.layer) == {1}
+    assert set(mesh.layer[one.vertices]) == {1}
+    # Bottom grasps hold the cloth above them (into the garment), the collar the cloth below it.
+    assert one.into_uv[1] > 0.9 and mesh.grasps["back_collar"].into_uv[1] < -0.9
     # Distinct places on the garment.
-    centres = {k: mesh.rest_m[mesh.grasp_idx[k], :2].mean(axis=0) for k in TSHIRT_GRASP_STUDY}
+    centres = {k: mesh.grasps[k].uv_m.mean(axis=0) for k in TSHIRT_GRASP_STUDY}
     names = [k for k in TSHIRT_GRASP_STUDY if k != "bottom_centre_2layer"]
     for i, a in enumerate(names):
         for b in names[i + 1:]:

@@ -78,17 +78,17 @@ def test_grasp_patch_tracks_the_tool():
     assert outcome.ok, outcome.message
     q = world.arm.joint_positions_rad()
     T = fk(q, CONFIG.robot_model, CONFIG.tool_length_m)
-    held = world.cloth.x_m[world.cloth.grasp_idx] - (T[:3, 3] + BASE_TO_WORLD_M)
+    held = world.cloth.attached_points_m() - (T[:3, 3] + BASE_TO_WORLD_M)
     local = world._jaw_local
-    np.testing.assert_allclose(np.linalg.norm(held, axis=1), np.linalg.norm(local, axis=1), atol=1e-9)
-    np.testing.assert_allclose(held @ T[:3, 2], local[:, 2], atol=1e-9)  # depth along the tool axis
+    np.testing.assert_allclose(np.linalg.norm(held, axis=1), np.linalg.norm(local, axis=1), atol=1e-6)
+    np.testing.assert_allclose(held @ T[:3, 2], local[:, 2], atol=1e-6)  # depth along the tool axis
     # And mid-motion: the jaws sit on the samples the plan commanded.
     plan = plan_cycle(ARMS[5].centre, CONFIG, start_q_rad=q)
     checked = _checked(world, plan)
     seg = plan.segments[0].trajectory
     world._run_joint_samples(seg.q_rad[: len(seg.q_rad) // 2], seg.dt_s, world.arm)
-    np.testing.assert_allclose(world.cloth.x_m[world.cloth.grasp_idx],
-                               world.jaw_targets(seg.q_rad[len(seg.q_rad) // 2 - 1])[0], atol=1e-9)
+    np.testing.assert_allclose(world.cloth.attached_points_m(),
+                               world.jaw_targets(seg.q_rad[len(seg.q_rad) // 2 - 1])[0], atol=1e-6)
     assert checked.plan is plan
 
 
@@ -106,11 +106,10 @@ def test_garment_settles_on_the_table_still_held():
     world = TwinWorld("jeans-test", 1, CONFIG, SMALL)
     outcome = _executor(world).execute(ARMS[1].centre)
     assert outcome.ok, outcome.message
-    free = world.cloth.inv_mass > 0
-    assert np.median(world.cloth.x_m[free, 2]) < 0.03  # lying on the table
-    assert np.abs(world.cloth.v_m_s[free]).max() < 0.1  # and at rest
-    np.testing.assert_allclose(world.cloth.x_m[world.cloth.grasp_idx],
-                               world.jaw_targets(world.arm.joint_positions_rad())[0], atol=1e-9)
+    assert np.median(world.cloth.x_m[:, 2]) < 0.03  # lying on the table
+    assert np.abs(world.cloth.v_m_s).max() < 0.1  # and at rest
+    np.testing.assert_allclose(world.cloth.attached_points_m(),
+                               world.jaw_targets(world.arm.joint_positions_rad())[0], atol=1e-6)
     scene = world.scene()
     assert scene.flat_area_m2 == world.mesh.flat_area_m2 and len(scene.occluders) == 6
 
@@ -164,5 +163,5 @@ def test_diverged_garment_is_reported_dropped_and_rehung():
     assert outcome.failure is FailureCode.GARMENT_DROPPED, outcome.message
     assert "diverged" in outcome.message
     assert world.cloth.is_finite()
-    held = world.cloth.x_m[world.cloth.grasp_idx].mean(axis=0)
+    held = world.cloth.attached_points_m().mean(axis=0)
     assert np.linalg.norm(world.cloth.x_m - held, axis=1).max() < 1.0  # re-hung from the jaws

@@ -67,7 +67,14 @@ def run(args: argparse.Namespace) -> dict:
 # -- one trial ----------------------------------------------------------------------------------------
 
 
-def trial(garment: str, arm: int, seed: int, dt_s: float | None = None, refine: float = 1.0) -> float:
+def trial(
+    garment: str,
+    arm: int,
+    seed: int,
+    dt_s: float | None = None,
+    refine: float = 1.0,
+    cloth_overrides: dict | None = None,
+) -> float:
     """Coverage of one fling cycle of bandit arm ``arm`` on a fresh world seeded ``seed`` (NaN: failed)."""
     from robot.config import MotionConfig, SafetyLimits
     from robot.executor import ArmFlingExecutor
@@ -75,7 +82,7 @@ def trial(garment: str, arm: int, seed: int, dt_s: float | None = None, refine: 
     from robot.sim.camera import ground_truth_coverage
     from robot.sim.world import TwinConfig, TwinWorld
 
-    cloth = ClothConfig() if dt_s is None else ClothConfig(dt_s=dt_s)
+    cloth = ClothConfig(**(cloth_overrides or {}), **({} if dt_s is None else {"dt_s": dt_s}))
     config = MotionConfig()
     world = TwinWorld(garment, seed, config, TwinConfig(cloth=cloth, refine=refine))
     executor = ArmFlingExecutor(world.arm, config, SafetyChecker(SafetyLimits.for_motion(config)))
@@ -179,12 +186,12 @@ def fidelity(args: argparse.Namespace) -> dict:
             "wall_s": {"default": time.perf_counter() - t0},
         }
         g["checks"] = {
-            "perm_p<0.01": st["perm_p"] < TARGETS["perm_p_max"],
-            "eta2>=0.30": st["eta2"] >= TARGETS["eta2_min"],
-            "best-median>=0.05": st["best_minus_median"] >= TARGETS["best_minus_median_min"],
-            "best_std_in_[0.02,0.10]": TARGETS["best_std_range"][0]
-            <= st["best_arm_std"]
-            <= TARGETS["best_std_range"][1],
+            "perm_p<0.01": bool(st["perm_p"] < TARGETS["perm_p_max"]),
+            "eta2>=0.30": bool(st["eta2"] >= TARGETS["eta2_min"]),
+            "best-median>=0.05": bool(st["best_minus_median"] >= TARGETS["best_minus_median_min"]),
+            "best_std_in_[0.02,0.10]": bool(
+                TARGETS["best_std_range"][0] <= st["best_arm_std"] <= TARGETS["best_std_range"][1]
+            ),
         }
         if not args.no_convergence:
             variants = {"half_step": {"dt_s": ClothConfig().dt_s / 2}, "mesh_1.5x": {"refine": 1.5}}
@@ -196,9 +203,11 @@ def fidelity(args: argparse.Namespace) -> dict:
                 sv["gap_ratio_vs_default"] = sv["best_minus_median"] / max(st["best_minus_median"], 1e-12)
                 g[name] = {k: v for k, v in sv.items() if k != "arm_stds"}
                 g["wall_s"][name] = time.perf_counter() - t0
-                g["checks"][f"{name}: perm_p<0.01"] = sv["perm_p"] < TARGETS["perm_p_max"]
-                g["checks"][f"{name}: spearman>=0.7"] = sv["spearman_vs_default"] >= TARGETS["spearman_min"]
-                g["checks"][f"{name}: gap_ratio>=2/3"] = (
+                g["checks"][f"{name}: perm_p<0.01"] = bool(sv["perm_p"] < TARGETS["perm_p_max"])
+                g["checks"][f"{name}: spearman>=0.7"] = bool(
+                    sv["spearman_vs_default"] >= TARGETS["spearman_min"]
+                )
+                g["checks"][f"{name}: gap_ratio>=2/3"] = bool(
                     sv["gap_ratio_vs_default"] >= TARGETS["gap_ratio_min"]
                 )
         out["garments"][garment] = g
@@ -206,7 +215,7 @@ def fidelity(args: argparse.Namespace) -> dict:
     if "towel-test" in names and "tshirt-test" in names:
         towel = out["garments"]["towel-test"]["default"]["best_mean"]
         shirt = out["garments"]["tshirt-test"]["default"]["best_mean"]
-        out["towel_best_above_tshirt_best"] = towel > shirt
+        out["towel_best_above_tshirt_best"] = bool(towel > shirt)
     out["wall_s"] = time.perf_counter() - t_start
     return out
 
@@ -221,6 +230,7 @@ def numpy_step(cloth: Cloth, targets: np.ndarray) -> None:
     c, t = cloth.config, cloth.topology
     h = c.dt_s
     gamma = c.damping_tau_s / h
+    gamma_b = c.bend_damping_tau_s / h
     w = cloth.inv_mass
     x, v = cloth.x_m, cloth.v_m_s
     edges, hinges, tris = t.edges, t.hinges, t.drag_triangles
@@ -230,7 +240,7 @@ def numpy_step(cloth: Cloth, targets: np.ndarray) -> None:
     e_den = np.where(w[edges].sum(1) > 0, 1.0 / ((1 + gamma) * w[edges].sum(1) + e_alpha), 0.0)
     h_alpha = t.hinge_compliance / h**2
     wk = (w[hinges] * t.hinge_k**2).sum(1)
-    h_den = np.where(wk > 0, 1.0 / ((1 + gamma) * wk + h_alpha), 0.0)
+    h_den = np.where(wk > 0, 1.0 / ((1 + gamma_b) * wk + h_alpha), 0.0)
     free = w > 0
     for s in range(len(targets)):
         a, b, cc = x[tris[:, 0]], x[tris[:, 1]], x[tris[:, 2]]
@@ -252,7 +262,7 @@ def numpy_step(cloth: Cloth, targets: np.ndarray) -> None:
         v[free] += dv[free]
         v[free, 2] -= h * c.gravity_m_s2
         p = x + h * v
-        p[cloth.grasp_idx] = targets[s]
+        _numpy_attach(cloth, p, targets[s], 1)
         lam_e = np.zeros(len(edges))
         lam_h = np.zeros((len(hinges), 3))
         for _ in range(c.iterations):
@@ -270,7 +280,7 @@ def numpy_step(cloth: Cloth, targets: np.ndarray) -> None:
                 idx, kk = hinges[sl], t.hinge_k[sl]
                 cvec = np.einsum("hk,hkd->hd", kk, p[idx])
                 rvec = np.einsum("hk,hkd->hd", kk, p[idx] - x[idx])
-                dl = (-cvec - h_alpha[sl, None] * lam_h[sl] - gamma * rvec) * h_den[sl, None]
+                dl = (-cvec - h_alpha[sl, None] * lam_h[sl] - gamma_b * rvec) * h_den[sl, None]
                 lam_h[sl] += dl
                 for k in range(4):
                     p[idx[:, k]] += (w[idx[:, k]] * kk[:, k])[:, None] * dl
@@ -282,8 +292,24 @@ def numpy_step(cloth: Cloth, targets: np.ndarray) -> None:
         limit = c.friction_mu * depth
         scale = np.where(mag <= limit, 1.0, limit / np.maximum(mag, 1e-300))
         p[low, :2] -= scale[:, None] * slip
+        _numpy_attach(cloth, p, targets[s], 200)
         v[:] = (p - x) / h
         x[:] = p
+
+
+def _numpy_attach(cloth: Cloth, p: np.ndarray, targets: np.ndarray, passes: int) -> None:
+    for _ in range(passes):  # a handful of points that share vertices: in turn, until they are on target
+        worst = 0.0
+        for a in range(cloth.n_attachments):
+            idx, wts = cloth.attach_idx[a], cloth.attach_w[a]
+            c = wts @ p[idx] - targets[a]
+            worst = max(worst, float(np.abs(c).max()))
+            den = float(np.sum(cloth.inv_mass[idx] * wts**2))
+            if den > 0:
+                for k in range(3):
+                    p[idx[k]] -= cloth.inv_mass[idx[k]] * wts[k] / den * c
+        if worst < 1e-9:
+            return
 
 
 def _batches(constraints: np.ndarray) -> list[slice]:

@@ -9,19 +9,22 @@ Model (one Gauss–Seidel pass per step by default, "small steps" XPBD, Macklin 
   constraint ``C = sum_k K_k x_k`` is linear in the positions; ``0.5 * k_b |C|**2`` with
   ``k_b = 3 B / (A0 + A1)`` is the discrete ``B/2 * integral(kappa**2)`` of a plate with bending
   rigidity ``B`` (N m).  The rest shape is the flat pattern.
-- **Damping**: stiffness-proportional (Rayleigh) constraint damping with a time constant ``tau``
-  (s), Macklin et al. 2016 eq. 26: ``gamma = tau / h``.  It is specified per second, so halving the
-  step changes nothing physical (tested).  DESIGN.md's third probe: the near-rigid stretch of the first
-  probes made the effective stiffness scale with 1/h**2; a resolvable compliance plus this damping gave
-  a step-independent outcome.
+- **Damping**: stiffness-proportional (Rayleigh) constraint damping with time constants ``tau``
+  (s; one for stretch, one for bending), Macklin et al. 2016 eq. 26: ``gamma = tau / h``.  It is
+  specified per second, so halving the step changes nothing physical (tested).  DESIGN.md's third
+  probe: the near-rigid stretch of the first probes made the effective stiffness scale with 1/h**2; a
+  resolvable compliance plus this damping gave a step-independent outcome.
 - **Air drag** per triangle, relative to still air: ``F = -0.5 rho A (Cd_n |v_n| v_n + Cd_t |v_t| v_t)``
   at the triangle's mean velocity, split over its vertices, limited so that one step never reverses
   the relative velocity (the explicit step would otherwise overshoot on the lightest vertices).
 - **Table** at z = 0 with a contact offset (half the fabric thickness) and Coulomb friction in the
   position-based form of Macklin et al. 2014 (static when the tangential slip of the step is below
   ``mu`` times the penetration depth, otherwise kinetic).
-- **Grasp patch**: a few vertices (the gripper's jaws) are kinematic: they get infinite mass and
-  follow targets given per step by the caller (the TCP pose applied to their jaw-frame offsets).
+- **Grasp patch**: the gripper's jaws hold a few material points (barycentric points of rest
+  triangles, so a grasp is the same on a coarse and a fine mesh); zero-compliance point constraints
+  put them on targets given per step by the caller (the TCP pose applied to their jaw-frame offsets)
+  before the sweep and again at the end of each step (repeated to 1e-9 m, or as close as 200 passes
+  get where clamped points make the layout slightly inconsistent: microns), so the jaws never slip.
 - **Self-collision** (optional, off by default): vertex–vertex repulsion to a minimum distance on a
   spatial hash.  Without it the two layers of a garment may pass through each other; coverage is a
   top-down projection, which that barely changes, and it costs ~40 % of a step.
@@ -71,7 +74,12 @@ class ClothConfig:
     air_density_kg_m3: float = 1.2
     drag_normal_cd: float = 1.2  # a thin flat plate face-on (square plate 1.17; Hoerner)
     drag_tangential_cd: float = 0.02  # skin friction of a rough plate, both faces (Hoerner)
-    damping_tau_s: float = 0.002  # stiffness-proportional damping time constant (probe 3)
+    damping_tau_s: float = 0.002  # stretch: stiffness-proportional damping time constant (probe 3)
+    # Bending: the same kind of damping, longer, for the large bending hysteresis of fabric
+    # (Kawabata 2HB is of the order of B times a curvature of 1/cm): flaps stop flapping within a few
+    # tenths of a second instead of ringing for seconds, while swings of the whole garment (a few
+    # rad/s) keep a damping ratio of a few per cent.
+    bend_damping_tau_s: float = 0.02
     friction_mu: float = 0.3  # cotton on a laminate table top, ~0.2–0.4
     contact_offset_m: float = 0.0015  # half the fabric thickness
     self_collision: bool = False
@@ -82,7 +90,8 @@ class ClothConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"ClothConfig.{name} must be finite and > 0, got {value!r}")
-        for name in ("drag_normal_cd", "drag_tangential_cd", "damping_tau_s", "friction_mu", "gravity_m_s2"):
+        for name in ("drag_normal_cd", "drag_tangential_cd", "damping_tau_s", "bend_damping_tau_s",
+                     "friction_mu", "gravity_m_s2"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"ClothConfig.{name} must be finite and >= 0, got {value!r}")
@@ -305,15 +314,49 @@ def _self_collide(p, layer, rest, radius, cell_start, cell_items, cell_of, order
                         p[j, 2] -= corr * ez
 
 
+@numba.njit(cache=True, fastmath=True, error_model="numpy")
+def _attach(p, inv_mass, attach_idx, attach_w, targets, passes):
+    """Put each attachment point on its target: zero-compliance point constraints on barycentric
+    combinations of up to three vertices, mass-weighted.  Points of one jaw share vertices, so the
+    projection is repeated (up to ``passes`` times) until every point is within 1e-9 m; a solution
+    exists whenever the targets are a rigid motion of the points' rest layout, as the jaws' are."""
+    for _ in range(passes):
+        worst = 0.0
+        for a in range(attach_idx.shape[0]):
+            cx = -targets[a, 0]
+            cy = -targets[a, 1]
+            cz = -targets[a, 2]
+            den = 0.0
+            for k in range(3):
+                vi = attach_idx[a, k]
+                wk = attach_w[a, k]
+                cx += wk * p[vi, 0]
+                cy += wk * p[vi, 1]
+                cz += wk * p[vi, 2]
+                den += inv_mass[vi] * wk * wk
+            worst = max(worst, abs(cx), abs(cy), abs(cz))
+            if den == 0.0:
+                continue
+            for k in range(3):
+                vi = attach_idx[a, k]
+                s_k = inv_mass[vi] * attach_w[a, k] / den
+                p[vi, 0] -= s_k * cx
+                p[vi, 1] -= s_k * cy
+                p[vi, 2] -= s_k * cz
+        if worst < 1e-9:
+            return
+
+
 @numba.njit(cache=True, fastmath=True, error_model="numpy", nogil=True)
 def simulate(x, v, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k, hinge_compl, tris,
-             grasp_idx, grasp_targets, h, iterations, gravity, rho, cd_n, cd_t, tau, mu, offset,
-             self_collision, sc_radius, layer, rest, stop_flag, check_every):
+             attach_idx, attach_w, grasp_targets, h, iterations, gravity, rho, cd_n, cd_t, tau, tau_b, mu,
+             offset, self_collision, sc_radius, layer, rest, stop_flag, check_every):
     """Advance ``x``, ``v`` (in place) by ``grasp_targets.shape[0]`` steps of ``h`` seconds.
 
-    ``grasp_targets[s]`` holds the positions of the kinematic vertices ``grasp_idx`` at the end of
-    step ``s``.  Every ``check_every`` steps the kernel looks at ``stop_flag[0]`` (another thread may
-    set it: the kernel runs without the GIL) and returns early when it is non-zero.  Returns the
+    ``grasp_targets[s, a]`` is where the jaws hold attachment point ``a`` (the material point
+    ``sum_k attach_w[a, k] * x[attach_idx[a, k]]``) at the end of step ``s``.  Every ``check_every``
+    steps the kernel looks at ``stop_flag[0]`` (another thread may set it: the kernel runs without
+    the GIL) and returns early when it is non-zero.  Returns the
     number of steps done; the caller checks finiteness.
     """
     n = x.shape[0]
@@ -324,6 +367,7 @@ def simulate(x, v, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k, hing
     lam_e = np.empty(n_edges)
     lam_h = np.empty((n_hinges, 3))
     gamma = tau / h
+    gamma_b = tau_b / h
     inv_h2 = 1.0 / (h * h)
     # Per-constraint XPBD terms that do not change during a call: alpha~ = alpha / h^2 and the
     # reciprocal of the denominator (1 + gamma) * sum(w |grad C|^2) + alpha~ (0 when nothing moves).
@@ -340,7 +384,7 @@ def simulate(x, v, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k, hing
         for k in range(4):
             wsum += inv_mass[hinges[b, k]] * hinge_k[b, k] ** 2
         if wsum > 0.0:
-            hinge_den[b] = 1.0 / ((1.0 + gamma) * wsum + hinge_alpha[b])
+            hinge_den[b] = 1.0 / ((1.0 + gamma_b) * wsum + hinge_alpha[b])
     table = 2 * n + 1
     cell_start = np.zeros(table + 1, dtype=np.int64)
     cell_items = np.zeros(n, dtype=np.int64)
@@ -360,11 +404,7 @@ def simulate(x, v, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k, hing
             p[i, 0] = x[i, 0] + h * v[i, 0]
             p[i, 1] = x[i, 1] + h * v[i, 1]
             p[i, 2] = x[i, 2] + h * v[i, 2]
-        for g in range(grasp_idx.shape[0]):
-            gi = grasp_idx[g]
-            p[gi, 0] = grasp_targets[s, g, 0]
-            p[gi, 1] = grasp_targets[s, g, 1]
-            p[gi, 2] = grasp_targets[s, g, 2]
+        _attach(p, inv_mass, attach_idx, attach_w, grasp_targets[s], 200)
         lam_e[:] = 0.0
         lam_h[:, :] = 0.0
         for _it in range(iterations):
@@ -414,9 +454,9 @@ def simulate(x, v, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k, hing
                     rz += kk * (p[vi, 2] - x[vi, 2])
                 alpha = hinge_alpha[b]
                 d = hinge_den[b]
-                lx = (-cx - alpha * lam_h[b, 0] - gamma * rx) * d
-                ly = (-cy - alpha * lam_h[b, 1] - gamma * ry) * d
-                lz = (-cz - alpha * lam_h[b, 2] - gamma * rz) * d
+                lx = (-cx - alpha * lam_h[b, 0] - gamma_b * rx) * d
+                ly = (-cy - alpha * lam_h[b, 1] - gamma_b * ry) * d
+                lz = (-cz - alpha * lam_h[b, 2] - gamma_b * rz) * d
                 lam_h[b, 0] += lx
                 lam_h[b, 1] += ly
                 lam_h[b, 2] += lz
@@ -428,11 +468,6 @@ def simulate(x, v, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k, hing
                     p[vi, 2] += s_k * lz
         if self_collision:
             _self_collide(p, layer, rest, sc_radius, cell_start, cell_items, cell_of, order_tmp)
-            for g in range(grasp_idx.shape[0]):
-                gi = grasp_idx[g]
-                p[gi, 0] = grasp_targets[s, g, 0]
-                p[gi, 1] = grasp_targets[s, g, 1]
-                p[gi, 2] = grasp_targets[s, g, 2]
         # Table contact with Coulomb friction (position level, Macklin et al. 2014).
         for i in range(n):
             if inv_mass[i] == 0.0 or p[i, 2] >= offset:
@@ -450,6 +485,8 @@ def simulate(x, v, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k, hing
                 f = limit / slip
                 p[i, 0] -= f * sx
                 p[i, 1] -= f * sy
+        # The jaws have the last word: their material points end the step where the gripper is.
+        _attach(p, inv_mass, attach_idx, attach_w, grasp_targets[s], 200)
         inv_h = 1.0 / h
         for i in range(n):
             v[i, 0] = (p[i, 0] - x[i, 0]) * inv_h
@@ -465,16 +502,18 @@ def simulate(x, v, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k, hing
 
 
 class Cloth:
-    """A cloth mesh with its state (positions ``x_m``, velocities ``v_m_s``) and kinematic vertices.
+    """A cloth mesh with its state (positions ``x_m``, velocities ``v_m_s``) and the jaws' hold.
 
     ``rest_m`` is the flat pattern (z = 0 for every vertex; two layers of a garment share positions
-    there), ``layer`` the layer index of each vertex (for self-collision), ``grasp_idx`` the jaw
-    vertices.  ``step(targets)`` runs ``len(targets)`` steps of ``config.dt_s``.
+    there), ``layer`` the layer index of each vertex (for self-collision).  The jaws hold
+    *attachment points*: material points ``sum_k attach_w[a, k] * x[attach_idx[a, k]]`` (barycentric
+    in a rest triangle, so a grasp does not depend on where the mesh happens to have vertices);
+    ``step(targets)`` runs ``len(targets)`` steps of ``config.dt_s`` with the points on the targets.
     """
 
     def __init__(self, rest_m: np.ndarray, triangles: np.ndarray, material: ClothMaterial,
-                 config: ClothConfig | None = None, grasp_idx: np.ndarray | None = None,
-                 layer: np.ndarray | None = None) -> None:
+                 config: ClothConfig | None = None, attach_idx: np.ndarray | None = None,
+                 attach_w: np.ndarray | None = None, layer: np.ndarray | None = None) -> None:
         self.config = config or ClothConfig()
         self.material = material
         self.rest_m = np.ascontiguousarray(rest_m, dtype=np.float64)
@@ -483,21 +522,45 @@ class Cloth:
         n = len(self.rest_m)
         self.layer = (np.zeros(n, dtype=np.int64) if layer is None
                       else np.ascontiguousarray(layer, dtype=np.int64))
-        self.grasp_idx = (np.zeros(0, dtype=np.int64) if grasp_idx is None
-                          else np.ascontiguousarray(grasp_idx, dtype=np.int64))
+        if attach_idx is None:
+            attach_idx, attach_w = np.zeros((0, 3), dtype=np.int64), np.zeros((0, 3))
+        self.attach_idx = np.ascontiguousarray(attach_idx, dtype=np.int64).reshape(-1, 3)
+        self.attach_w = np.ascontiguousarray(attach_w, dtype=np.float64).reshape(-1, 3)
+        if self.attach_idx.shape != self.attach_w.shape or (
+                len(self.attach_idx) and (self.attach_idx.min() < 0 or self.attach_idx.max() >= n)):
+            raise ValueError("attachments need matching (A, 3) vertex indices and weights")
         self.inv_mass = 1.0 / self.topology.vertex_mass_kg
-        self.inv_mass[self.grasp_idx] = 0.0
         self.x_m = self.rest_m.copy()
         self.v_m_s = np.zeros_like(self.x_m)
         self._no_stop = np.zeros(1, dtype=np.int8)
+
+    @classmethod
+    def held_at_vertices(cls, rest_m, triangles, material, vertices, config=None, layer=None) -> Cloth:
+        """A cloth whose jaws hold whole vertices (tests and simple set-ups)."""
+        idx = np.repeat(np.asarray(vertices, dtype=np.int64)[:, None], 3, axis=1)
+        w = np.zeros(idx.shape)
+        w[:, 0] = 1.0
+        return cls(rest_m, triangles, material, config, idx, w, layer)
 
     @property
     def n_vertices(self) -> int:
         return len(self.x_m)
 
     @property
+    def n_attachments(self) -> int:
+        return len(self.attach_idx)
+
+    @property
+    def held_vertices(self) -> np.ndarray:
+        return np.unique(self.attach_idx[self.attach_w > 0])
+
+    @property
     def mass_kg(self) -> float:
         return float(self.topology.vertex_mass_kg.sum())
+
+    def attached_points_m(self) -> np.ndarray:
+        """(A, 3) current positions of the held material points."""
+        return np.einsum("ak,akd->ad", self.attach_w, self.x_m[self.attach_idx])
 
     def set_state(self, x_m: np.ndarray, v_m_s: np.ndarray | None = None) -> None:
         x_m = np.asarray(x_m, dtype=np.float64)
@@ -508,35 +571,35 @@ class Cloth:
 
     def step(self, grasp_targets_m: np.ndarray, stop_flag: np.ndarray | None = None,
              check_every: int = 1) -> int:
-        """Run one step per row of ``grasp_targets_m`` (shape (S, len(grasp_idx), 3)); returns the steps
+        """Run one step per row of ``grasp_targets_m`` (shape (S, n_attachments, 3)); returns the steps
         done, fewer when ``stop_flag[0]`` (an int8 array another thread may set) became non-zero —
         it is looked at every ``check_every`` steps."""
         targets = np.ascontiguousarray(grasp_targets_m, dtype=np.float64)
-        if targets.ndim != 3 or targets.shape[1:] != (len(self.grasp_idx), 3):
-            raise ValueError(f"grasp targets must have shape (S, {len(self.grasp_idx)}, 3), "
+        if targets.ndim != 3 or targets.shape[1:] != (self.n_attachments, 3):
+            raise ValueError(f"grasp targets must have shape (S, {self.n_attachments}, 3), "
                              f"got {targets.shape}")
         flag = self._no_stop if stop_flag is None else stop_flag
         c, t = self.config, self.topology
         return int(simulate(self.x_m, self.v_m_s, self.inv_mass, t.edges, t.edge_rest_m,
                             t.edge_compliance, t.hinges, t.hinge_k, t.hinge_compliance, t.drag_triangles,
-                            self.grasp_idx, targets,
+                            self.attach_idx, self.attach_w, targets,
                             c.dt_s, c.iterations, c.gravity_m_s2, c.air_density_kg_m3, c.drag_normal_cd,
-                            c.drag_tangential_cd, c.damping_tau_s, c.friction_mu, c.contact_offset_m,
+                            c.drag_tangential_cd, c.damping_tau_s, c.bend_damping_tau_s, c.friction_mu,
+                            c.contact_offset_m,
                             c.self_collision, c.self_collision_radius_m, self.layer, self.rest_m, flag,
                             max(1, int(check_every))))
 
     def hold(self, n_steps: int) -> None:
         """Run ``n_steps`` with the jaws where they are."""
-        here = self.x_m[self.grasp_idx]
+        here = self.attached_points_m()
         self.step(np.broadcast_to(here, (n_steps, *here.shape)))
 
     def is_finite(self) -> bool:
         return bool(np.isfinite(self.x_m).all() and np.isfinite(self.v_m_s).all())
 
     def kinetic_energy_j(self) -> float:
-        free = self.inv_mass > 0
-        m = self.topology.vertex_mass_kg[free]
-        return float(0.5 * np.sum(m * np.sum(self.v_m_s[free] ** 2, axis=1)))
+        m = self.topology.vertex_mass_kg
+        return float(0.5 * np.sum(m * np.sum(self.v_m_s**2, axis=1)))
 
     def potential_energy_j(self) -> float:
         """Gravity (height above the table) plus stretch and bending energy."""

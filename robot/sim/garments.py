@@ -44,7 +44,10 @@ DEFAULT_GRASP = {"towel": "centre_top", "tshirt": "back_collar", "longsleeve": "
 TSHIRT_GRASP_STUDY = ("back_collar", "sleeve_hem", "sleeve_joint", "shoulder", "side_seam",
                       "bottom_centre_1layer", "bottom_centre_2layer", "bottom_corner")
 
-JAW_RADIUS_M = 0.02  # the jaws hold the cloth within this distance of the grasp point (2F-85 pads)
+# The jaws (the paper leaves the gripper open): pads 4 cm wide holding the cloth 1.5 cm deep, as a
+# 3 x 2 grid of material points per layer held.
+JAW_HALF_WIDTH_M = 0.02
+JAW_DEPTH_M = 0.015
 
 
 @dataclass(frozen=True)
@@ -57,12 +60,33 @@ class GraspPoint:
 
 
 @dataclass(frozen=True)
+class JawPoints:
+    """The material points the jaws hold: barycentric in rest triangles of the chosen layer(s)."""
+
+    idx: np.ndarray  # (A, 3) vertex indices
+    weights: np.ndarray  # (A, 3) barycentric weights
+    uv_m: np.ndarray  # (A, 2) pattern coordinates of the points
+    layer: np.ndarray  # (A,) 0 front / single, 1 back
+    into_uv: np.ndarray  # (2,) unit pattern direction from the grasp point into the garment (jaw depth)
+
+    def jaw_coordinates(self, uv_m: np.ndarray, origin_uv_m) -> np.ndarray:
+        """(N, 2) (across the pads, depth into the jaws) of pattern points, from the grasp point."""
+        rel = np.asarray(uv_m) - np.asarray(origin_uv_m)
+        d = self.into_uv
+        return np.stack([rel @ np.array([d[1], -d[0]]), rel @ d], axis=1)
+
+    @property
+    def vertices(self) -> np.ndarray:
+        return np.unique(self.idx[self.weights > 0])
+
+
+@dataclass(frozen=True)
 class GarmentMesh:
     rest_m: np.ndarray  # (N, 3): pattern (u, v, 0); both layers at the same place
     triangles: np.ndarray  # (M, 3)
     layer: np.ndarray  # (N,) 0 front (or the only layer), 1 back; shared seam vertices count as 0
     flat_area_m2: float
-    grasp_idx: dict[str, np.ndarray]  # grasp name -> jaw vertex indices
+    grasps: dict[str, JawPoints]  # grasp name -> what the jaws hold
 
     @property
     def n_vertices(self) -> int:
@@ -186,23 +210,47 @@ def _mesh(outline_m: tuple, openings: tuple, two_layers: bool, spacing_m: float,
     else:
         rest_uv, layer, all_tris, back_index = uv, np.zeros(n, dtype=np.int64), tris, np.arange(n)
     rest = np.c_[rest_uv, np.zeros(len(rest_uv))]
-    grasp = {}
-    for gname, gp in grasp_points:
-        grasp[gname] = _jaw_vertices(uv, back_index, gp, two_layers)
-    return GarmentMesh(rest_m=rest, triangles=all_tris, layer=layer, flat_area_m2=flat_area, grasp_idx=grasp)
+    layer_tris = {0: tris, 1: back_index[tris]}
+    grasp = {gname: _jaw_points(rest_uv, layer_tris, gp, two_layers) for gname, gp in grasp_points}
+    return GarmentMesh(rest_m=rest, triangles=all_tris, layer=layer, flat_area_m2=flat_area, grasps=grasp)
 
 
-def _jaw_vertices(uv: np.ndarray, back_index: np.ndarray, gp: GraspPoint, two_layers: bool) -> np.ndarray:
-    """The vertices the jaws hold: those within the jaw radius (at least the two nearest) of the point,
-    of the chosen layer(s)."""
-    d = np.linalg.norm(uv - np.array([gp.u_m, gp.v_m]), axis=1)
-    radius = max(JAW_RADIUS_M, np.sort(d)[1] + 1e-9)
-    front = np.flatnonzero(d <= radius)
-    if not two_layers:
-        return front
-    back = back_index[front]
-    picked = {"front": front, "back": back, "both": np.concatenate([front, back])}[gp.layers]
-    return np.unique(picked)
+def _jaw_points(uv: np.ndarray, layer_tris: dict[int, np.ndarray], gp: GraspPoint, two_layers: bool,
+                ) -> JawPoints:
+    """The jaws' 3 x 2 grid of points from the grasp point into the garment (towards the pattern's
+    centroid), in each layer taken, each as barycentric weights of the rest triangle that holds it
+    (the nearest one, clamped, where the lattice's resolved outline leaves a point just outside)."""
+    origin = np.array([gp.u_m, gp.v_m])
+    into = uv.mean(axis=0) - origin
+    into /= np.linalg.norm(into)
+    across = np.array([into[1], -into[0]])
+    pts = [origin + du * across + dv * into for dv in (0.0, JAW_DEPTH_M)
+           for du in (-JAW_HALF_WIDTH_M, 0.0, JAW_HALF_WIDTH_M)]
+    layers = {"front": (0,), "back": (1,), "both": (0, 1)}[gp.layers] if two_layers else (0,)
+    idx, wts, uvs, lay = [], [], [], []
+    for la in layers:
+        tris = layer_tris[la]
+        a, b, c = uv[tris[:, 0]], uv[tris[:, 1]], uv[tris[:, 2]]  # the pattern is the same in both layers
+        for q in pts:
+            bary = _barycentric(q, a, b, c)
+            best = int(np.argmax(bary.min(axis=1)))
+            w = np.clip(bary[best], 0.0, None)
+            idx.append(tris[best])
+            wts.append(w / w.sum())
+            uvs.append(q)
+            lay.append(la)
+    return JawPoints(np.array(idx, dtype=np.int64), np.array(wts), np.array(uvs),
+                     np.array(lay, dtype=np.int64), into)
+
+
+def _barycentric(q: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    v0, v1, v2 = b - a, c - a, q - a
+    d00, d01, d11 = (v0 * v0).sum(1), (v0 * v1).sum(1), (v1 * v1).sum(1)
+    d20, d21 = (v2 * v0).sum(1), (v2 * v1).sum(1)
+    den = d00 * d11 - d01 * d01
+    wb = (d11 * d20 - d01 * d21) / den
+    wc = (d00 * d21 - d01 * d20) / den
+    return np.stack([1.0 - wb - wc, wb, wc], axis=1)
 
 
 # -- patterns -----------------------------------------------------------------------------------------

@@ -160,32 +160,32 @@ class TwinWorld:
         self.config = sim_config or TwinConfig()
         self.mesh = self.garment.mesh(self.config.refine)
         grasp = self.config.grasp or self.garment.default_grasp
-        if grasp not in self.mesh.grasp_idx:
+        if grasp not in self.mesh.grasps:
             raise ValueError(f"garment {self.garment.name!r} has no grasp point {grasp!r}; it has "
-                             f"{', '.join(sorted(self.mesh.grasp_idx))}")
+                             f"{', '.join(sorted(self.mesh.grasps))}")
         self.grasp_name = grasp
-        gidx = self.mesh.grasp_idx[grasp]
+        self.jaw = self.mesh.grasps[grasp]
         self.cloth = Cloth(self.mesh.rest_m, self.mesh.triangles, self.garment.material, self.config.cloth,
-                           grasp_idx=gidx, layer=self.mesh.layer)
-        self._jaw_local = self._jaw_offsets(gidx)
-        uv = self.mesh.rest_m[:, :2]
+                           attach_idx=self.jaw.idx, attach_w=self.jaw.weights, layer=self.mesh.layer)
         gp = self.garment.grasp_points[grasp]
-        self._extent_m = float(np.max(np.linalg.norm(uv - [gp.u_m, gp.v_m], axis=1)))
+        self._grasp_uv = np.array([gp.u_m, gp.v_m])
+        self._jaw_local = self._jaw_frame_coordinates(self.jaw.uv_m, self.jaw.layer)
+        self._extent_m = float(np.max(np.linalg.norm(self.mesh.rest_m[:, :2] - self._grasp_uv, axis=1)))
         self.arm = SimArm(self, self.motion_config, limits or SafetyLimits.for_motion(self.motion_config))
         self.rng = np.random.default_rng(seed)
         self.reset_garment(self.rng)
 
     # -- jaws ---------------------------------------------------------------------------------------
-    def _jaw_offsets(self, gidx: np.ndarray) -> np.ndarray:
-        """Jaw-frame offsets of the held vertices: pattern u along the pad width, pattern v out of the
-        jaws along the tool axis (the cloth hangs beyond the fingertips), layers either side of the gap."""
-        gp = self.garment.grasp_points[self.config.grasp or self.garment.default_grasp]
-        rel = self.mesh.rest_m[gidx, :2] - [gp.u_m, gp.v_m]
-        gap = np.where(self.mesh.layer[gidx] == 1, -0.5, 0.5) * JAW_GAP_M if self.garment.two_layers else 0.0
-        return np.stack([rel[:, 0], np.broadcast_to(gap, rel[:, 0].shape), -rel[:, 1]], axis=1)
+    def _jaw_frame_coordinates(self, uv_m: np.ndarray, layer: np.ndarray) -> np.ndarray:
+        """Jaw-frame coordinates of pattern points laid straight out of the jaws: across the pads,
+        the layers either side of the gap, and depth along the tool axis (the cloth hangs beyond the
+        fingertips, into the garment from the grasp point)."""
+        jc = self.jaw.jaw_coordinates(uv_m, self._grasp_uv)
+        gap = np.where(layer == 1, -0.5, 0.5) * JAW_GAP_M if self.garment.two_layers else np.zeros(len(jc))
+        return np.stack([jc[:, 0], gap, jc[:, 1]], axis=1)
 
     def jaw_targets(self, q_rad: np.ndarray) -> np.ndarray:
-        """World positions (S, P, 3) of the held vertices for joint samples (S, 6)."""
+        """World positions (S, A, 3) of the held material points for joint samples (S, 6)."""
         tcp, frames = jaw_frames(np.atleast_2d(q_rad), self.motion_config)
         return tcp[:, None, :] + np.einsum("sij,pj->spi", frames, self._jaw_local)
 
@@ -201,13 +201,10 @@ class TwinWorld:
         c = self.config
         q = q_up_rad(self.motion_config)
         self.arm.move_to(q)
-        targets = self.jaw_targets(q)[0]
         tcp, frames = jaw_frames(q[None], self.motion_config)
         frame = frames[0]
-        gp = self.garment.grasp_points[self.grasp_name]
-        rel = self.mesh.rest_m[:, :2] - [gp.u_m, gp.v_m]
-        depth = -rel[:, 1]
-        local = np.stack([rel[:, 0], np.where(self.mesh.layer == 1, -0.5, 0.5) * JAW_GAP_M, depth], axis=1)
+        local = self._jaw_frame_coordinates(self.mesh.rest_m[:, :2], self.mesh.layer)
+        depth = local[:, 2]
         # twist about the tool axis, growing with distance beyond the jaws
         twist = np.radians(rng.uniform(-c.max_twist_deg, c.max_twist_deg)) * np.clip(depth, 0, None) / max(
             self._extent_m, 1e-6)
@@ -225,7 +222,6 @@ class TwinWorld:
         rot = _rotation(axis, ang)
         local[beyond] = (local[beyond] - pivot) @ rot.T + pivot
         x = tcp[0] + local @ frame.T
-        x[self.cloth.grasp_idx] = targets
         x[:, 2] = np.maximum(x[:, 2], self.config.cloth.contact_offset_m)
         self.cloth.set_state(x)
         self.cloth.hold(max(1, round(c.reset_fall_s / self.config.cloth.dt_s)))
@@ -285,7 +281,7 @@ class TwinWorld:
             failure = self._check_garment()
             if failure is not None:
                 return elapsed, failure
-            fastest = float(np.max(np.abs(self.cloth.v_m_s[self.cloth.inv_mass > 0])))
+            fastest = float(np.max(np.abs(self.cloth.v_m_s)))
             if elapsed >= c.settle_min_s and fastest < c.settle_speed_m_s:
                 break
         return elapsed, None
@@ -294,7 +290,7 @@ class TwinWorld:
         if not self.cloth.is_finite():
             self.reset_garment(self.rng)
             return FailureCode.GARMENT_DROPPED, "the cloth simulation diverged; the garment was re-hung"
-        held = self.cloth.x_m[self.cloth.grasp_idx].mean(axis=0)
+        held = self.cloth.attached_points_m().mean(axis=0)
         far = float(np.max(np.linalg.norm(self.cloth.x_m - held, axis=1)))
         if far > self.config.drop_factor * self._extent_m:
             self.reset_garment(self.rng)
