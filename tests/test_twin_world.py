@@ -165,3 +165,12 @@ def test_diverged_garment_is_reported_dropped_and_rehung():
     assert world.cloth.is_finite()
     held = world.cloth.attached_points_m().mean(axis=0)
     assert np.linalg.norm(world.cloth.x_m - held, axis=1).max() < 1.0  # re-hung from the jaws
+
+
+@pytest.mark.parametrize("name", ["towel-test", "dress-test"])
+def test_garment_laid_flat_covers_its_flat_area(name):
+    world = TwinWorld(name, 0, CONFIG, SMALL)
+    world.cloth.set_state(world.flat_state())
+    assert ground_truth_coverage(world.scene(), 0.002) == pytest.approx(1.0, abs=0.03)
+    world.cloth.hold(200)  # and it stays flat where the jaws do not reach
+    assert ground_truth_coverage(world.scene(), 0.002) > 0.8
