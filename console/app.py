@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import threading
 from collections.abc import Callable
 from typing import Any, ClassVar
 
@@ -31,6 +32,7 @@ from console.viewmodel import Dashboard, build_dashboard, plot_points
 from core.protocols import CameraError, FailureCode, Phase
 
 STOP_KEY = "ctrl+x"
+SHUTDOWN_WAIT_S = 15.0  # on exit, how long the arm may take to halt and its trial to commit
 ROBOT_GROUP = "robot"
 
 
@@ -59,6 +61,8 @@ class FlingLabApp(App[int]):
         self._view = None
         self._state = "idle"
         self._message = ""
+        self._loop_idle = threading.Event()
+        self._loop_idle.set()
         controller.listeners.append(self._from_worker)
 
     # -- lifecycle --------------------------------------------------------------------------------
@@ -70,9 +74,13 @@ class FlingLabApp(App[int]):
         self.exit(0)
 
     def on_unmount(self) -> None:
-        if self.robot_busy:
-            self.ctl.stop()
-        self.ctl.close()
+        # Workers are already cancelled here, but a thread worker's trial runs on: halt the arm, let the
+        # trial commit (the session is left paused, resumable), then release the lock and connections.
+        self.ctl.stop()
+        if self._loop_idle.wait(SHUTDOWN_WAIT_S):
+            self.ctl.close()
+        # else: the arm did not report back; leave the store open rather than pull it from under the
+        # committing thread (the process is exiting; the OS releases the lock)
 
     @property
     def robot_busy(self) -> bool:
@@ -162,10 +170,17 @@ class FlingLabApp(App[int]):
             return
         self._state = "running"
         self._refresh()
+        self._loop_idle.clear()
         self._robot_loop()
 
     @work(thread=True, exclusive=True, group=ROBOT_GROUP, exit_on_error=False, name="robot-loop")
     def _robot_loop(self) -> None:
+        try:
+            self._run_trials()
+        finally:
+            self._loop_idle.set()
+
+    def _run_trials(self) -> None:
         worker = get_current_worker()
         try:
             while not worker.is_cancelled:

@@ -27,8 +27,8 @@ class ConfirmModal(ModalScreen[bool]):
             yield Label(self._title, classes="modal-title")
             yield Static(self._body, classes="modal-body")
             with Horizontal(classes="modal-buttons"):
-                yield Button(self._yes, id="yes", variant="primary")
-                yield Button(self._no, id="no")
+                yield Button(self._yes, id="yes", variant="primary", compact=True)
+                yield Button(self._no, id="no", compact=True)
 
     @on(Button.Pressed)
     def _answer(self, event: Button.Pressed) -> None:
@@ -51,7 +51,7 @@ class ErrorModal(ModalScreen[None]):
             yield Label(self._title, classes="modal-title", id="error-title")
             yield Static(self._body, classes="modal-body", id="error-body")
             with Horizontal(classes="modal-buttons"):
-                yield Button("OK", id="ok", variant="error")
+                yield Button("OK", id="ok", variant="error", compact=True)
 
     @on(Button.Pressed, "#ok")
     def _ok(self) -> None:
@@ -79,12 +79,13 @@ class CorrectCoverageModal(ModalScreen[Correction | None]):
             yield Label("Correct the last trial's coverage", classes="modal-title")
             yield Static(f"Measured: {shown}. Enter the coverage you judge right, in percent, and why.",
                          classes="modal-body")
-            yield Input(placeholder="coverage %, e.g. 72.5", id="coverage", type="number")
-            yield Input(placeholder="note (required), e.g. sleeve folded under, mask missed it", id="note")
+            yield Input(placeholder="coverage %, e.g. 72.5", id="coverage", type="number", compact=True)
+            yield Input(placeholder="note (required), e.g. sleeve folded under, mask missed it", id="note",
+                        compact=True)
             yield Label("", id="correct-error", classes="form-error")
             with Horizontal(classes="modal-buttons"):
-                yield Button("Save", id="save", variant="primary")
-                yield Button("Cancel", id="cancel")
+                yield Button("Save", id="save", variant="primary", compact=True)
+                yield Button("Cancel", id="cancel", compact=True)
 
     @on(Button.Pressed, "#cancel")
     def _cancel(self) -> None:
@@ -138,9 +139,9 @@ class ProtectiveStopModal(ModalScreen[bool]):
             yield Static("\n".join(RECOVERY_STEPS), classes="modal-body", id="pstop-steps")
             yield Label("The session is paused; every committed trial is kept.", id="pstop-status")
             with Horizontal(classes="modal-buttons"):
-                yield Button("Recover", id="recover", variant="warning")
-                yield Button("Resume", id="resume", variant="primary", disabled=True)
-                yield Button("Keep paused", id="keep")
+                yield Button("Recover", id="recover", variant="warning", compact=True)
+                yield Button("Resume", id="resume", variant="primary", disabled=True, compact=True)
+                yield Button("Keep paused", id="keep", compact=True)
 
     @on(Button.Pressed, "#keep")
     def _keep(self) -> None:
@@ -184,11 +185,11 @@ class ReasonModal(ModalScreen[str | None]):
         with Vertical(classes="modal-box"):
             yield Label(self._title, classes="modal-title")
             yield Static(self._body, classes="modal-body")
-            yield Input(placeholder="reason, e.g. garment slipped in the gripper", id="reason")
+            yield Input(placeholder="reason, e.g. garment slipped in the gripper", id="reason", compact=True)
             yield Label("", id="reason-error", classes="form-error")
             with Horizontal(classes="modal-buttons"):
-                yield Button("Save", id="save", variant="primary")
-                yield Button("Cancel", id="cancel")
+                yield Button("Save", id="save", variant="primary", compact=True)
+                yield Button("Cancel", id="cancel", compact=True)
 
     @on(Button.Pressed, "#cancel")
     def _cancel(self) -> None:

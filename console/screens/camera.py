@@ -14,6 +14,7 @@ from textual.screen import Screen
 from textual.widgets import Button, Footer, Input, Label, Static
 
 from console.components.halfblock import HalfBlockImage
+from console.components.title import TitleBar
 from console.controller import HSV_FIELDS, Preview, SettingsError
 
 PREVIEW_PERIOD_S = 0.5  # <= 2 Hz: a 4K frame and a half-block repaint are not free over SSH
@@ -30,7 +31,7 @@ class HSVField(Input):
     ]
 
     def __init__(self, key: str, value: int, high: int):
-        super().__init__(str(value), id=f"hsv-{key}", type="integer")
+        super().__init__(str(value), id=f"hsv-{key}", type="integer", compact=True)
         self.key, self.high = key, high
 
     def action_nudge(self, delta: int) -> None:
@@ -52,7 +53,7 @@ class CameraScreen(Screen):
 
     def compose(self) -> ComposeResult:
         ctl = self.app.ctl
-        yield Label("New session · 2/3 Camera & HSV", classes="screen-title")
+        yield TitleBar("New session · 2/3 Camera & HSV")
         yield Label("starting the camera…", id="camera-status", classes="status-line")
         yield Label("", id="preview-warning", classes="warning")
         with Horizontal(id="camera-images"):
@@ -65,13 +66,13 @@ class CameraScreen(Screen):
                     yield HSVField(key, ctl.hsv_ranges()[key], high)
             with Horizontal(classes="row hsv-row"):
                 yield Label("table region x0 y0 x1 y1 (px)")
-                yield Input(" ".join(str(v) for v in ctl.region_box()), id="region")
+                yield Input(" ".join(str(v) for v in ctl.region_box()), id="region", compact=True)
             yield Static("", id="calibration-info")
             yield Label("", id="camera-warning", classes="warning")
             with Horizontal(classes="buttons"):
-                yield Button("Auto-calibrate (garment flat)", id="auto", variant="primary")
-                yield Button("Capture 100 % reference", id="reference")
-                yield Button("Next: safety", id="next", variant="success")
+                yield Button("Auto-calibrate (garment flat)", id="auto", variant="primary", compact=True)
+                yield Button("Capture 100 % reference", id="reference", compact=True)
+                yield Button("Next: safety", id="next", variant="success", compact=True)
         yield Footer()
 
     def on_mount(self) -> None:

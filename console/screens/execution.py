@@ -8,9 +8,10 @@ from typing import ClassVar
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
 from textual.screen import Screen
-from textual.widgets import DataTable, Footer, Label, Static
+from textual.widgets import DataTable, Footer, Static
 
 from console.components.plots import CoveragePlot, PlotPoint
+from console.components.title import TitleBar
 from console.viewmodel import Dashboard
 
 
@@ -22,7 +23,7 @@ class ExecutionScreen(Screen):
     ]
 
     def compose(self) -> ComposeResult:
-        yield Label("Execution", classes="screen-title", id="execution-title")
+        yield TitleBar("Execution", id="execution-title")
         yield Static("", id="execution-status")
         yield DataTable(id="best-action", show_cursor=False)
         yield DataTable(id="execution-table", show_cursor=False, zebra_stripes=True)
@@ -36,7 +37,7 @@ class ExecutionScreen(Screen):
         self.update_dashboard(self.app.dashboard)
 
     def update_dashboard(self, d: Dashboard) -> None:
-        self.query_one("#execution-title", Label).update(f"Execution · {d.title}")
+        self.query_one("#execution-title", TitleBar).update(f"Execution · {d.title}")
         self.query_one("#execution-status", Static).update(d.execution_text())
         key = (tuple(d.best_action), tuple(d.execution_coverages))
         if key == self._shown:

@@ -12,6 +12,7 @@ from textual.containers import Horizontal, VerticalScroll
 from textual.screen import Screen
 from textual.widgets import Button, Footer, Input, Label, RadioButton, RadioSet, Select, Static
 
+from console.components.title import TitleBar
 from console.controller import GarmentChoice, SessionSettings, SettingsError
 from console.guidance import CATEGORIES, GRASP_POINTS, GUIDANCE
 
@@ -25,52 +26,55 @@ class GarmentScreen(Screen):
     def compose(self) -> ComposeResult:
         ctl = self.app.ctl
         defaults = ctl.default_settings()
-        yield Label("New session · 1/3 Garment", classes="screen-title")
+        yield TitleBar("New session · 1/3 Garment")
         with VerticalScroll(id="garment-form"):
             library = ctl.garment_library()
             if library:
                 with Horizontal(classes="row"):
                     yield Label("twin garment", classes="field-label")
                     yield Select([(g.name, g.name) for g in library], id="library", allow_blank=True,
-                                 prompt="pick from the twin's library")
+                                 prompt="pick from the twin's library", compact=True)
             with Horizontal(classes="row"):
                 yield Label("name", classes="field-label")
-                yield Input(placeholder="e.g. blue-towel-3", id="name")
+                yield Input(placeholder="e.g. blue-towel-3", id="name", compact=True)
             with Horizontal(classes="row"):
                 yield Label("category", classes="field-label")
-                yield Select([(c, c) for c in CATEGORIES], id="category", value="towel", allow_blank=False)
+                yield Select([(c, c) for c in CATEGORIES], id="category", value="towel", allow_blank=False,
+                             compact=True)
             with Horizontal(classes="row"):
                 yield Label("role", classes="field-label")
-                with RadioSet(id="role"):
+                with RadioSet(id="role", compact=True):
                     yield RadioButton("training", value=True, id="role-train")
                     yield RadioButton("test", id="role-test")
             with Horizontal(classes="row"):
                 yield Label("grasp point", classes="field-label")
-                yield Select([(p, p) for p in GRASP_POINTS["towel"]], id="grasp", allow_blank=False)
+                yield Select([(p, p) for p in GRASP_POINTS["towel"]], id="grasp", allow_blank=False,
+                             compact=True)
             yield Static(GUIDANCE["towel"], id="grasp-guidance")
             yield Label("Learning settings", classes="hint")
             with Horizontal(classes="row"):
                 yield Label("algorithm", classes="field-label")
                 yield Select([(a, a) for a in ("mab+cem", "mab", "cem", "bo", "random")], id="algorithm",
-                             value=defaults.algorithm, allow_blank=False)
+                             value=defaults.algorithm, allow_blank=False, compact=True)
                 yield Label("prior", classes="field-label")
                 yield Select([(p, p) for p in ("uninformed", "all", "category")], id="prior",
-                             value=defaults.prior, allow_blank=False)
+                             value=defaults.prior, allow_blank=False, compact=True)
             with Horizontal(classes="row"):
                 yield Label("trial cap", classes="field-label")
-                yield Input(str(defaults.max_trials), id="max-trials", type="integer")
+                yield Input(str(defaults.max_trials), id="max-trials", type="integer", compact=True)
                 yield Label("EI threshold %", classes="field-label")
-                yield Input(f"{defaults.ei_threshold * 100:g}", id="ei-threshold", type="number")
+                yield Input(f"{defaults.ei_threshold * 100:g}", id="ei-threshold", type="number",
+                            compact=True)
             with Horizontal(classes="row"):
                 yield Label("exec stop rule", classes="field-label")
                 yield Select([(r, r) for r in ctl.execution_rules()], id="exec-rule",
-                             value=defaults.execution_rule, allow_blank=False)
+                             value=defaults.execution_rule, allow_blank=False, compact=True)
                 yield Label("seed", classes="field-label")
-                yield Input(str(defaults.seed), id="seed", type="integer")
+                yield Input(str(defaults.seed), id="seed", type="integer", compact=True)
         yield Label("", id="garment-error", classes="form-error")
         with Horizontal(classes="buttons"):
-            yield Button("Next: camera", id="next", variant="primary")
-            yield Button("Back", id="back")
+            yield Button("Next: camera", id="next", variant="primary", compact=True)
+            yield Button("Back", id="back", compact=True)
         yield Footer()
 
     @on(Select.Changed, "#library")

@@ -11,11 +11,12 @@ from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
 from textual.containers import Horizontal
 from textual.screen import Screen
-from textual.widgets import Button, Footer, Label, ProgressBar, RichLog, Static
+from textual.widgets import Button, Footer, ProgressBar, RichLog, Static
 
 from console.components.arm_table import ArmTable
 from console.components.modals import ConfirmModal, CorrectCoverageModal, Correction, ReasonModal
 from console.components.plots import CoveragePlot
+from console.components.title import TitleBar
 from console.viewmodel import Dashboard
 
 
@@ -30,17 +31,17 @@ class LearningScreen(Screen):
     ]
 
     def compose(self) -> ComposeResult:
-        yield Label("Learning", classes="screen-title", id="learning-title")
+        yield TitleBar("Learning", id="learning-title")
         yield Static("", id="learning-status")
         yield ProgressBar(id="cem-progress", show_eta=False, total=1)
         yield ArmTable(id="arm-table")
         yield CoveragePlot(id="coverage-plot")
         yield RichLog(id="event-log", max_lines=200, wrap=False, markup=True)
         with Horizontal(classes="buttons"):
-            yield Button("Pause", id="pause")
-            yield Button("Mark last invalid", id="invalid")
-            yield Button("Correct coverage", id="correct")
-            yield Button("Abort", id="abort", variant="error")
+            yield Button("Pause", id="pause", compact=True)
+            yield Button("Mark last invalid", id="invalid", compact=True)
+            yield Button("Correct coverage", id="correct", compact=True)
+            yield Button("Abort", id="abort", variant="error", compact=True)
         yield Footer()
 
     def on_mount(self) -> None:
@@ -50,7 +51,7 @@ class LearningScreen(Screen):
 
     # -- updates from the App (its thread) ----------------------------------------------------------
     def update_dashboard(self, d: Dashboard) -> None:
-        self.query_one("#learning-title", Label).update(f"Learning · {d.title}")
+        self.query_one("#learning-title", TitleBar).update(f"Learning · {d.title}")
         self.query_one("#learning-status", Static).update(d.status_text())
         bar = self.query_one("#cem-progress", ProgressBar)
         bar.update(total=max(1, d.cem_total), progress=d.cem_done)

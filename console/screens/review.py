@@ -13,6 +13,7 @@ from textual.widgets import Button, Footer, Label, Static
 
 from console.components.arm_table import ArmTable
 from console.components.plots import CoveragePlot
+from console.components.title import TitleBar
 from console.viewmodel import Dashboard
 
 
@@ -24,22 +25,22 @@ class ReviewScreen(Screen):
     ]
 
     def compose(self) -> ComposeResult:
-        yield Label("Review", classes="screen-title", id="review-title")
+        yield TitleBar("Review", id="review-title")
         yield Static("", id="review-summary")
         yield ArmTable(id="review-arms")
         yield CoveragePlot(id="review-plot")
         yield Label("", id="export-status", classes="hint")
         with Horizontal(classes="buttons"):
-            yield Button("Export CSV", id="export-csv")
-            yield Button("Export JSON", id="export-json")
-            yield Button("Sessions", id="to-sessions")
+            yield Button("Export CSV", id="export-csv", compact=True)
+            yield Button("Export JSON", id="export-json", compact=True)
+            yield Button("Sessions", id="to-sessions", compact=True)
         yield Footer()
 
     def on_mount(self) -> None:
         self.update_dashboard(self.app.dashboard)
 
     def update_dashboard(self, d: Dashboard) -> None:
-        self.query_one("#review-title", Label).update(f"Review · {d.title}")
+        self.query_one("#review-title", TitleBar).update(f"Review · {d.title}")
         self.query_one("#review-summary", Static).update(d.summary_text())
         self.query_one("#review-arms", ArmTable).set_arms(d.arms, d.best_arm, d.ei_threshold)
         self.query_one("#review-plot", CoveragePlot).set_points(d.points)

@@ -12,6 +12,8 @@ from textual.containers import Horizontal, Vertical
 from textual.screen import Screen
 from textual.widgets import Button, Checkbox, Footer, Label, Static
 
+from console.components.title import TitleBar
+
 CHECKS = (
     ("check-clear", "Workspace clear: nobody within the arm's reach, the table empty but for the garment"),
     ("check-grasp", "Grasp set: the gripper holds the garment at the grasp point shown, jaws closed"),
@@ -27,16 +29,16 @@ class SafetyScreen(Screen):
 
     def compose(self) -> ComposeResult:
         ctl = self.app.ctl
-        yield Label("New session · 3/3 Safety check", classes="screen-title")
+        yield TitleBar("New session · 3/3 Safety check")
         yield Static(ctl.setup_summary(), classes="hint", id="safety-summary")
         with Vertical(id="safety-list"):
             for cid, text in CHECKS:
-                yield Checkbox(text, id=cid)
+                yield Checkbox(text, id=cid, compact=True)
         yield Static(ctl.safety_limits_text(), id="safety-limits")
         yield Label("", id="safety-error", classes="form-error")
         with Horizontal(classes="buttons"):
-            yield Button("Start learning", id="start", variant="warning", disabled=True)
-            yield Button("Back", id="back")
+            yield Button("Start learning", id="start", variant="warning", disabled=True, compact=True)
+            yield Button("Back", id="back", compact=True)
         yield Footer()
 
     @property

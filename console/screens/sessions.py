@@ -11,6 +11,7 @@ from textual.containers import Horizontal
 from textual.screen import Screen
 from textual.widgets import Button, DataTable, Footer, Label, Static
 
+from console.components.title import TitleBar
 from console.controller import SessionSummary
 
 
@@ -26,13 +27,13 @@ class SessionsScreen(Screen):
         self._sessions: list[SessionSummary] = []
 
     def compose(self) -> ComposeResult:
-        yield Label("FlingLab · Sessions", classes="screen-title")
+        yield TitleBar("FlingLab · Sessions")
         yield Static("", id="db-location")
         yield DataTable(id="sessions-table", cursor_type="row", zebra_stripes=True)
         yield Label("", id="sessions-error", classes="form-error")
         with Horizontal(classes="buttons"):
-            yield Button("New session", id="new", variant="primary")
-            yield Button("Resume / open", id="open")
+            yield Button("New session", id="new", variant="primary", compact=True)
+            yield Button("Resume / open", id="open", compact=True)
         yield Footer()
 
     def on_mount(self) -> None:

@@ -1,0 +1,109 @@
+"""``flinglab bench console``: key press to screen update latency while a twin session streams trials.
+
+The console runs headless under Textual's pilot on the digital twin (a coarse mesh so trials come
+quickly); on the Learning screen the arm table's cursor is moved with up/down, and each sample is the
+time from just before ``pilot.press`` to the first repaint of the table showing the new cursor row (its
+``render_line`` is wrapped to stamp that moment).  The same measurement with no session running, in the
+same process, is the baseline; the ratio says what the streaming robot worker costs the UI.
+
+The run takes about two seconds per press while trials stream: ``pilot.press`` then waits for the
+process to go idle (at most 1 s, twice), which it never does while the twin simulates.  That wait comes
+after the repaint and is not part of the sample.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import tempfile
+import time
+from pathlib import Path
+
+from core.timing import summarise_s
+
+BENCH_TWIN = {"refine": 0.6}
+# A long MAB phase: trials keep streaming for the whole measurement.
+BENCH_SESSION = {"stop": {"max_trials": 200, "ei_threshold": 1e-6}}
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--presses", type=int, default=40, help="key presses per measurement (default 40)")
+    parser.add_argument("--garment", default="towel-test", help="twin garment")
+
+
+class RepaintClock:
+    """Stamps the first repaint of ``table`` whose cursor is on ``want``."""
+
+    def __init__(self, table) -> None:
+        self.table = table
+        self.want: int | None = None
+        self.t1: float | None = None
+        inner = table.render_line
+
+        def render_line(y: int):
+            if self.want is not None and self.t1 is None and table.cursor_row == self.want:
+                self.t1 = time.perf_counter()
+            return inner(y)
+
+        table.render_line = render_line
+
+
+async def _latencies(pilot, table, presses: int) -> list[float]:
+    clock = RepaintClock(table)
+    table.focus()
+    await pilot.pause()
+    samples = []
+    for i in range(presses):
+        key, want = ("down", 1) if i % 2 == 0 else ("up", 0)
+        clock.want, clock.t1 = want, None
+        t0 = time.perf_counter()
+        await pilot.press(key)
+        deadline = t0 + 5.0
+        while clock.t1 is None and time.perf_counter() < deadline:
+            await asyncio.sleep(0.0005)
+        if clock.t1 is None:
+            raise RuntimeError(f"press {i}: the table did not repaint within 5 s")
+        samples.append(clock.t1 - t0)
+        await pilot.pause(0.01)
+    return samples
+
+
+async def _bench(presses: int, garment: str, db: Path) -> dict:
+    from console.app import create_app
+    from console.components.arm_table import ArmTable
+    from console.testing import drive_new_session, wait_until
+
+    app = create_app(db=str(db), config_overrides=BENCH_SESSION, twin_overrides=BENCH_TWIN)
+    async with app.run_test(size=(100, 30)) as pilot:
+        await drive_new_session(pilot, garment, settle_s=120)
+        await wait_until(pilot, lambda: len(app.records) >= 2, 120, "trials to stream")
+        table = app.screen.query_one("#arm-table", ArmTable)
+        n0 = len(app.records)
+        t0 = time.perf_counter()
+        streaming = await _latencies(pilot, table, presses)
+        wall = time.perf_counter() - t0
+        trials_during = len(app.records) - n0
+        if not app.robot_busy:
+            raise RuntimeError("the session stopped streaming during the measurement")
+        await pilot.press("ctrl+x")
+        await wait_until(pilot, lambda: not app.robot_busy, 60, "the stop")
+        idle = await _latencies(pilot, table, presses)
+    return {
+        "streaming": _ms(summarise_s(streaming)),
+        "idle_baseline": _ms(summarise_s(idle)),
+        "median_ratio_streaming_vs_idle": float(
+            summarise_s(streaming)["median_us"] / summarise_s(idle)["median_us"]),
+        "trials_streamed_during_measurement": trials_during,
+        "measurement_wall_s": round(wall, 2),
+        "garment": garment,
+        "twin": BENCH_TWIN,
+    }
+
+
+def _ms(s: dict) -> dict:
+    return {"n": s["n"], "median_ms": s["median_us"] / 1e3, "p99_ms": s["p99_us"] / 1e3,
+            "max_ms": s["max_us"] / 1e3}
+
+
+def run(args) -> dict:
+    with tempfile.TemporaryDirectory(prefix="flinglab-bench-console-") as tmp:
+        return asyncio.run(_bench(args.presses, args.garment, Path(tmp) / "bench.sqlite"))
