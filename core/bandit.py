@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from core.ei import expected_improvement
-from core.learner import Proposal
+from core.learner import Proposal, observed_coverage
 from core.params import Arm, Params, ParamSpace
 
 
@@ -132,17 +132,14 @@ class ThompsonBandit:
         return Proposal(self.arms[arm].centre, arm)
 
     def observe(self, coverage: float) -> None:
-        if self._pending is None:
-            raise RuntimeError("observe() without a pending propose()")
-        self.observe_arm(self._pending, coverage)
+        self.observe_arm(self._pending, observed_coverage(coverage, self._pending))
 
     def best(self) -> Params:
         return self.arms[self.best_arm()].centre
 
     # -- model ------------------------------------------------------------------------------------
     def observe_arm(self, arm: int, coverage: float) -> None:
-        if not np.isfinite(coverage):
-            raise ValueError(f"coverage must be finite, got {coverage}")
+        coverage = observed_coverage(coverage)
         if not 0 <= arm < len(self.arms):
             raise ValueError(f"arm {arm} out of range 0..{len(self.arms) - 1}")
         self.n[arm] += 1

@@ -41,7 +41,7 @@ from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import ConstantKernel, Kernel, Matern, WhiteKernel
 
 from core.ei import expected_improvement
-from core.learner import Proposal
+from core.learner import Proposal, observed_coverage
 from core.params import Params, ParamSpace
 
 
@@ -57,11 +57,7 @@ class _Recorded:
         self._pending: np.ndarray | None = None
 
     def observe(self, coverage: float) -> None:
-        if self._pending is None:
-            raise RuntimeError("observe() without a pending propose()")
-        coverage = float(coverage)
-        if not np.isfinite(coverage):
-            raise ValueError(f"coverage must be finite, got {coverage}")
+        coverage = observed_coverage(coverage, self._pending)
         self.xs.append(self._pending)
         self.ys.append(coverage)
         self._pending = None

@@ -33,7 +33,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from scipy.special import ndtr, ndtri
 
-from core.learner import Proposal
+from core.learner import Proposal, observed_coverage
 from core.params import ParamError, Params, ParamSpace
 
 
@@ -117,11 +117,7 @@ class CEM:
         return Proposal(self.space.from_vector(self._pending), self.arm)
 
     def observe(self, coverage: float) -> None:
-        if self._pending is None:
-            raise RuntimeError("observe() without a pending propose()")
-        coverage = float(coverage)
-        if not np.isfinite(coverage):
-            raise ValueError(f"coverage must be finite, got {coverage}")
+        coverage = observed_coverage(coverage, self._pending)
         self._xs.append(self._pending)
         self._ys.append(coverage)
         self._pending = None

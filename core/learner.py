@@ -16,6 +16,16 @@ import numpy as np
 from core.params import Params
 
 
+def observed_coverage(coverage: float, pending: object = True) -> float:
+    """The checks every learner's ``observe`` makes: a proposal is pending and the coverage is finite."""
+    if pending is None or pending is False:
+        raise RuntimeError("observe() without a pending propose()")
+    value = float(coverage)
+    if not np.isfinite(value):
+        raise ValueError(f"coverage must be finite, got {coverage}")
+    return value
+
+
 @dataclass(frozen=True)
 class Proposal:
     params: Params

@@ -17,7 +17,7 @@ import numpy as np
 
 from core.bandit import ThompsonBandit
 from core.cem import CEM
-from core.learner import Learner, Proposal
+from core.learner import Learner, Proposal, observed_coverage
 from core.params import Params, ParamSpace
 
 
@@ -43,11 +43,7 @@ class Repeated:
         return self._current
 
     def observe(self, coverage: float) -> None:
-        if not self._pending:
-            raise RuntimeError("observe() without a pending propose()")
-        coverage = float(coverage)
-        if not np.isfinite(coverage):
-            raise ValueError(f"coverage must be finite, got {coverage}")
+        coverage = observed_coverage(coverage, self._pending)
         self._results.append(coverage)
         self._pending = False
         self._n_trials += 1
