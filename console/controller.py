@@ -218,11 +218,15 @@ class Controller:
         """The backend for the chosen garment, built once (the twin's world, the camera)."""
         if self.garment is None:
             raise SettingsError("choose a garment first")
-        key = (self.garment.name, self.settings.seed)
+        key = (self.garment.name, self.garment.grasp_point, self.settings.seed)
         if self.backend is None or self._backend_key != key:
             if self.backend is not None:
                 self.backend.close()
-            self.backend = self.backend_factory(self.options, self.garment.name, self.settings.seed)
+            options = self.options
+            if options.robot == "twin":  # the twin's jaws hold the garment where the operator chose
+                options = replace(options, twin_overrides={**options.twin_overrides,
+                                                           "grasp": self.garment.grasp_point})
+            self.backend = self.backend_factory(options, self.garment.name, self.settings.seed)
             self._backend_key = key
         return self.backend
 

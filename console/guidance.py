@@ -5,16 +5,24 @@ from __future__ import annotations
 
 CATEGORIES = ("towel", "tshirt", "longsleeve", "dress", "sweatpants", "jeans")
 
-# The paper's grasp point per category first; the T-shirt's seven other grasp-study points after it.
+# The paper's grasp point per category first; for shirts and dresses the other seven points of the
+# paper's T-shirt grasp study after it.  Identifiers are the twin's (robot.sim.garments), stored as is.
+_STUDY = ("back_collar", "sleeve_hem", "sleeve_joint", "shoulder", "side_seam", "bottom_centre_1layer",
+          "bottom_centre_2layer", "bottom_corner")
 GRASP_POINTS: dict[str, tuple[str, ...]] = {
-    "towel": ("centre top",),
-    "tshirt": ("back collar", "sleeve hem", "sleeve joint", "shoulder", "side seam",
-               "bottom centre (1 layer)", "bottom centre (2 layers)", "bottom corner"),
-    "longsleeve": ("back collar",),
-    "dress": ("back collar",),
-    "sweatpants": ("waistband centre back",),
-    "jeans": ("waistband centre back",),
+    "towel": ("centre_top",),
+    "tshirt": _STUDY,
+    "longsleeve": _STUDY,
+    "dress": _STUDY,
+    "sweatpants": ("waist_back_centre",),
+    "jeans": ("waist_back_centre",),
 }
+
+
+def grasp_label(point: str) -> str:
+    """``bottom_centre_2layer`` -> ``bottom centre 2layer`` (what the operator reads)."""
+    return point.replace("_", " ")
+
 
 GUIDANCE: dict[str, str] = {
     "towel": "Grasp the centre of one short edge (the 'top'), jaws across the edge, about 2 cm in. "

@@ -28,8 +28,7 @@ def garment_from_args(ctl: Controller, args) -> GarmentChoice:
     library = {g.name: g for g in ctl.garment_library()}
     spec = library.get(args.garment)
     if spec is not None:
-        grasp = spec.default_grasp or next(iter(spec.grasp_points), "")
-        return GarmentChoice(spec.name, spec.category, spec.role, grasp)
+        return GarmentChoice(spec.name, spec.category, spec.role, spec.default_grasp)
     if ctl.options.robot == "twin":
         raise SettingsError(f"--garment: {args.garment!r} is not in the twin's library (e.g. towel-test, "
                             "tshirt-train-1)")

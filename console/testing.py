@@ -108,6 +108,18 @@ async def wait_until(pilot, predicate: Callable[[], bool], timeout_s: float = 30
         await pilot.pause(0.02)
 
 
+async def press_button(pilot, selector: str) -> None:
+    """Focus the button and press Enter, as a keyboard-only operator does (mouse is optional over SSH)."""
+    from textual.widgets import Button
+
+    await wait_until(pilot, lambda: bool(pilot.app.screen.query(selector)), 10, selector)
+    button = pilot.app.screen.query_one(selector, Button)
+    await wait_until(pilot, lambda: not button.disabled, 10, f"{selector} to be enabled")
+    button.focus()
+    await pilot.pause()
+    await pilot.press("enter")
+
+
 async def drive_new_session(pilot, garment: str, *, settle_s: float = 30.0) -> None:
     """From the Sessions screen through Garment, Camera & HSV (auto-calibration) and the Safety check
     to the start of learning, with the keys and fields an operator uses."""

@@ -16,6 +16,7 @@ from console.testing import (
     ScriptedExecutor,
     ScriptedSensor,
     drive_new_session,
+    press_button,
     scripted_backend_factory,
     sync,
     wait_until,
@@ -76,7 +77,7 @@ async def test_new_session_runs_to_review_and_navigation_keeps_the_loop(tmp_path
         info = store.get_session(1)
         assert info.status == "finished"
         assert info.n_trials == len(app.records) == ex.calls
-        assert info.grasp_point == "centre top" and info.garment == "towel-test"
+        assert info.grasp_point == "centre_top" and info.garment == "towel-test"
         cal = store.get_calibration(info.calibration_id)
         assert cal.reference_area and cal.reference_area > 0 and cal.frame_path is not None
 
@@ -121,11 +122,11 @@ async def test_protective_stop_opens_guided_recovery_and_resumes(tmp_path):
         assert not app.robot_busy and len(app.records) == 3
         modal = app.screen
         assert modal.query_one("#resume", Button).disabled  # no resuming before recovery
-        await pilot.click("#recover")
+        await press_button(pilot, "#recover")
         await wait_until(pilot, lambda: not modal.query_one("#resume", Button).disabled, what="recovery")
         assert recovered == [1]
         assert "cleared" in text_of(modal.query_one("#pstop-status", Label))
-        await pilot.click("#resume")
+        await press_button(pilot, "#resume")
         await wait_until(pilot, lambda: len(app.records) >= 5, what="trials after recovery")
         assert app.records[3].params == app.records[2].params  # the stopped action is redone
     with Store(tmp_path / "console.sqlite") as store:
@@ -161,7 +162,7 @@ async def test_mark_invalid_and_correct_coverage_reach_the_database(tmp_path):
         await pilot.press("c")
         assert isinstance(app.screen, CorrectCoverageModal)
         app.screen.query_one("#coverage", Input).value = "150.5"
-        await pilot.click("#save")
+        await press_button(pilot, "#save")
         assert "outside" in text_of(app.screen.query_one("#correct-error", Label))
         app.screen.query_one("#coverage", Input).value = "71.5"
         note = app.screen.query_one("#note", Input)

@@ -19,7 +19,7 @@ from textual.widgets import Label, Static
 from console.app import create_app
 from console.components.arm_table import ArmTable
 from console.components.modals import ConfirmModal
-from console.testing import drive_new_session, sync, wait_until
+from console.testing import drive_new_session, press_button, sync, wait_until
 from core.protocols import FailureCode, TrialStatus
 from sessions.store import Store
 
@@ -128,7 +128,7 @@ async def test_resume_an_interrupted_session_from_the_sessions_screen(tmp_path):
         await pilot.press("enter")
         await wait_until(pilot, lambda: isinstance(app.screen, ConfirmModal), 60, "the take-over question")
         assert "was left locked" in str(app.screen.query_one(".modal-body", Static).render())
-        await pilot.click("#yes")
+        await press_button(pilot, "#yes")
         await wait_until(pilot, lambda: app.current_mode == "learning", 60, "the resumed session")
         status = str(app.screen.query_one("#learning-status", Static).render())
         assert "interrupted" in status and "paused" in status

@@ -15,7 +15,7 @@ from textual.widgets import Button, Checkbox, Input, Label, Select
 
 from console.app import create_app
 from console.components.modals import ProtectiveStopModal
-from console.testing import sync, wait_until
+from console.testing import press_button, sync, wait_until
 from core.protocols import FailureCode
 from robot.config import MotionConfig
 from robot.emulator.testing import EmulatorProcess
@@ -64,7 +64,7 @@ async def test_protective_stop_modal_recovers_through_the_driver(tmp_path):
             screen.query_one("#name", Input).value = "red-tshirt-7"
             screen.query_one("#category", Select).value = "tshirt"
             await pilot.pause()
-            assert screen.query_one("#grasp", Select).value == "back collar"
+            assert screen.query_one("#grasp", Select).value == "back_collar"
             await pilot.press("ctrl+n")
             await wait_until(pilot, lambda: type(app.screen).__name__ == "CameraScreen", what="Camera & HSV")
             await pilot.press("ctrl+t")  # the replayed frame shows the garment laid flat
@@ -80,13 +80,15 @@ async def test_protective_stop_modal_recovers_through_the_driver(tmp_path):
             modal = app.screen
             assert app.records[0].failure is FailureCode.PROTECTIVE_STOP
             assert emu.state()["safety_mode"] == 3
-            await pilot.click("#recover")
-            await wait_until(pilot, lambda: not modal.query_one("#resume", Button).disabled, 30, "recovery")
+            await press_button(pilot, "#recover")
+            status = modal.query_one("#pstop-status", Label)
+            await wait_until(pilot, lambda: not modal.query_one("#resume", Button).disabled
+                             or "failed" in str(status.render()), 30, "recovery")
             assert "unlocked" in str(modal.query_one("#pstop-status", Label).render())
             state = emu.state()
             assert state["safety_mode"] == 1 and state["program_running"]
             commands_before = emu.counts()["commands"]
-            await pilot.click("#resume")
+            await press_button(pilot, "#resume")
             await wait_until(pilot, lambda: len(app.records) == 1 and app.robot_busy, 10, "the next cycle")
             await wait_until(pilot, lambda: emu.counts()["commands"] > commands_before, 30, "the reset moveJ")
             await pilot.press("ctrl+x")  # the stop key during the next cycle's reset

@@ -14,7 +14,7 @@ from textual.widgets import Button, Footer, Input, Label, RadioButton, RadioSet,
 
 from console.components.title import TitleBar
 from console.controller import GarmentChoice, SessionSettings, SettingsError
-from console.guidance import CATEGORIES, GRASP_POINTS, GUIDANCE
+from console.guidance import CATEGORIES, GRASP_POINTS, GUIDANCE, grasp_label
 
 
 class GarmentScreen(Screen):
@@ -48,8 +48,8 @@ class GarmentScreen(Screen):
                     yield RadioButton("test", id="role-test")
             with Horizontal(classes="row"):
                 yield Label("grasp point", classes="field-label")
-                yield Select([(p, p) for p in GRASP_POINTS["towel"]], id="grasp", allow_blank=False,
-                             compact=True)
+                yield Select([(grasp_label(p), p) for p in GRASP_POINTS["towel"]], id="grasp",
+                             allow_blank=False, compact=True)
             yield Static(GUIDANCE["towel"], id="grasp-guidance")
             yield Label("Learning settings", classes="hint")
             with Horizontal(classes="row"):
@@ -82,17 +82,27 @@ class GarmentScreen(Screen):
         if event.value is Select.BLANK:
             return
         spec = next(g for g in self.app.ctl.garment_library() if g.name == event.value)
+        self._picked = spec
         self.query_one("#name", Input).value = spec.name
         self.query_one("#category", Select).value = spec.category
         self.query_one("#role-test" if spec.role == "test" else "#role-train", RadioButton).value = True
+        self._set_grasp_options(tuple(spec.grasp_points), spec.default_grasp)
 
     @on(Select.Changed, "#category")
     def _category_changed(self, event: Select.Changed) -> None:
         category = str(event.value)
-        grasp = self.query_one("#grasp", Select)
-        grasp.set_options([(p, p) for p in GRASP_POINTS[category]])
-        grasp.value = GRASP_POINTS[category][0]
+        spec = getattr(self, "_picked", None)
+        if spec is not None and spec.category == category:
+            points, default = tuple(spec.grasp_points), spec.default_grasp  # the twin garment's own points
+        else:
+            points, default = GRASP_POINTS[category], GRASP_POINTS[category][0]
+        self._set_grasp_options(points, default)
         self.query_one("#grasp-guidance", Static).update(GUIDANCE[category])
+
+    def _set_grasp_options(self, points: tuple[str, ...], default: str) -> None:
+        grasp = self.query_one("#grasp", Select)
+        grasp.set_options([(grasp_label(p), p) for p in points])
+        grasp.value = default if default in points else points[0]
 
     def read_form(self) -> tuple[GarmentChoice, SessionSettings]:
         """The garment and settings as entered; raises SettingsError naming the bad field."""
