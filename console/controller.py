@@ -443,6 +443,7 @@ class Controller:
         problem = self.calibration_problem()
         if problem:
             raise SettingsError(problem)
+        self.close_session()  # the session shown before this one gives its lock back
         g = self.garment
         backend = self.ensure_backend()
         store = self.store

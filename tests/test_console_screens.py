@@ -134,14 +134,22 @@ async def test_protective_stop_opens_guided_recovery_and_resumes(tmp_path):
             FailureCode.PROTECTIVE_STOP) == 1
 
 
+@pytest.mark.parametrize("lost", ["camera", "robot"])
 @sync
-async def test_losing_the_camera_shows_why_and_leaves_the_session_resumable(tmp_path):
-    app, _, _ = make_app(tmp_path, sensor=ScriptedSensor(camera_failures=(1,)))
+async def test_losing_the_camera_or_the_robot_says_so_and_leaves_the_session_resumable(tmp_path, lost):
+    if lost == "camera":
+        app, _, _ = make_app(tmp_path, sensor=ScriptedSensor(camera_failures=(1,)))
+        title = "Camera lost"
+    else:
+        app, _, _ = make_app(tmp_path, ScriptedExecutor(failures={1: FailureCode.CONNECTION_LOST}))
+        title = "Robot lost"
     async with app.run_test(size=SIZE) as pilot:
         await drive_new_session(pilot, "towel-test")
-        await wait_until(pilot, lambda: isinstance(app.screen, ErrorModal), what="the camera-lost message")
-        assert "Camera lost" in text_of(app.screen.query_one("#error-title", Label))
-        assert "resum" in text_of(app.screen.query_one("#error-body", Static))
+        await wait_until(pilot, lambda: isinstance(app.screen, ErrorModal), what=f"the {lost}-lost message")
+        await wait_until(pilot, lambda: bool(app.screen.query("#error-title")))
+        assert title in text_of(app.screen.query_one("#error-title", Label))
+        body = text_of(app.screen.query_one("#error-body", Static))
+        assert "scripted" in body and "resum" in body  # the driver's/camera's own words, and what next
     with Store(tmp_path / "console.sqlite") as store:
         info = store.get_session(1)
         assert info.status == "paused" and info.n_failed == 1 and info.n_counted == 1

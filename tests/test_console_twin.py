@@ -52,6 +52,15 @@ async def test_twin_flow_new_session_to_review_and_export(tmp_path):
         await wait_until(pilot, lambda: "wrote" in str(export_status.render()), what="the export")
         path = Path(str(export_status.render()).removeprefix("wrote "))
         assert path.exists() and path.read_text().count("\n") == len(app.records) + 1  # header + trials
+        await pilot.press("escape")  # Sessions: the finished session is listed and opens for review
+        await wait_until(pilot, lambda: app.current_mode == "sessions", what="the Sessions screen")
+        row = [str(c) for c in app.screen.query_one("#sessions-table").get_row_at(0)]
+        assert row[4] == "finished" and f"{len(app.records)} counted" in row[5]
+        app.show_learning()  # leave, then open it again from the list
+        app.show_sessions()
+        await pilot.press("enter")
+        await wait_until(pilot, lambda: app.current_mode == "review" and app.ctl.read_only, what="review")
+        assert "finished" in str(app.screen.query_one("#review-summary", Static).render())
     coverages = [r.coverage for r in app.records]
     assert all(c is not None and 0.0 < c < 1.2 for c in coverages)
     assert len(set(coverages)) == len(coverages)  # measured from rendered frames, trial by trial
