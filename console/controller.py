@@ -248,6 +248,7 @@ class Controller:
             raise SettingsError(f"{key}: {value} is outside 0-{high}")
         self._ranges[key] = value
         self._calibration = self._calibration_from_ranges(keep_reference=True)
+        self._quality = None  # the auto-calibration's score described the ranges it fitted
 
     def region_box(self) -> tuple[int, int, int, int]:
         if self._region is None:
@@ -346,6 +347,7 @@ class Controller:
             raise SettingsError("reference: no garment pixels with these HSV ranges; adjust them first")
         self._calibration = dc_replace(cal, **{unit: float(probe.area)})
         self._flat_frame = frame
+        self._quality = None
 
     def use_stored_calibration(self) -> None:
         """The garment's latest stored calibration (headless runs on a real robot calibrate in the

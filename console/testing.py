@@ -79,17 +79,20 @@ class ScriptedSensor:
 
 
 def scripted_backend_factory(executor: ScriptedExecutor, sensor: ScriptedSensor,
-                             recover: Callable[[], str] | None = None, frame_hw: tuple[int, int] = (120, 160)
+                             recover: Callable[[], str] | None = None, frame_hw: tuple[int, int] = (120, 160),
+                             garment_bgr: tuple[int, int, int] = (40, 40, 190),
                              ) -> Callable[[BackendOptions, str, int], Backend]:
     """A backend factory for ``create_app``: the scripted arm and sensor, and a synthetic camera (a red
-    garment on a textured table, from ``vision.synthetic``) for the Camera & HSV screen."""
+    garment on a textured table, from ``vision.synthetic``; ``garment_bgr`` close to the table's grey
+    makes a poor calibration) for the Camera & HSV screen."""
     from vision.camera import CallableSource
     from vision.synthetic import SyntheticGarment, synthetic_frame
     from vision.table import TableRegion
 
     def factory(options: BackendOptions, garment: str, seed: int) -> Backend:
         rng = np.random.default_rng(seed)
-        source = CallableSource(lambda: synthetic_frame(*frame_hw, SyntheticGarment(), rng)[0],
+        garment_look = SyntheticGarment(colour_bgr=garment_bgr)
+        source = CallableSource(lambda: synthetic_frame(*frame_hw, garment_look, rng)[0],
                                 name="synthetic test camera")
         return Backend(kind="scripted-test-double", label="scripted test double (no physics)",
                        executor=executor, source=source, make_sensor=lambda calibration, region: sensor,

@@ -231,6 +231,25 @@ async def test_hsv_ranges_by_keys_and_typed(tmp_path):
         assert type(app.screen).__name__ == "CameraScreen"
 
 
+@sync
+async def test_poor_calibration_is_flagged_and_the_reference_can_be_captured_by_hand(tmp_path):
+    factory = scripted_backend_factory(ScriptedExecutor(), ScriptedSensor(), garment_bgr=(150, 160, 170))
+    app = create_app(db=str(tmp_path / "console.sqlite"), backend_factory=factory, config_overrides=SMALL)
+    async with app.run_test(size=SIZE) as pilot:
+        await pilot.press("n")
+        app.screen.query_one("#name", Input).value = "towel-test"
+        await pilot.press("ctrl+n")
+        await pilot.press("ctrl+t")  # a garment nearly the table's colour
+        warning = app.screen.query_one("#camera-warning", Label)
+        await wait_until(pilot, lambda: "POOR CALIBRATION" in text_of(warning), what="the quality warning")
+        assert "table" in text_of(warning)
+        await pilot.press("ctrl+r")  # the operator sets the reference from the ranges as they are
+        info = app.screen.query_one("#calibration-info", Static)
+        await wait_until(pilot, lambda: "100 % reference" in text_of(info) and "quality" not in text_of(info),
+                         what="the hand-captured reference")
+        assert app.ctl.calibration_problem() == ""
+
+
 def test_truecolor_is_set_only_when_the_terminal_says_nothing():
     env = {}
     prepare_terminal(env)
