@@ -63,6 +63,7 @@ class FlingLabApp(App[int]):
         self._message = ""
         self._loop_idle = threading.Event()
         self._loop_idle.set()
+        self._abort_pending = False
         controller.listeners.append(self._from_worker)
 
     # -- lifecycle --------------------------------------------------------------------------------
@@ -136,7 +137,11 @@ class FlingLabApp(App[int]):
         self._view = self.ctl.runner.view()
         self.records = list(self.ctl.runner.records)
         self.event_lines = []
-        self._state, self._message = ("finished" if self._view.finished else "idle"), ""
+        if self.ctl.read_only:  # finished or aborted: say which, as the database records it
+            self._state = self.ctl.store.get_session(self.ctl.session_id).status
+        else:
+            self._state = "finished" if self._view.finished else "idle"
+        self._message = ""
         self._refresh()
         for screen in self._panels():
             if isinstance(screen, LearningScreen):
@@ -225,7 +230,8 @@ class FlingLabApp(App[int]):
             if ev.phase is Phase.EXECUTION:
                 self.show_execution()
         elif isinstance(ev, SessionPaused):
-            self._state = "paused" if not self.robot_busy else "stopping"
+            if self._state not in ("aborted", "finished"):  # a late event of a session already closed
+                self._state = "paused" if not self.robot_busy else "stopping"
             self._message = f"paused: {ev.reason}"
             self._note(f"[yellow]paused: {ev.reason}[/yellow]")
         elif isinstance(ev, SessionFinished):
@@ -260,6 +266,9 @@ class FlingLabApp(App[int]):
     @on(LoopEnded)
     def _loop_ended(self, message: LoopEnded) -> None:
         if self.ctl.runner is None:
+            return
+        if self._abort_pending:
+            self._finish_abort()
             return
         self._view = self.ctl.runner.view()
         self._state = "finished" if self.ctl.runner.finished else "paused"
@@ -304,10 +313,22 @@ class FlingLabApp(App[int]):
         self._start_loop()
 
     def abort_session(self) -> None:
+        """Stop the arm; once the loop has ended (the trial in motion is committed), close the session
+        as aborted and show it for review."""
+        self._abort_pending = True
+        self.ctl.stop()
+        self._note("[red]aborting: the arm halts, then the session is closed[/red]")
+        if not self.robot_busy:
+            self._finish_abort()
+
+    def _finish_abort(self) -> None:
+        self._abort_pending = False
         self.ctl.abort()
+        self._view = self.ctl.runner.view()
+        self.records = list(self.ctl.runner.records)
         self._state, self._message = "aborted", "aborted by the operator"
-        self._note("[red]session aborted[/red]")
         self._refresh()
+        self.show_review()
 
     def _require_between_trials(self) -> bool:
         if self.robot_busy:

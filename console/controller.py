@@ -550,10 +550,15 @@ class Controller:
             self.backend.executor.request_stop()
 
     def abort(self) -> None:
-        """End the session for good (status aborted); the arm is stopped first."""
+        """End the session for good, between trials (status aborted), and reopen it read-only for review.
+        Call it once no trial runs (the App stops the arm first and waits for the loop to end)."""
+        if self.log is None or self.read_only:
+            return
+        sid = self.session_id
         self.stop()
-        if self.log is not None and not self.read_only:
-            self.log.set_status("aborted", "aborted by the operator")
+        self.log.set_status("aborted", "aborted by the operator")
+        self.close_session()
+        self.open_session(sid)
 
     def recover(self) -> str:
         backend = self.backend

@@ -123,7 +123,7 @@ def _from_view(view, records, space, *, title, state, points, exec_cov, executio
     best_action = tuple((name, float(v), units.get(name, "")) for name, v in best.items())
     if view.finished:
         state = "finished"
-    elif view.paused_reason and state != "running":
+    elif view.paused_reason and state == "idle":
         state = "paused"
     # the trial counter speaks of the phase in progress: "trial n of the cap" (paper: iteration cap)
     return Dashboard(

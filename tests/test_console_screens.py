@@ -11,7 +11,13 @@ from textual.widgets import Button, Input, Label, Static
 
 from console.app import create_app, prepare_terminal
 from console.components.arm_table import ArmTable
-from console.components.modals import CorrectCoverageModal, ErrorModal, ProtectiveStopModal, ReasonModal
+from console.components.modals import (
+    ConfirmModal,
+    CorrectCoverageModal,
+    ErrorModal,
+    ProtectiveStopModal,
+    ReasonModal,
+)
 from console.testing import (
     ScriptedExecutor,
     ScriptedSensor,
@@ -186,7 +192,13 @@ async def test_mark_invalid_and_correct_coverage_reach_the_database(tmp_path):
         await pilot.press("enter")
         await pilot.pause()
         assert app.records[-1].invalid
+        await pilot.press("a")  # abort: asks first, then closes the session for good
+        assert isinstance(app.screen, ConfirmModal)
+        await press_button(pilot, "#yes")
+        await wait_until(pilot, lambda: app.current_mode == "review", what="the aborted session's review")
+        assert "aborted" in text_of(app.screen.query_one("#review-summary", Static))
     with Store(tmp_path / "console.sqlite") as store:
+        assert store.get_session(1).status == "aborted"
         last = store.open_log(1, writer=False).records()[corrected.idx]
         assert last.coverage == pytest.approx(0.715) and last.note.startswith("sleeve")
         assert last.invalid and last.invalid_reason == "garment slipped in the gripper"

@@ -43,6 +43,14 @@ async def test_twin_flow_new_session_to_review_and_export(tmp_path):
         await wait_until(pilot, lambda: app.dashboard.finished, 60, "the session to finish")
         await pilot.pause()
         assert app.current_mode == "review"
+        app.show_execution()
+        await pilot.pause()
+        flings = [r for r in app.records if r.phase.value == "execution"]
+        assert app.screen.query_one("#execution-table").row_count == len(flings) >= 1
+        assert "zscore" in str(app.screen.query_one("#execution-status", Static).render())
+        assert app.screen.query_one("#best-action").row_count == 7  # the 7 fling parameters
+        app.show_review()
+        await pilot.pause()
         summary = str(app.screen.query_one("#review-summary", Static).render())
         assert "finished" in summary and "best action" in summary
         arms = app.screen.query_one("#review-arms", ArmTable).rows_shown
