@@ -28,7 +28,7 @@ from console.screens.execution import ExecutionScreen
 from console.screens.learning import LearningScreen
 from console.screens.review import ReviewScreen
 from console.screens.sessions import SessionsScreen
-from console.viewmodel import Dashboard, build_dashboard, plot_points
+from console.viewmodel import Dashboard, build_dashboard
 from core.protocols import CameraError, FailureCode, Phase
 
 STOP_KEY = "ctrl+x"
@@ -390,10 +390,6 @@ class FlingLabApp(App[int]):
         for screen in self._panels():
             if screen.is_mounted:  # a screen mounted later reads app.dashboard in its on_mount
                 screen.update_dashboard(self.dashboard)
-
-    @property
-    def plot(self):
-        return plot_points(self.records)
 
 
 def _failure_kind(exc: BaseException) -> str:

@@ -182,8 +182,11 @@ class Controller:
         out = []
         for s in self.store.list_sessions():
             cap = (s.config.get("stop") or {}).get("max_trials")
+            status = s.display_status  # "interrupted" when its writer died while running
+            if s.lock_state == "held" and s.holder is not None and s.id != self.session_id:
+                status += f" (open in pid {s.holder.pid} on {s.holder.host})"
             out.append(SessionSummary(
-                id=s.id, garment=s.garment, category=s.category, role=s.role, status=s.status,
+                id=s.id, garment=s.garment, category=s.category, role=s.role, status=status,
                 progress=f"{s.n_counted} counted / {s.n_trials} trials" + (f" (MAB cap {cap})" if cap else "")
                 + (f", {s.n_interrupted} interrupted" if s.n_interrupted else ""),
                 phase=s.last_phase or "-", backend=s.backend, updated=_when(s.updated_at),

@@ -4,7 +4,7 @@ screens never reach into ``core.runner`` types themselves and tests can assert o
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from console.components.arm_table import ArmRow
 from console.components.plots import PlotPoint
@@ -34,7 +34,6 @@ class Dashboard:
     finished: bool = False
     reason: str = ""
     message: str = ""
-    extra: dict = field(default_factory=dict)
 
     @property
     def paused(self) -> bool:
@@ -134,5 +133,4 @@ def _from_view(view, records, space, *, title, state, points, exec_cov, executio
         execution_coverages=exec_cov, points=points, finished=view.finished,
         reason=view.finish_reason or view.phase_reason,
         message=message or (f"paused: {view.paused_reason}" if view.paused_reason else ""),
-        extra={"n_total": view.n_trials, "n_counted": view.n_counted},
     )

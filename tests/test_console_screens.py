@@ -4,6 +4,7 @@ flow on the digital twin is in ``test_console_twin.py``."""
 
 from __future__ import annotations
 
+import os
 import threading
 
 import pytest
@@ -202,6 +203,27 @@ async def test_mark_invalid_and_correct_coverage_reach_the_database(tmp_path):
         last = store.open_log(1, writer=False).records()[corrected.idx]
         assert last.coverage == pytest.approx(0.715) and last.note.startswith("sleeve")
         assert last.invalid and last.invalid_reason == "garment slipped in the gripper"
+
+
+@sync
+async def test_a_session_open_elsewhere_is_refused_with_the_holder_named(tmp_path):
+    hold = threading.Event()
+    hold.set()
+    app, ex, _ = make_app(tmp_path, ScriptedExecutor(hold=hold, hold_from=1), overrides=LONG)
+    async with app.run_test(size=SIZE) as pilot:  # a first console runs one trial, then is stopped
+        await drive_new_session(pilot, "towel-test")
+        await wait_until(pilot, ex.moving.is_set, what="the second trial in motion")
+        await pilot.press("ctrl+x")
+        await wait_until(pilot, lambda: not app.robot_busy, what="the stop")
+    with Store(tmp_path / "console.sqlite") as store, store.open_log(1):  # another writer has it now
+        second, _, _ = make_app(tmp_path)
+        async with second.run_test(size=SIZE) as pilot:
+            await pilot.pause()
+            await pilot.press("enter")
+            await wait_until(pilot, lambda: bool(second.screen.query("#error-body")), what="the refusal")
+            body = text_of(second.screen.query_one("#error-body", Static))
+            assert f"pid {os.getpid()}" in body and "open for writing" in body
+            assert second.ctl.runner is None
 
 
 @sync

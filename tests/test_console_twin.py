@@ -140,7 +140,7 @@ async def test_resume_an_interrupted_session_from_the_sessions_screen(tmp_path):
         await pilot.pause()
         table = app.screen.query_one("#sessions-table")
         row = [str(c) for c in table.get_row_at(0)]
-        assert row[1] == "towel-test" and row[4] == "running"
+        assert row[1] == "towel-test" and row[4] == "interrupted"
         assert f"/ {len(before)} trials" in row[5]
         await pilot.press("enter")
         await wait_until(pilot, lambda: isinstance(app.screen, ConfirmModal), 60, "the take-over question")
