@@ -209,9 +209,17 @@ class Controller:
         return list(garment_library())
 
     def choose_garment(self, garment: GarmentChoice, settings: SessionSettings) -> None:
-        if self.options.robot == "twin" and not any(g.name == garment.name for g in self.garment_library()):
-            raise SettingsError(f"name: {garment.name!r} is not a garment of the twin's library; pick one "
-                                "(the twin simulates only those)")
+        if self.options.robot == "twin":
+            spec = next((g for g in self.garment_library() if g.name == garment.name), None)
+            if spec is None:
+                raise SettingsError(f"name: {garment.name!r} is not a garment of the twin's library; pick "
+                                    "one (the twin simulates only those)")
+            if garment.category != spec.category:
+                raise SettingsError(f"category: the twin's {spec.name!r} is a {spec.category}, not a "
+                                    f"{garment.category}")
+            if garment.grasp_point not in spec.grasp_points:
+                raise SettingsError(f"grasp point: {spec.name!r} has no {garment.grasp_point!r}; it has "
+                                    f"{', '.join(spec.grasp_points)}")
         self._make_config(settings, garment)  # fail here, on the form, not after calibration
         if self.garment is None or garment.name != self.garment.name:
             self._calibration, self._quality, self._flat_frame, self._region = None, None, None, None

@@ -8,7 +8,7 @@ import os
 import threading
 
 import pytest
-from textual.widgets import Button, Input, Label, Static
+from textual.widgets import Button, Input, Label, RadioButton, Select, Static
 
 from console.app import create_app, prepare_terminal
 from console.components.arm_table import ArmTable
@@ -236,7 +236,17 @@ async def test_garment_form_names_the_bad_field(tmp_path):
         app.screen.query_one("#name", Input).value = "no-such-garment"
         await pilot.press("ctrl+n")
         assert "twin's library" in text_of(app.screen.query_one("#garment-error", Label))
+        app.screen.query_one("#name", Input).value = "tshirt-test"  # a twin garment typed by name
+        await pilot.pause()
+        assert app.screen.query_one("#category", Select).value == "tshirt"
+        assert app.screen.query_one("#grasp", Select).value == "back_collar"
+        assert app.screen.query_one("#role-test", RadioButton).value
+        app.screen.query_one("#category", Select).value = "jeans"
+        await pilot.pause()
+        await pilot.press("ctrl+n")
+        assert "category" in text_of(app.screen.query_one("#garment-error", Label))
         app.screen.query_one("#name", Input).value = "towel-test"
+        await pilot.pause()
         app.screen.query_one("#max-trials", Input).value = "0"
         await pilot.press("ctrl+n")
         assert "trial cap" in text_of(app.screen.query_one("#garment-error", Label))

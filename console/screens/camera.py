@@ -55,7 +55,7 @@ class CameraScreen(Screen):
         ctl = self.app.ctl
         yield TitleBar("New session · 2/3 Camera & HSV")
         yield Label("starting the camera…", id="camera-status", classes="status-line")
-        yield Label("", id="preview-warning", classes="warning")
+        yield Label("", id="preview-warning", classes="warn-text")
         with Horizontal(id="camera-images"):
             yield HalfBlockImage(id="frame-image")
             yield HalfBlockImage(id="mask-image")
@@ -68,7 +68,7 @@ class CameraScreen(Screen):
                 yield Label("table region x0 y0 x1 y1 (px)")
                 yield Input(" ".join(str(v) for v in ctl.region_box()), id="region", compact=True)
             yield Static("", id="calibration-info")
-            yield Label("", id="camera-warning", classes="warning")
+            yield Label("", id="camera-warning", classes="warn-text")
             with Horizontal(classes="buttons"):
                 yield Button("Auto-calibrate (garment flat)", id="auto", variant="primary", compact=True)
                 yield Button("Capture 100 % reference", id="reference", compact=True)

@@ -81,9 +81,19 @@ class GarmentScreen(Screen):
     def _library_picked(self, event: Select.Changed) -> None:
         if event.value is Select.BLANK:
             return
-        spec = next(g for g in self.app.ctl.garment_library() if g.name == event.value)
+        self._apply_spec(next(g for g in self.app.ctl.garment_library() if g.name == event.value))
+
+    @on(Input.Changed, "#name")
+    def _name_typed(self, event: Input.Changed) -> None:
+        spec = next((g for g in self.app.ctl.garment_library() if g.name == event.value.strip()), None)
+        if spec is not None and spec is not getattr(self, "_picked", None):
+            self._apply_spec(spec)  # a twin garment typed by name: its category, role and grasp points
+
+    def _apply_spec(self, spec) -> None:
         self._picked = spec
-        self.query_one("#name", Input).value = spec.name
+        name = self.query_one("#name", Input)
+        if name.value != spec.name:
+            name.value = spec.name
         self.query_one("#category", Select).value = spec.category
         self.query_one("#role-test" if spec.role == "test" else "#role-train", RadioButton).value = True
         self._set_grasp_options(tuple(spec.grasp_points), spec.default_grasp)
