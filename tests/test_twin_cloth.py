@@ -182,3 +182,13 @@ def test_self_collision_keeps_two_stacked_sheets_apart():
     off.set_state(x)
     off.hold(600)
     assert off.x_m[len(rest):, 2].mean() - off.x_m[: len(rest), 2].mean() < 0.5 * cfg.self_collision_radius_m
+
+
+def test_sweeps_keep_up_with_the_stretch_wave_on_finer_meshes():
+    wave = math.sqrt(TOWEL.stretch_rigidity_n_m / TOWEL.mass_per_area_kg_m2)
+    for spacing in (0.04, 0.02, 0.01):
+        rest, tris = _sheet(0.2, 0.2, spacing)
+        cloth = Cloth(rest, tris, TOWEL)
+        sweep_speed = cloth.sweeps_per_step * float(np.mean(cloth.topology.edge_rest_m)) / cloth.config.dt_s
+        assert sweep_speed >= cloth.config.wave_margin * wave
+    assert Cloth(*_sheet(0.2, 0.2, 0.04), TOWEL).sweeps_per_step == 1

@@ -266,7 +266,7 @@ def numpy_step(cloth: Cloth, targets: np.ndarray) -> None:
         _numpy_attach(p, targets[s], solver)
         lam_e = np.zeros(len(edges))
         lam_h = np.zeros((len(hinges), 3))
-        for _ in range(c.iterations):
+        for _ in range(cloth.sweeps_per_step):
             for sl in e_batches:
                 i, j = edges[sl, 0], edges[sl, 1]
                 d = p[i] - p[j]

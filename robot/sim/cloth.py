@@ -69,7 +69,11 @@ class ClothConfig:
     """
 
     dt_s: float = 0.001
-    iterations: int = 1
+    iterations: int = 1  # at least this many Gauss–Seidel sweeps per step; see sweeps_per_step
+    # One sweep carries a disturbance about one edge per step, so the sweep's signal speed L/h must
+    # stay above the fabric's stretch wave speed sqrt(E/sigma) (~17-21 m/s here) by this margin, or a
+    # finer mesh behaves as a softer cloth: the CFL-like rule of Cloth.sweeps_per_step.
+    wave_margin: float = 1.5
     gravity_m_s2: float = 9.81
     air_density_kg_m3: float = 1.2
     drag_normal_cd: float = 1.2  # a thin flat plate face-on (square plate 1.17; Hoerner)
@@ -86,7 +90,8 @@ class ClothConfig:
     self_collision_radius_m: float = 0.006
 
     def __post_init__(self) -> None:
-        for name in ("dt_s", "air_density_kg_m3", "contact_offset_m", "self_collision_radius_m"):
+        for name in ("dt_s", "air_density_kg_m3", "contact_offset_m", "self_collision_radius_m",
+                     "wave_margin"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"ClothConfig.{name} must be finite and > 0, got {value!r}")
@@ -530,6 +535,7 @@ class Cloth:
                 len(self.attach_idx) and (self.attach_idx.min() < 0 or self.attach_idx.max() >= n)):
             raise ValueError("attachments need matching (A, 3) vertex indices and weights")
         self.inv_mass = 1.0 / self.topology.vertex_mass_kg
+        self.sweeps_per_step = self._sweeps_per_step()
         self.x_m = self.rest_m.copy()
         self.v_m_s = np.zeros_like(self.x_m)
         self._no_stop = np.zeros(1, dtype=np.int8)
@@ -541,6 +547,15 @@ class Cloth:
         w = np.zeros(idx.shape)
         w[:, 0] = 1.0
         return cls(rest_m, triangles, material, config, idx, w, layer)
+
+    def _sweeps_per_step(self) -> int:
+        """``max(config.iterations, ceil(wave_margin * c * h / L))`` with ``c = sqrt(E / sigma)`` the
+        stretch wave speed and ``L`` the mean rest edge length: the same physics on a finer mesh or
+        a longer step gets the sweeps it needs to carry tension as fast as the fabric does."""
+        c = math.sqrt(self.material.stretch_rigidity_n_m / self.material.mass_per_area_kg_m2)
+        length = float(np.mean(self.topology.edge_rest_m))
+        need = math.ceil(self.config.wave_margin * c * self.config.dt_s / length - 1e-9)
+        return max(self.config.iterations, need)
 
     @property
     def n_vertices(self) -> int:
@@ -583,9 +598,9 @@ class Cloth:
         return int(simulate(self.x_m, self.v_m_s, self.inv_mass, t.edges, t.edge_rest_m,
                             t.edge_compliance, t.hinges, t.hinge_k, t.hinge_compliance, t.drag_triangles,
                             self.attach_idx, self.attach_w, targets,
-                            c.dt_s, c.iterations, c.gravity_m_s2, c.air_density_kg_m3, c.drag_normal_cd,
-                            c.drag_tangential_cd, c.damping_tau_s, c.bend_damping_tau_s, c.friction_mu,
-                            c.contact_offset_m,
+                            c.dt_s, self.sweeps_per_step, c.gravity_m_s2, c.air_density_kg_m3,
+                            c.drag_normal_cd, c.drag_tangential_cd, c.damping_tau_s, c.bend_damping_tau_s,
+                            c.friction_mu, c.contact_offset_m,
                             c.self_collision, c.self_collision_radius_m, self.layer, self.rest_m, flag,
                             max(1, int(check_every))))
 
