@@ -17,6 +17,9 @@ Construction (the paper leaves all of it open):
   apart unless the cloth's optional self-collision is on (coverage is a top-down projection, which
   inter-penetrating layers hardly change).
 - The flat area (``flat_area_m2``) is the area of one layer of the mesh, i.e. the garment laid flat.
+- Grasps: the jaws hold a 3 x 2 grid of material points (4 cm across the pads, 1.5 cm deep, from the
+  grasp point into the garment) in the layer(s) named by the grasp point, each as barycentric weights
+  in a rest triangle, so the same cloth is held on a coarse and on a refined mesh.
 - Fabrics: mass per area of one layer, tensile rigidity (see ``robot.sim.cloth.ClothConfig`` for why
   it is that of a loose knit), bending rigidity from Kawabata-style ranges.  Variation within a
   category: size ±12 %, mass ±15 %, stiffness ×/÷ 1.5, drawn from a generator seeded by the garment's
