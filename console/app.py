@@ -128,7 +128,8 @@ class FlingLabApp(App[int]):
         if self.ctl.read_only:
             self.show_review()
             return
-        self._note("[b]resumed[/b]: " + (self.ctl.runner.paused_reason or "ready"))
+        self._note("[b]opened[/b]: " + (self.ctl.runner.paused_reason or "ready")
+                   + " · press p to continue")
         self._state = "paused" if self.ctl.runner.paused else "idle"
         self._refresh()
         self.show_learning()
@@ -298,11 +299,11 @@ class FlingLabApp(App[int]):
         runner = self.ctl.runner
         if runner is None or self.ctl.read_only or runner.finished:
             return
-        if runner.paused:
-            self._resume()
-        else:
+        if self.robot_busy:
             runner.pause()
             self._note("pause requested: the current trial finishes first")
+        else:  # paused, or opened and not started yet: go on
+            self._resume()
 
     def _resume(self) -> None:
         if self.ctl.runner is None:

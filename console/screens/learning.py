@@ -58,7 +58,7 @@ class LearningScreen(Screen):
         bar.display = d.cem_total > 0
         self.query_one("#arm-table", ArmTable).set_arms(d.arms, d.best_arm, d.ei_threshold)
         self.query_one("#coverage-plot", CoveragePlot).set_points(d.points)
-        self.query_one("#pause", Button).label = "Resume" if d.paused else "Pause"
+        self.query_one("#pause", Button).label = "Pause" if d.state in ("running", "stopping") else "Resume"
 
     def clear_log(self) -> None:
         for log in self.query("#event-log").results(RichLog):  # none before the screen is composed
