@@ -19,6 +19,7 @@ from console.components.modals import (
     ProtectiveStopModal,
     ReasonModal,
 )
+from console.messages import LoopEnded, RunnerEvent
 from console.testing import (
     ScriptedExecutor,
     ScriptedSensor,
@@ -55,7 +56,15 @@ async def test_new_session_runs_to_review_and_navigation_keeps_the_loop(tmp_path
     hold = threading.Event()
     hold.set()  # the first trial stays "in motion" while we navigate away and back
     app, ex, _ = make_app(tmp_path, ScriptedExecutor(motion_s=0.01, hold=hold))
-    async with app.run_test(size=SIZE) as pilot:
+    events = []  # the typed messages the robot worker posted, in the order the App received them
+
+    def hook(message) -> None:
+        if isinstance(message, RunnerEvent):
+            events.append(type(message.event).__name__)
+        elif isinstance(message, LoopEnded):
+            events.append(f"LoopEnded:{message.reason}")
+
+    async with app.run_test(size=SIZE, message_hook=hook) as pilot:
         await drive_new_session(pilot, "towel-test")
         await wait_until(pilot, ex.moving.is_set, what="the first trial to start")
         await pilot.press("escape")  # to Sessions while the arm moves
@@ -78,6 +87,10 @@ async def test_new_session_runs_to_review_and_navigation_keeps_the_loop(tmp_path
         assert app.current_mode == "review"
         summary = text_of(app.screen.query_one("#review-summary", Static))
         assert "finished" in summary and "execution" in summary
+    n = len(app.records)
+    assert events.count("TrialStarted") == events.count("TrialFinished") == n
+    assert events.count("PhaseChanged") == 3  # mab -> cem -> execution -> done
+    assert events[-3:] == ["PhaseChanged", "SessionFinished", "LoopEnded:finished"]
     phases = [r.phase.value for r in app.records]
     assert phases[:6] == ["mab"] * 6 and "cem" in phases and phases[-1] == "execution"
     with Store(tmp_path / "console.sqlite") as store:
