@@ -155,7 +155,9 @@ class FlingLabApp(App[int]):
 
     # -- navigation -------------------------------------------------------------------------------
     def _go(self, mode: str) -> None:
-        with contextlib.suppress(UnknownModeError):  # shutting down while the robot worker still reports
+        if not self.is_running:  # shutting down while the robot worker still reports: stay put
+            return
+        with contextlib.suppress(UnknownModeError):
             self.switch_mode(mode)
 
     def show_sessions(self) -> None:
