@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, TypeVar
 
 from textual import on, work
 from textual.app import ComposeResult
@@ -58,16 +58,33 @@ class ErrorModal(ModalScreen[None]):
         self.dismiss(None)
 
 
+Result = TypeVar("Result")
+
+
+class _FormModal(ModalScreen[Result | None]):
+    """A small form with Save / Cancel; Escape or Cancel gives None, Save or Enter calls ``_save``."""
+
+    BINDINGS: ClassVar[list[BindingType]] = [Binding("escape", "dismiss(None)", "Cancel", id="modal.cancel")]
+
+    @staticmethod
+    def _save_cancel_buttons() -> ComposeResult:
+        with Horizontal(classes="modal-buttons"):
+            yield Button("Save", id="save", variant="primary", compact=True)
+            yield Button("Cancel", id="cancel", compact=True)
+
+    @on(Button.Pressed, "#cancel")
+    def _cancel(self) -> None:
+        self.dismiss(None)
+
+
 @dataclass(frozen=True)
 class Correction:
     coverage: float
     note: str
 
 
-class CorrectCoverageModal(ModalScreen[Correction | None]):
+class CorrectCoverageModal(_FormModal[Correction]):
     """The operator's corrected coverage (in %) for the last trial, with a mandatory note."""
-
-    BINDINGS: ClassVar[list[BindingType]] = [Binding("escape", "dismiss(None)", "Cancel", id="modal.cancel")]
 
     def __init__(self, current: float | None):
         super().__init__()
@@ -83,13 +100,7 @@ class CorrectCoverageModal(ModalScreen[Correction | None]):
             yield Input(placeholder="note (required), e.g. sleeve folded under, mask missed it", id="note",
                         compact=True)
             yield Label("", id="correct-error", classes="form-error")
-            with Horizontal(classes="modal-buttons"):
-                yield Button("Save", id="save", variant="primary", compact=True)
-                yield Button("Cancel", id="cancel", compact=True)
-
-    @on(Button.Pressed, "#cancel")
-    def _cancel(self) -> None:
-        self.dismiss(None)
+            yield from self._save_cancel_buttons()
 
     @on(Input.Submitted)
     @on(Button.Pressed, "#save")
@@ -172,10 +183,8 @@ class ProtectiveStopModal(ModalScreen[bool]):
         self.query_one("#resume", Button).disabled = not ok
 
 
-class ReasonModal(ModalScreen[str | None]):
+class ReasonModal(_FormModal[str]):
     """A short free-text reason (required)."""
-
-    BINDINGS: ClassVar[list[BindingType]] = [Binding("escape", "dismiss(None)", "Cancel", id="modal.cancel")]
 
     def __init__(self, title: str, body: str):
         super().__init__()
@@ -187,13 +196,7 @@ class ReasonModal(ModalScreen[str | None]):
             yield Static(self._body, classes="modal-body")
             yield Input(placeholder="reason, e.g. garment slipped in the gripper", id="reason", compact=True)
             yield Label("", id="reason-error", classes="form-error")
-            with Horizontal(classes="modal-buttons"):
-                yield Button("Save", id="save", variant="primary", compact=True)
-                yield Button("Cancel", id="cancel", compact=True)
-
-    @on(Button.Pressed, "#cancel")
-    def _cancel(self) -> None:
-        self.dismiss(None)
+            yield from self._save_cancel_buttons()
 
     @on(Input.Submitted)
     @on(Button.Pressed, "#save")
