@@ -390,6 +390,10 @@ def simulate(x, v, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k, hing
             wsum += inv_mass[hinges[b, k]] * hinge_k[b, k] ** 2
         if wsum > 0.0:
             hinge_den[b] = 1.0 / ((1.0 + gamma_b) * wsum + hinge_alpha[b])
+    hinge_w = np.empty((n_hinges, 4))  # each vertex's inverse mass times its Bergou weight
+    for b in range(n_hinges):
+        for k in range(4):
+            hinge_w[b, k] = inv_mass[hinges[b, k]] * hinge_k[b, k]
     table = 2 * n + 1
     cell_start = np.zeros(table + 1, dtype=np.int64)
     cell_items = np.zeros(n, dtype=np.int64)
@@ -467,7 +471,7 @@ def simulate(x, v, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k, hing
                 lam_h[b, 2] += lz
                 for k in range(4):
                     vi = hinges[b, k]
-                    s_k = inv_mass[vi] * hinge_k[b, k]
+                    s_k = hinge_w[b, k]
                     p[vi, 0] += s_k * lx
                     p[vi, 1] += s_k * ly
                     p[vi, 2] += s_k * lz
@@ -539,6 +543,11 @@ class Cloth:
         self.x_m = self.rest_m.copy()
         self.v_m_s = np.zeros_like(self.x_m)
         self._no_stop = np.zeros(1, dtype=np.int8)
+        # The kernel indexes with unsigned copies of the index arrays: numba then skips its
+        # negative-index wrap-around on every gathered vertex (~6 % of a step), same arithmetic.
+        t = self.topology
+        self._kernel_index = tuple(np.ascontiguousarray(a, dtype=np.uint64) for a in (
+            t.edges, t.hinges, t.drag_triangles, self.attach_idx))
 
     @classmethod
     def held_at_vertices(cls, rest_m, triangles, material, vertices, config=None, layer=None) -> Cloth:
@@ -595,9 +604,10 @@ class Cloth:
                              f"got {targets.shape}")
         flag = self._no_stop if stop_flag is None else stop_flag
         c, t = self.config, self.topology
-        return int(simulate(self.x_m, self.v_m_s, self.inv_mass, t.edges, t.edge_rest_m,
-                            t.edge_compliance, t.hinges, t.hinge_k, t.hinge_compliance, t.drag_triangles,
-                            self.attach_idx, self.attach_w, targets,
+        edges, hinges, tris, attach_idx = self._kernel_index
+        return int(simulate(self.x_m, self.v_m_s, self.inv_mass, edges, t.edge_rest_m,
+                            t.edge_compliance, hinges, t.hinge_k, t.hinge_compliance, tris,
+                            attach_idx, self.attach_w, targets,
                             c.dt_s, self.sweeps_per_step, c.gravity_m_s2, c.air_density_kg_m3,
                             c.drag_normal_cd, c.drag_tangential_cd, c.damping_tau_s, c.bend_damping_tau_s,
                             c.friction_mu, c.contact_offset_m,
