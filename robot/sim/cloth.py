@@ -213,12 +213,12 @@ def _drag(x, v, tris, rho, cd_n, cd_t, h, inv_mass, dv):
     """Add one step's drag velocity change to ``dv`` (zeroed by the caller)."""
     for t in range(tris.shape[0]):
         a, b, c = tris[t, 0], tris[t, 1], tris[t, 2]
-        ux = x[b, 0] - x[a, 0]
-        uy = x[b, 1] - x[a, 1]
-        uz = x[b, 2] - x[a, 2]
-        wx = x[c, 0] - x[a, 0]
-        wy = x[c, 1] - x[a, 1]
-        wz = x[c, 2] - x[a, 2]
+        ux = x[0, b] - x[0, a]
+        uy = x[1, b] - x[1, a]
+        uz = x[2, b] - x[2, a]
+        wx = x[0, c] - x[0, a]
+        wy = x[1, c] - x[1, a]
+        wz = x[2, c] - x[2, a]
         nx = uy * wz - uz * wy
         ny = uz * wx - ux * wz
         nz = ux * wy - uy * wx
@@ -229,9 +229,9 @@ def _drag(x, v, tris, rho, cd_n, cd_t, h, inv_mass, dv):
         ny /= twice
         nz /= twice
         area = 0.5 * twice
-        vx = (v[a, 0] + v[b, 0] + v[c, 0]) / 3.0
-        vy = (v[a, 1] + v[b, 1] + v[c, 1]) / 3.0
-        vz = (v[a, 2] + v[b, 2] + v[c, 2]) / 3.0
+        vx = (v[0, a] + v[0, b] + v[0, c]) / 3.0
+        vy = (v[1, a] + v[1, b] + v[1, c]) / 3.0
+        vz = (v[2, a] + v[2, b] + v[2, c]) / 3.0
         vn = vx * nx + vy * ny + vz * nz
         tx = vx - vn * nx
         ty = vy - vn * ny
@@ -248,9 +248,9 @@ def _drag(x, v, tris, rho, cd_n, cd_t, h, inv_mass, dv):
         scale = 1.0 if k_max <= 1.0 else 1.0 / k_max
         for i in (a, b, c):
             s = h * inv_mass[i] * scale
-            dv[i, 0] += s * fx
-            dv[i, 1] += s * fy
-            dv[i, 2] += s * fz
+            dv[0, i] += s * fx
+            dv[1, i] += s * fy
+            dv[2, i] += s * fz
 
 
 @numba.njit(cache=True, fastmath=True, error_model="numpy")
@@ -260,15 +260,15 @@ def _self_collide(p, layer, rest, radius, cell_start, cell_items, cell_of, order
     Pairs of the same layer that are within ``2 * radius`` in the rest pattern are skipped: their
     distance is the stretch constraints' business.
     """
-    n = p.shape[0]
+    n = p.shape[1]
     table = cell_start.shape[0] - 1
     inv = 1.0 / radius
     for i in range(table + 1):
         cell_start[i] = 0
     for i in range(n):
-        cx = math.floor(p[i, 0] * inv)
-        cy = math.floor(p[i, 1] * inv)
-        cz = math.floor(p[i, 2] * inv)
+        cx = math.floor(p[0, i] * inv)
+        cy = math.floor(p[1, i] * inv)
+        cz = math.floor(p[2, i] * inv)
         hsh = ((cx * 92837111) ^ (cy * 689287499) ^ (cz * 283923481)) % table
         if hsh < 0:
             hsh += table
@@ -285,9 +285,9 @@ def _self_collide(p, layer, rest, radius, cell_start, cell_items, cell_of, order
     r2 = radius * radius
     skip2 = 4.0 * r2
     for i in range(n):
-        cx = math.floor(p[i, 0] * inv)
-        cy = math.floor(p[i, 1] * inv)
-        cz = math.floor(p[i, 2] * inv)
+        cx = math.floor(p[0, i] * inv)
+        cy = math.floor(p[1, i] * inv)
+        cz = math.floor(p[2, i] * inv)
         for dx in (-1, 0, 1):
             for dy in (-1, 0, 1):
                 for dz in (-1, 0, 1):
@@ -298,9 +298,9 @@ def _self_collide(p, layer, rest, radius, cell_start, cell_items, cell_of, order
                         j = cell_items[s]
                         if j <= i:
                             continue
-                        ex = p[i, 0] - p[j, 0]
-                        ey = p[i, 1] - p[j, 1]
-                        ez = p[i, 2] - p[j, 2]
+                        ex = p[0, i] - p[0, j]
+                        ey = p[1, i] - p[1, j]
+                        ez = p[2, i] - p[2, j]
                         d2 = ex * ex + ey * ey + ez * ez
                         if d2 >= r2 or d2 < 1e-18:
                             continue
@@ -311,12 +311,12 @@ def _self_collide(p, layer, rest, radius, cell_start, cell_items, cell_of, order
                                 continue
                         d = math.sqrt(d2)
                         corr = 0.5 * (radius - d) / d
-                        p[i, 0] += corr * ex
-                        p[i, 1] += corr * ey
-                        p[i, 2] += corr * ez
-                        p[j, 0] -= corr * ex
-                        p[j, 1] -= corr * ey
-                        p[j, 2] -= corr * ez
+                        p[0, i] += corr * ex
+                        p[1, i] += corr * ey
+                        p[2, i] += corr * ez
+                        p[0, j] -= corr * ex
+                        p[1, j] -= corr * ey
+                        p[2, j] -= corr * ez
 
 
 @numba.njit(cache=True, fastmath=True, error_model="numpy")
@@ -335,9 +335,9 @@ def _attach(p, inv_mass, attach_idx, attach_w, targets, passes):
             for k in range(3):
                 vi = attach_idx[a, k]
                 wk = attach_w[a, k]
-                cx += wk * p[vi, 0]
-                cy += wk * p[vi, 1]
-                cz += wk * p[vi, 2]
+                cx += wk * p[0, vi]
+                cy += wk * p[1, vi]
+                cz += wk * p[2, vi]
                 den += inv_mass[vi] * wk * wk
             worst = max(worst, abs(cx), abs(cy), abs(cz))
             if den == 0.0:
@@ -345,18 +345,18 @@ def _attach(p, inv_mass, attach_idx, attach_w, targets, passes):
             for k in range(3):
                 vi = attach_idx[a, k]
                 s_k = inv_mass[vi] * attach_w[a, k] / den
-                p[vi, 0] -= s_k * cx
-                p[vi, 1] -= s_k * cy
-                p[vi, 2] -= s_k * cz
+                p[0, vi] -= s_k * cx
+                p[1, vi] -= s_k * cy
+                p[2, vi] -= s_k * cz
         if worst < 1e-9:
             return
 
 
 @numba.njit(cache=True, fastmath=True, error_model="numpy", nogil=True)
-def simulate(x, v, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k, hinge_compl, tris,
+def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k, hinge_compl, tris,
              attach_idx, attach_w, grasp_targets, h, iterations, gravity, rho, cd_n, cd_t, tau, tau_b, mu,
              offset, self_collision, sc_radius, layer, rest, stop_flag, check_every):
-    """Advance ``x``, ``v`` (in place) by ``grasp_targets.shape[0]`` steps of ``h`` seconds.
+    """Advance ``x_m``, ``v_m_s`` (in place) by ``grasp_targets.shape[0]`` steps of ``h`` seconds.
 
     ``grasp_targets[s, a]`` is where the jaws hold attachment point ``a`` (the material point
     ``sum_k attach_w[a, k] * x[attach_idx[a, k]]``) at the end of step ``s``.  Every ``check_every``
@@ -364,9 +364,13 @@ def simulate(x, v, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k, hing
     the GIL) and returns early when it is non-zero.  Returns the
     number of steps done; the caller checks finiteness.
     """
-    n = x.shape[0]
+    n = x_m.shape[0]
     n_edges = edges.shape[0]
     n_hinges = hinges.shape[0]
+    # The sweeps work on coordinate-major copies (3, N): a vertex's coordinate is then one array
+    # row plus the vertex index, with no multiply by a run-time row stride per gathered vertex.
+    x = np.ascontiguousarray(x_m.T)
+    v = np.ascontiguousarray(v_m_s.T)
     p = np.empty_like(x)
     dv = np.empty_like(x)
     lam_e = np.empty(n_edges)
@@ -402,17 +406,19 @@ def simulate(x, v, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k, hing
     n_steps = grasp_targets.shape[0]
     for s in range(n_steps):
         if s % check_every == 0 and stop_flag[0] != 0:
+            x_m[:, :] = x.T
+            v_m_s[:, :] = v.T
             return s
         dv[:, :] = 0.0
         _drag(x, v, tris, rho, cd_n, cd_t, h, inv_mass, dv)
         for i in range(n):
             if inv_mass[i] > 0.0:
-                v[i, 0] += dv[i, 0]
-                v[i, 1] += dv[i, 1]
-                v[i, 2] += dv[i, 2] - h * gravity
-            p[i, 0] = x[i, 0] + h * v[i, 0]
-            p[i, 1] = x[i, 1] + h * v[i, 1]
-            p[i, 2] = x[i, 2] + h * v[i, 2]
+                v[0, i] += dv[0, i]
+                v[1, i] += dv[1, i]
+                v[2, i] += dv[2, i] - h * gravity
+            p[0, i] = x[0, i] + h * v[0, i]
+            p[1, i] = x[1, i] + h * v[1, i]
+            p[2, i] = x[2, i] + h * v[2, i]
         _attach(p, inv_mass, attach_idx, attach_w, grasp_targets[s], 200)
         lam_e[:] = 0.0
         lam_h[:, :] = 0.0
@@ -422,27 +428,27 @@ def simulate(x, v, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k, hing
                 j = edges[e, 1]
                 wi = inv_mass[i]
                 wj = inv_mass[j]
-                dx = p[i, 0] - p[j, 0]
-                dy = p[i, 1] - p[j, 1]
-                dz = p[i, 2] - p[j, 2]
+                dx = p[0, i] - p[0, j]
+                dy = p[1, i] - p[1, j]
+                dz = p[2, i] - p[2, j]
                 length = math.sqrt(dx * dx + dy * dy + dz * dz)
                 if length < 1e-12 or edge_den[e] == 0.0:
                     continue
                 inv_len = 1.0 / length
                 # Damping term: the constraint's rate over the step, grad C . (p - x).
-                rate = (dx * (p[i, 0] - x[i, 0] - p[j, 0] + x[j, 0])
-                        + dy * (p[i, 1] - x[i, 1] - p[j, 1] + x[j, 1])
-                        + dz * (p[i, 2] - x[i, 2] - p[j, 2] + x[j, 2])) * inv_len
+                rate = (dx * (p[0, i] - x[0, i] - p[0, j] + x[0, j])
+                        + dy * (p[1, i] - x[1, i] - p[1, j] + x[1, j])
+                        + dz * (p[2, i] - x[2, i] - p[2, j] + x[2, j])) * inv_len
                 dlam = (edge_rest[e] - length - edge_alpha[e] * lam_e[e] - gamma * rate) * edge_den[e]
                 lam_e[e] += dlam
                 s_i = wi * dlam * inv_len
                 s_j = wj * dlam * inv_len
-                p[i, 0] += s_i * dx
-                p[i, 1] += s_i * dy
-                p[i, 2] += s_i * dz
-                p[j, 0] -= s_j * dx
-                p[j, 1] -= s_j * dy
-                p[j, 2] -= s_j * dz
+                p[0, i] += s_i * dx
+                p[1, i] += s_i * dy
+                p[2, i] += s_i * dz
+                p[0, j] -= s_j * dx
+                p[1, j] -= s_j * dy
+                p[2, j] -= s_j * dz
             for b in range(n_hinges):
                 if hinge_den[b] == 0.0:
                     continue
@@ -455,12 +461,12 @@ def simulate(x, v, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k, hing
                 for k in range(4):
                     vi = hinges[b, k]
                     kk = hinge_k[b, k]
-                    cx += kk * p[vi, 0]
-                    cy += kk * p[vi, 1]
-                    cz += kk * p[vi, 2]
-                    rx += kk * (p[vi, 0] - x[vi, 0])
-                    ry += kk * (p[vi, 1] - x[vi, 1])
-                    rz += kk * (p[vi, 2] - x[vi, 2])
+                    cx += kk * p[0, vi]
+                    cy += kk * p[1, vi]
+                    cz += kk * p[2, vi]
+                    rx += kk * (p[0, vi] - x[0, vi])
+                    ry += kk * (p[1, vi] - x[1, vi])
+                    rz += kk * (p[2, vi] - x[2, vi])
                 alpha = hinge_alpha[b]
                 d = hinge_den[b]
                 lx = (-cx - alpha * lam_h[b, 0] - gamma_b * rx) * d
@@ -472,38 +478,40 @@ def simulate(x, v, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k, hing
                 for k in range(4):
                     vi = hinges[b, k]
                     s_k = hinge_w[b, k]
-                    p[vi, 0] += s_k * lx
-                    p[vi, 1] += s_k * ly
-                    p[vi, 2] += s_k * lz
+                    p[0, vi] += s_k * lx
+                    p[1, vi] += s_k * ly
+                    p[2, vi] += s_k * lz
         if self_collision:
             _self_collide(p, layer, rest, sc_radius, cell_start, cell_items, cell_of, order_tmp)
         # Table contact with Coulomb friction (position level, Macklin et al. 2014).
         for i in range(n):
-            if inv_mass[i] == 0.0 or p[i, 2] >= offset:
+            if inv_mass[i] == 0.0 or p[2, i] >= offset:
                 continue
-            depth = offset - p[i, 2]
-            p[i, 2] = offset
-            sx = p[i, 0] - x[i, 0]
-            sy = p[i, 1] - x[i, 1]
+            depth = offset - p[2, i]
+            p[2, i] = offset
+            sx = p[0, i] - x[0, i]
+            sy = p[1, i] - x[1, i]
             slip = math.sqrt(sx * sx + sy * sy)
             limit = mu * depth
             if slip <= limit:
-                p[i, 0] = x[i, 0]
-                p[i, 1] = x[i, 1]
+                p[0, i] = x[0, i]
+                p[1, i] = x[1, i]
             else:
                 f = limit / slip
-                p[i, 0] -= f * sx
-                p[i, 1] -= f * sy
+                p[0, i] -= f * sx
+                p[1, i] -= f * sy
         # The jaws have the last word: their material points end the step where the gripper is.
         _attach(p, inv_mass, attach_idx, attach_w, grasp_targets[s], 200)
         inv_h = 1.0 / h
         for i in range(n):
-            v[i, 0] = (p[i, 0] - x[i, 0]) * inv_h
-            v[i, 1] = (p[i, 1] - x[i, 1]) * inv_h
-            v[i, 2] = (p[i, 2] - x[i, 2]) * inv_h
-            x[i, 0] = p[i, 0]
-            x[i, 1] = p[i, 1]
-            x[i, 2] = p[i, 2]
+            v[0, i] = (p[0, i] - x[0, i]) * inv_h
+            v[1, i] = (p[1, i] - x[1, i]) * inv_h
+            v[2, i] = (p[2, i] - x[2, i]) * inv_h
+            x[0, i] = p[0, i]
+            x[1, i] = p[1, i]
+            x[2, i] = p[2, i]
+    x_m[:, :] = x.T
+    v_m_s[:, :] = v.T
     return n_steps
 
 
