@@ -352,6 +352,14 @@ def _attach(p, inv_mass, attach_idx, attach_w, targets, passes):
             return
 
 
+@numba.njit(cache=True, nogil=True)
+def _transpose(src, dst):
+    """``dst[:, :] = src.T`` as plain loops (numba compiles its array expressions far slower)."""
+    for i in range(src.shape[0]):
+        for k in range(src.shape[1]):
+            dst[k, i] = src[i, k]
+
+
 @numba.njit(cache=True, fastmath=True, error_model="numpy", nogil=True)
 def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k, hinge_compl, tris,
              attach_idx, attach_w, grasp_targets, h, iterations, gravity, rho, cd_n, cd_t, tau, tau_b, mu,
@@ -369,8 +377,10 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
     n_hinges = hinges.shape[0]
     # The sweeps work on coordinate-major copies (3, N): a vertex's coordinate is then one array
     # row plus the vertex index, with no multiply by a run-time row stride per gathered vertex.
-    x = np.ascontiguousarray(x_m.T)
-    v = np.ascontiguousarray(v_m_s.T)
+    x = np.empty((3, n))
+    v = np.empty((3, n))
+    _transpose(x_m, x)
+    _transpose(v_m_s, v)
     p = np.empty_like(x)
     dv = np.empty_like(x)
     lam_e = np.empty(n_edges)
@@ -406,8 +416,8 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
     n_steps = grasp_targets.shape[0]
     for s in range(n_steps):
         if s % check_every == 0 and stop_flag[0] != 0:
-            x_m[:, :] = x.T
-            v_m_s[:, :] = v.T
+            _transpose(x, x_m)
+            _transpose(v, v_m_s)
             return s
         dv[:, :] = 0.0
         _drag(x, v, tris, rho, cd_n, cd_t, h, inv_mass, dv)
@@ -510,8 +520,8 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
             x[0, i] = p[0, i]
             x[1, i] = p[1, i]
             x[2, i] = p[2, i]
-    x_m[:, :] = x.T
-    v_m_s[:, :] = v.T
+    _transpose(x, x_m)
+    _transpose(v, v_m_s)
     return n_steps
 
 
