@@ -19,7 +19,6 @@ import numpy as np
 from core.protocols import CoverageSensor, FlingExecutor
 
 BACKENDS = ("twin", "ur5")
-LOOPBACK_PREFIX = "127."
 
 
 class BackendError(RuntimeError):

@@ -17,13 +17,11 @@ from typing import Any
 import numpy as np
 
 from console.backends import Backend, BackendOptions, build_backend
-from core.protocols import FailureCode, TrialRecord
+from core.protocols import TrialRecord
 
 HSV_FIELDS = (("h_lo", 179), ("h_hi", 179), ("s_lo", 255), ("s_hi", 255), ("v_lo", 255), ("v_hi", 255))
 EXECUTION_RULES = ("zscore", "one_step_ei", "budget_ei")  # core.stopping rule names
 # Failures after which nothing should move until a person has looked: the runner is paused.
-PAUSING_FAILURES = (FailureCode.PROTECTIVE_STOP, FailureCode.EMERGENCY_STOP, FailureCode.CONNECTION_LOST,
-                    FailureCode.CAMERA_FAILED, FailureCode.STOPPED)
 
 
 class SettingsError(ValueError):

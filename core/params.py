@@ -17,7 +17,6 @@ the two 9-D accelerations; we use [10, 30] rad/s^2, centred on the 20 rad/s^2 th
 from __future__ import annotations
 
 import itertools
-import json
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -138,13 +137,6 @@ class ParamSpace:
     def with_cells(self, cells: Mapping[str, int]) -> ParamSpace:
         self._check_names(cells, what="grid")
         return ParamSpace(tuple(_replace(r, cells=cells.get(r.name, r.cells)) for r in self.ranges))
-
-    def with_ranges(self, bounds: Mapping[str, tuple[float, float]]) -> ParamSpace:
-        self._check_names(bounds, what="range")
-        return ParamSpace(
-            tuple(_replace(r, low=bounds[r.name][0], high=bounds[r.name][1]) if r.name in bounds else r
-                  for r in self.ranges)
-        )
 
     # -- queries --------------------------------------------------------------------------------
     @property
@@ -267,13 +259,6 @@ class ParamSpace:
             except (TypeError, ValueError, AttributeError) as exc:
                 raise ParamError(f"{where}: {exc}") from None
         return cls(tuple(ranges))
-
-    def to_json(self) -> str:
-        return json.dumps(self.to_dict())
-
-    @classmethod
-    def from_json(cls, text: str) -> ParamSpace:
-        return cls.from_dict(json.loads(text))
 
     def _check_names(self, mapping: Mapping, what: str) -> None:
         unknown = [n for n in mapping if n not in self._by_name]

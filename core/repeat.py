@@ -62,11 +62,6 @@ class Repeated:
         return self._current is None and bool(getattr(self.inner, "done", False))
 
     @property
-    def repeat_index(self) -> int:
-        """Trials observed so far in the open group (0..repeats-1)."""
-        return len(self._results)
-
-    @property
     def n_trials(self) -> int:
         return self._n_trials
 

@@ -47,10 +47,6 @@ class JointTrajectory:
         return (self.n_samples - 1) * self.dt_s
 
     @property
-    def start_rad(self) -> np.ndarray:
-        return self.q_rad[0]
-
-    @property
     def end_rad(self) -> np.ndarray:
         return self.q_rad[-1]
 

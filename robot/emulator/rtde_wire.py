@@ -89,12 +89,6 @@ def message(msg_type: int, payload: bytes = b"") -> bytes:
     return HEADER.pack(HEADER.size + len(payload), msg_type) + payload
 
 
-def text_message(text: str, source: str = "emulator", level: int = 1) -> bytes:
-    """A v2 text message (level 0 exception, 1 error, 2 warning, 3 info)."""
-    t, s = text.encode()[:255], source.encode()[:255]
-    return message(TEXT_MESSAGE, bytes([len(t)]) + t + bytes([len(s)]) + s + bytes([level]))
-
-
 def split_messages(buffer: bytearray) -> list[tuple[int, bytes]]:
     """Pop every complete message from ``buffer``; what is left is the start of the next one."""
     out = []
