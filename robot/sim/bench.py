@@ -242,7 +242,6 @@ def numpy_step(cloth: Cloth, targets: np.ndarray) -> None:
     wk = (w[hinges] * t.hinge_k**2).sum(1)
     h_den = np.where(wk > 0, 1.0 / ((1 + gamma_b) * wk + h_alpha), 0.0)
     free = w > 0
-    solver = _attach_solver(cloth)
     for s in range(len(targets)):
         a, b, cc = x[tris[:, 0]], x[tris[:, 1]], x[tris[:, 2]]
         n = np.cross(b - a, cc - a)
@@ -263,7 +262,7 @@ def numpy_step(cloth: Cloth, targets: np.ndarray) -> None:
         v[free] += dv[free]
         v[free, 2] -= h * c.gravity_m_s2
         p = x + h * v
-        _numpy_attach(p, targets[s], solver)
+        _numpy_attach(p, targets[s], cloth)
         lam_e = np.zeros(len(edges))
         lam_h = np.zeros((len(hinges), 3))
         for _ in range(cloth.sweeps_per_step):
@@ -293,30 +292,14 @@ def numpy_step(cloth: Cloth, targets: np.ndarray) -> None:
         limit = c.friction_mu * depth
         scale = np.where(mag <= limit, 1.0, limit / np.maximum(mag, 1e-300))
         p[low, :2] -= scale[:, None] * slip
-        _numpy_attach(p, targets[s], solver)
+        _numpy_attach(p, targets[s], cloth)
         v[:] = (p - x) / h
         x[:] = p
 
 
-def _attach_solver(cloth: Cloth) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The jaws' point constraints solved at once: the mass-weighted least-change correction that puts
-    every point on its target, which is where the kernel's repeated sweep converges (Kaczmarz on
-    consistent linear constraints), as one small pseudo-inverse instead of a Python loop."""
+def _numpy_attach(p: np.ndarray, targets: np.ndarray, cloth: Cloth) -> None:
     held = cloth.held_vertices
-    col = {v: k for k, v in enumerate(held.tolist())}
-    W = np.zeros((cloth.n_attachments, len(held)))
-    for a in range(cloth.n_attachments):
-        for vi, wk in zip(cloth.attach_idx[a], cloth.attach_w[a], strict=True):
-            if wk > 0:
-                W[a, col[int(vi)]] += wk
-    minv = cloth.inv_mass[held]
-    gain = (minv[:, None] * W.T) @ np.linalg.pinv((W * minv) @ W.T)  # (held, A)
-    return held, W, gain
-
-
-def _numpy_attach(p: np.ndarray, targets: np.ndarray, solver: tuple) -> None:
-    held, W, gain = solver
-    p[held] += gain @ (targets - W @ p[held])
+    p[held] += cloth.attach_gain @ (targets - cloth.attach_map @ p[held])
 
 
 def _batches(constraints: np.ndarray) -> list[slice]:

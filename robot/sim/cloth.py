@@ -23,8 +23,8 @@ Model (one Gauss–Seidel pass per step by default, "small steps" XPBD, Macklin 
 - **Grasp patch**: the gripper's jaws hold a few material points (barycentric points of rest
   triangles, so a grasp is the same on a coarse and a fine mesh); zero-compliance point constraints
   put them on targets given per step by the caller (the TCP pose applied to their jaw-frame offsets)
-  before the sweep and again at the end of each step (repeated to 1e-9 m, or as close as 200 passes
-  get where clamped points make the layout slightly inconsistent: microns), so the jaws never slip.
+  before the sweep and again at the end of each step, solved together in one mass-weighted projection
+  (least squares where a layout is a few microns off rigid), so the jaws never slip.
 - **Self-collision** (optional, off by default): vertex–vertex repulsion to a minimum distance on a
   spatial hash.  Without it the two layers of a garment may pass through each other; coverage is a
   top-down projection, which that barely changes, and it costs ~40 % of a step.
@@ -209,8 +209,9 @@ def build_topology(rest_m: np.ndarray, triangles: np.ndarray, material: ClothMat
 
 
 @numba.njit(cache=True, fastmath=True, error_model="numpy")
-def _drag(x, v, tris, rho, cd_n, cd_t, h, inv_mass, dv):
-    """Add one step's drag velocity change to ``dv`` (zeroed by the caller)."""
+def _drag(x, v, tris, tri_inv_mass, half_rho_cd_n, half_rho_cd_t, h, force):
+    """Add each triangle's drag force, a third to each of its vertices, to ``force`` (zeroed by the
+    caller).  ``tri_inv_mass`` is the sum of the triangle's inverse vertex masses (for the limit)."""
     for t in range(tris.shape[0]):
         a, b, c = tris[t, 0], tris[t, 1], tris[t, 2]
         ux = x[0, b] - x[0, a]
@@ -219,38 +220,37 @@ def _drag(x, v, tris, rho, cd_n, cd_t, h, inv_mass, dv):
         wx = x[0, c] - x[0, a]
         wy = x[1, c] - x[1, a]
         wz = x[2, c] - x[2, a]
+        # twice the area times the unit normal: the area cancels from the normal force
         nx = uy * wz - uz * wy
         ny = uz * wx - ux * wz
         nz = ux * wy - uy * wx
-        twice = math.sqrt(nx * nx + ny * ny + nz * nz)
-        if twice < 1e-14:
+        twice2 = nx * nx + ny * ny + nz * nz
+        if twice2 < 1e-28:
             continue
-        nx /= twice
-        ny /= twice
-        nz /= twice
-        area = 0.5 * twice
-        vx = (v[0, a] + v[0, b] + v[0, c]) / 3.0
-        vy = (v[1, a] + v[1, b] + v[1, c]) / 3.0
-        vz = (v[2, a] + v[2, b] + v[2, c]) / 3.0
-        vn = vx * nx + vy * ny + vz * nz
-        tx = vx - vn * nx
-        ty = vy - vn * ny
-        tz = vz - vn * nz
+        twice = math.sqrt(twice2)
+        vx = (v[0, a] + v[0, b] + v[0, c]) * (1.0 / 3.0)
+        vy = (v[1, a] + v[1, b] + v[1, c]) * (1.0 / 3.0)
+        vz = (v[2, a] + v[2, b] + v[2, c]) * (1.0 / 3.0)
+        vn_twice = vx * nx + vy * ny + vz * nz  # normal speed times twice the area
+        vn = vn_twice / twice
+        tx = vx - vn_twice * nx / twice2
+        ty = vy - vn_twice * ny / twice2
+        tz = vz - vn_twice * nz / twice2
         vt = math.sqrt(tx * tx + ty * ty + tz * tz)
-        an = 0.5 * rho * area * cd_n * abs(vn)  # force per unit normal velocity, N s/m
-        at = 0.5 * rho * area * cd_t * vt
-        fx = -(an * vn * nx + at * tx) / 3.0
-        fy = -(an * vn * ny + at * ty) / 3.0
-        fz = -(an * vn * nz + at * tz) / 3.0
+        an = half_rho_cd_n * 0.5 * twice * abs(vn)  # force per unit normal velocity, N s/m
+        at = half_rho_cd_t * 0.5 * twice * vt
         # Limit: a step's drag may at most stop the triangle relative to the air, never reverse it.
-        wsum = inv_mass[a] + inv_mass[b] + inv_mass[c]
-        k_max = wsum * h * (an + at) / 3.0
-        scale = 1.0 if k_max <= 1.0 else 1.0 / k_max
+        k_max = tri_inv_mass[t] * h * (an + at) * (1.0 / 3.0)
+        scale = (1.0 / 3.0) if k_max <= 1.0 else (1.0 / 3.0) / k_max
+        an_n = an * vn / twice * scale
+        at *= scale
+        fx = -(an_n * nx + at * tx)
+        fy = -(an_n * ny + at * ty)
+        fz = -(an_n * nz + at * tz)
         for i in (a, b, c):
-            s = h * inv_mass[i] * scale
-            dv[0, i] += s * fx
-            dv[1, i] += s * fy
-            dv[2, i] += s * fz
+            force[0, i] += fx
+            force[1, i] += fy
+            force[2, i] += fz
 
 
 @numba.njit(cache=True, fastmath=True, error_model="numpy")
@@ -320,36 +320,25 @@ def _self_collide(p, layer, rest, radius, cell_start, cell_items, cell_of, order
 
 
 @numba.njit(cache=True, fastmath=True, error_model="numpy")
-def _attach(p, inv_mass, attach_idx, attach_w, targets, passes):
-    """Put each attachment point on its target: zero-compliance point constraints on barycentric
-    combinations of up to three vertices, mass-weighted.  Points of one jaw share vertices, so the
-    projection is repeated (up to ``passes`` times) until every point is within 1e-9 m; a solution
-    exists whenever the targets are a rigid motion of the points' rest layout, as the jaws' are."""
-    for _ in range(passes):
-        worst = 0.0
-        for a in range(attach_idx.shape[0]):
-            cx = -targets[a, 0]
-            cy = -targets[a, 1]
-            cz = -targets[a, 2]
-            den = 0.0
-            for k in range(3):
-                vi = attach_idx[a, k]
-                wk = attach_w[a, k]
-                cx += wk * p[0, vi]
-                cy += wk * p[1, vi]
-                cz += wk * p[2, vi]
-                den += inv_mass[vi] * wk * wk
-            worst = max(worst, abs(cx), abs(cy), abs(cz))
-            if den == 0.0:
-                continue
-            for k in range(3):
-                vi = attach_idx[a, k]
-                s_k = inv_mass[vi] * attach_w[a, k] / den
-                p[0, vi] -= s_k * cx
-                p[1, vi] -= s_k * cy
-                p[2, vi] -= s_k * cz
-        if worst < 1e-9:
-            return
+def _attach(p, held, attach_map, gain, targets, residual):
+    """Put the jaws' material points on their targets in one projection: with ``attach_map`` (A, H)
+    the points as combinations of the held vertices, the residual ``r = targets - attach_map @ p[held]``
+    and the precomputed mass-weighted least-change ``gain`` (H, A), ``p[held] += gain @ r``."""
+    n_points = attach_map.shape[0]
+    n_held = held.shape[0]
+    for a in range(n_points):
+        for d in range(3):
+            acc = targets[a, d]
+            for k in range(n_held):
+                acc -= attach_map[a, k] * p[d, held[k]]
+            residual[a, d] = acc
+    for k in range(n_held):
+        vi = held[k]
+        for d in range(3):
+            acc = 0.0
+            for a in range(n_points):
+                acc += gain[k, a] * residual[a, d]
+            p[d, vi] += acc
 
 
 @numba.njit(cache=True, nogil=True)
@@ -362,12 +351,12 @@ def _transpose(src, dst):
 
 @numba.njit(cache=True, fastmath=True, error_model="numpy", nogil=True)
 def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k, hinge_compl, tris,
-             attach_idx, attach_w, grasp_targets, h, iterations, gravity, rho, cd_n, cd_t, tau, tau_b, mu,
+             held, attach_map, attach_gain, grasp_targets, h, iterations, gravity, rho, cd_n, cd_t, tau, tau_b, mu,
              offset, self_collision, sc_radius, layer, rest, stop_flag, check_every):
     """Advance ``x_m``, ``v_m_s`` (in place) by ``grasp_targets.shape[0]`` steps of ``h`` seconds.
 
     ``grasp_targets[s, a]`` is where the jaws hold attachment point ``a`` (the material point
-    ``sum_k attach_w[a, k] * x[attach_idx[a, k]]``) at the end of step ``s``.  Every ``check_every``
+    ``sum_k attach_map[a, k] * x[held[k]]``) at the end of step ``s``.  Every ``check_every``
     steps the kernel looks at ``stop_flag[0]`` (another thread may set it: the kernel runs without
     the GIL) and returns early when it is non-zero.  Returns the
     number of steps done; the caller checks finiteness.
@@ -382,9 +371,13 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
     _transpose(x_m, x)
     _transpose(v_m_s, v)
     p = np.empty_like(x)
-    dv = np.empty_like(x)
+    force = np.empty_like(x)
+    tri_inv_mass = np.empty(tris.shape[0])
+    for t in range(tris.shape[0]):
+        tri_inv_mass[t] = inv_mass[tris[t, 0]] + inv_mass[tris[t, 1]] + inv_mass[tris[t, 2]]
     lam_e = np.empty(n_edges)
     lam_h = np.empty((n_hinges, 3))
+    multi_sweep = iterations > 1
     gamma = tau / h
     gamma_b = tau_b / h
     inv_h2 = 1.0 / (h * h)
@@ -396,6 +389,10 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
         wsum = inv_mass[edges[e, 0]] + inv_mass[edges[e, 1]]
         if wsum > 0.0:
             edge_den[e] = 1.0 / ((1.0 + gamma) * wsum + edge_alpha[e])
+    edge_w = np.empty((n_edges, 2))  # the two vertices' inverse masses, in sweep order
+    for e in range(n_edges):
+        edge_w[e, 0] = inv_mass[edges[e, 0]]
+        edge_w[e, 1] = inv_mass[edges[e, 1]]
     hinge_alpha = hinge_compl * inv_h2
     hinge_den = np.zeros(n_hinges)
     for b in range(n_hinges):
@@ -413,31 +410,34 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
     cell_items = np.zeros(n, dtype=np.int64)
     cell_of = np.zeros(n, dtype=np.int64)
     order_tmp = np.zeros(table, dtype=np.int64)
+    residual = np.empty((attach_map.shape[0], 3))
     n_steps = grasp_targets.shape[0]
     for s in range(n_steps):
         if s % check_every == 0 and stop_flag[0] != 0:
             _transpose(x, x_m)
             _transpose(v, v_m_s)
             return s
-        dv[:, :] = 0.0
-        _drag(x, v, tris, rho, cd_n, cd_t, h, inv_mass, dv)
+        force[:, :] = 0.0
+        _drag(x, v, tris, tri_inv_mass, 0.5 * rho * cd_n, 0.5 * rho * cd_t, h, force)
         for i in range(n):
             if inv_mass[i] > 0.0:
-                v[0, i] += dv[0, i]
-                v[1, i] += dv[1, i]
-                v[2, i] += dv[2, i] - h * gravity
+                s_i = h * inv_mass[i]
+                v[0, i] += s_i * force[0, i]
+                v[1, i] += s_i * force[1, i]
+                v[2, i] += s_i * force[2, i] - h * gravity
             p[0, i] = x[0, i] + h * v[0, i]
             p[1, i] = x[1, i] + h * v[1, i]
             p[2, i] = x[2, i] + h * v[2, i]
-        _attach(p, inv_mass, attach_idx, attach_w, grasp_targets[s], 200)
-        lam_e[:] = 0.0
-        lam_h[:, :] = 0.0
+        _attach(p, held, attach_map, attach_gain, grasp_targets[s], residual)
+        # The multipliers start each step at 0; with one sweep (the garments' case) they are never
+        # read again, so they are neither cleared nor kept.
+        if multi_sweep:
+            lam_e[:] = 0.0
+            lam_h[:, :] = 0.0
         for _it in range(iterations):
             for e in range(n_edges):
                 i = edges[e, 0]
                 j = edges[e, 1]
-                wi = inv_mass[i]
-                wj = inv_mass[j]
                 dx = p[0, i] - p[0, j]
                 dy = p[1, i] - p[1, j]
                 dz = p[2, i] - p[2, j]
@@ -445,14 +445,18 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
                 if length < 1e-12 or edge_den[e] == 0.0:
                     continue
                 inv_len = 1.0 / length
-                # Damping term: the constraint's rate over the step, grad C . (p - x).
-                rate = (dx * (p[0, i] - x[0, i] - p[0, j] + x[0, j])
-                        + dy * (p[1, i] - x[1, i] - p[1, j] + x[1, j])
-                        + dz * (p[2, i] - x[2, i] - p[2, j] + x[2, j])) * inv_len
-                dlam = (edge_rest[e] - length - edge_alpha[e] * lam_e[e] - gamma * rate) * edge_den[e]
-                lam_e[e] += dlam
-                s_i = wi * dlam * inv_len
-                s_j = wj * dlam * inv_len
+                # Damping term: the constraint's rate over the step, grad C . (p - x)
+                # = |d| - d . (x_i - x_j) / |d|.
+                rate = length - (dx * (x[0, i] - x[0, j]) + dy * (x[1, i] - x[1, j])
+                                 + dz * (x[2, i] - x[2, j])) * inv_len
+                if multi_sweep:
+                    dlam = (edge_rest[e] - length - edge_alpha[e] * lam_e[e] - gamma * rate) * edge_den[e]
+                    lam_e[e] += dlam
+                else:
+                    dlam = (edge_rest[e] - length - gamma * rate) * edge_den[e]
+                step_len = dlam * inv_len
+                s_i = edge_w[e, 0] * step_len
+                s_j = edge_w[e, 1] * step_len
                 p[0, i] += s_i * dx
                 p[1, i] += s_i * dy
                 p[2, i] += s_i * dz
@@ -477,14 +481,19 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
                     rx += kk * (p[0, vi] - x[0, vi])
                     ry += kk * (p[1, vi] - x[1, vi])
                     rz += kk * (p[2, vi] - x[2, vi])
-                alpha = hinge_alpha[b]
                 d = hinge_den[b]
-                lx = (-cx - alpha * lam_h[b, 0] - gamma_b * rx) * d
-                ly = (-cy - alpha * lam_h[b, 1] - gamma_b * ry) * d
-                lz = (-cz - alpha * lam_h[b, 2] - gamma_b * rz) * d
-                lam_h[b, 0] += lx
-                lam_h[b, 1] += ly
-                lam_h[b, 2] += lz
+                if multi_sweep:
+                    alpha = hinge_alpha[b]
+                    lx = (-cx - alpha * lam_h[b, 0] - gamma_b * rx) * d
+                    ly = (-cy - alpha * lam_h[b, 1] - gamma_b * ry) * d
+                    lz = (-cz - alpha * lam_h[b, 2] - gamma_b * rz) * d
+                    lam_h[b, 0] += lx
+                    lam_h[b, 1] += ly
+                    lam_h[b, 2] += lz
+                else:
+                    lx = (-cx - gamma_b * rx) * d
+                    ly = (-cy - gamma_b * ry) * d
+                    lz = (-cz - gamma_b * rz) * d
                 for k in range(4):
                     vi = hinges[b, k]
                     s_k = hinge_w[b, k]
@@ -511,7 +520,7 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
                 p[0, i] -= f * sx
                 p[1, i] -= f * sy
         # The jaws have the last word: their material points end the step where the gripper is.
-        _attach(p, inv_mass, attach_idx, attach_w, grasp_targets[s], 200)
+        _attach(p, held, attach_map, attach_gain, grasp_targets[s], residual)
         inv_h = 1.0 / h
         for i in range(n):
             v[0, i] = (p[0, i] - x[0, i]) * inv_h
@@ -561,11 +570,12 @@ class Cloth:
         self.x_m = self.rest_m.copy()
         self.v_m_s = np.zeros_like(self.x_m)
         self._no_stop = np.zeros(1, dtype=np.int8)
+        self.attach_map, self.attach_gain = self._attach_projection()
         # The kernel indexes with unsigned copies of the index arrays: numba then skips its
         # negative-index wrap-around on every gathered vertex (~6 % of a step), same arithmetic.
         t = self.topology
         self._kernel_index = tuple(np.ascontiguousarray(a, dtype=np.uint64) for a in (
-            t.edges, t.hinges, t.drag_triangles, self.attach_idx))
+            t.edges, t.hinges, t.drag_triangles, self.held_vertices))
 
     @classmethod
     def held_at_vertices(cls, rest_m, triangles, material, vertices, config=None, layer=None) -> Cloth:
@@ -574,6 +584,24 @@ class Cloth:
         w = np.zeros(idx.shape)
         w[:, 0] = 1.0
         return cls(rest_m, triangles, material, config, idx, w, layer)
+
+    def _attach_projection(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(attach_map, gain)``: the points as combinations of the held vertices (A, H), and the
+        mass-weighted least-change correction (H, A) that puts every point on its target,
+        ``M^-1 W^T (W M^-1 W^T)^+``.  The points of one jaw share vertices, so projecting them one at a
+        time would need tens of passes to converge to this; where a layout is slightly inconsistent
+        (more points than held vertices, a target layout a few microns off rigid) it is the
+        least-squares fit."""
+        held = self.held_vertices
+        column = {int(v): k for k, v in enumerate(held)}
+        attach_map = np.zeros((self.n_attachments, len(held)))
+        for a in range(self.n_attachments):
+            for vi, wk in zip(self.attach_idx[a], self.attach_w[a], strict=True):
+                if wk > 0:
+                    attach_map[a, column[int(vi)]] += wk
+        inv_m = self.inv_mass[held]
+        gain = (inv_m[:, None] * attach_map.T) @ np.linalg.pinv((attach_map * inv_m) @ attach_map.T)
+        return np.ascontiguousarray(attach_map), np.ascontiguousarray(gain)
 
     def _sweeps_per_step(self) -> int:
         """``max(config.iterations, ceil(wave_margin * c * h / L))`` with ``c = sqrt(E / sigma)`` the
@@ -622,10 +650,10 @@ class Cloth:
                              f"got {targets.shape}")
         flag = self._no_stop if stop_flag is None else stop_flag
         c, t = self.config, self.topology
-        edges, hinges, tris, attach_idx = self._kernel_index
+        edges, hinges, tris, held = self._kernel_index
         return int(simulate(self.x_m, self.v_m_s, self.inv_mass, edges, t.edge_rest_m,
                             t.edge_compliance, hinges, t.hinge_k, t.hinge_compliance, tris,
-                            attach_idx, self.attach_w, targets,
+                            held, self.attach_map, self.attach_gain, targets,
                             c.dt_s, self.sweeps_per_step, c.gravity_m_s2, c.air_density_kg_m3,
                             c.drag_normal_cd, c.drag_tangential_cd, c.damping_tau_s, c.bend_damping_tau_s,
                             c.friction_mu, c.contact_offset_m,
