@@ -54,8 +54,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--permutations", type=int, default=2000)
     parser.add_argument("--processes", type=int, default=2, help="worker processes for fidelity trials")
+    parser.add_argument(
+        "--dt-ms", type=float, default=None,
+        help="physics step in ms (default: the twin's own); fidelity halves it for its half-step run",
+    )
     parser.add_argument("--cycles", type=int, default=5, help="cycles per category (speed)")
     parser.add_argument("--numpy-steps", type=int, default=300, help="steps of the numpy reference (speed)")
+
+
+def _step_s(args: argparse.Namespace) -> float:
+    if args.dt_ms is None:
+        return ClothConfig().dt_s
+    if not (np.isfinite(args.dt_ms) and 0.05 <= args.dt_ms <= 5.0):
+        raise ValueError(f"--dt-ms must lie in [0.05, 5] ms, got {args.dt_ms}")
+    return args.dt_ms / 1000.0
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -73,7 +85,6 @@ def trial(
     seed: int,
     dt_s: float | None = None,
     refine: float = 1.0,
-    cloth_overrides: dict | None = None,
 ) -> float:
     """Coverage of one fling cycle of bandit arm ``arm`` on a fresh world seeded ``seed`` (NaN: failed)."""
     from robot.config import MotionConfig, SafetyLimits
@@ -82,7 +93,7 @@ def trial(
     from robot.sim.camera import ground_truth_coverage
     from robot.sim.world import TwinConfig, TwinWorld
 
-    cloth = ClothConfig(**(cloth_overrides or {}), **({} if dt_s is None else {"dt_s": dt_s}))
+    cloth = ClothConfig() if dt_s is None else ClothConfig(dt_s=dt_s)
     config = MotionConfig()
     world = TwinWorld(garment, seed, config, TwinConfig(cloth=cloth, refine=refine))
     executor = ArmFlingExecutor(world.arm, config, SafetyChecker(SafetyLimits.for_motion(config)))
@@ -162,6 +173,7 @@ def spearman(a, b) -> float:
 
 
 def fidelity(args: argparse.Namespace) -> dict:
+    dt_s = _step_s(args)
     rng = np.random.default_rng(0)
     space = ParamSpace.paper()
     labels = [a.label(space) for a in space.arms()]
@@ -169,13 +181,13 @@ def fidelity(args: argparse.Namespace) -> dict:
         "targets": TARGETS,
         "seeds": args.seeds,
         "convergence_seeds": args.convergence_seeds,
-        "dt_s": ClothConfig().dt_s,
+        "dt_s": dt_s,
         "garments": {},
     }
     t_start = time.perf_counter()
     for garment in args.garments.split(","):
         t0 = time.perf_counter()
-        cov = landscape(garment, args.seeds, args.processes)
+        cov = landscape(garment, args.seeds, args.processes, dt_s)
         st = landscape_stats(cov, args.permutations, rng)
         g = {
             "default": st,
@@ -194,7 +206,7 @@ def fidelity(args: argparse.Namespace) -> dict:
             ),
         }
         if not args.no_convergence:
-            variants = {"half_step": {"dt_s": ClothConfig().dt_s / 2}, "mesh_1.5x": {"refine": 1.5}}
+            variants = {"half_step": {"dt_s": dt_s / 2}, "mesh_1.5x": {"dt_s": dt_s, "refine": 1.5}}
             for name, kw in variants.items():
                 t0 = time.perf_counter()
                 cv = landscape(garment, args.convergence_seeds, args.processes, **kw)
@@ -335,20 +347,22 @@ def speed(args: argparse.Namespace) -> dict:
     from robot.executor import ArmFlingExecutor
     from robot.primitives import plan_cycle
     from robot.safety import SafetyChecker
-    from robot.sim.world import TwinWorld
+    from robot.sim.world import TwinConfig, TwinWorld
 
     config = MotionConfig()
+    dt_s = _step_s(args)
+    twin = TwinConfig(cloth=ClothConfig(dt_s=dt_s))
     arms = ParamSpace.paper().arms()
     t0 = time.perf_counter()
     TwinWorld("towel-test", 0)  # loads the cached kernel (or compiles it)
     out: dict = {
-        "dt_s": ClothConfig().dt_s,
+        "dt_s": dt_s,
         "warm_start_s": time.perf_counter() - t0,
         "jit_cold_start_s": _cold_start_s(),
         "categories": {},
     }
     for cat in CATEGORIES:
-        world = TwinWorld(f"{cat}-test", 0, config)
+        world = TwinWorld(f"{cat}-test", 0, config, twin)
         executor = ArmFlingExecutor(world.arm, config, SafetyChecker(SafetyLimits.for_motion(config)))
         walls, sims = [], []
         for k in range(args.cycles):
@@ -388,6 +402,7 @@ def speed(args: argparse.Namespace) -> dict:
         out["categories"][cat] = {
             "garment": world.garment.name,
             "vertices": cloth.n_vertices,
+            "sweeps_per_step": cloth.sweeps_per_step,
             "triangles": len(world.mesh.triangles),
             "cycle_wall_s": [round(w, 4) for w in walls],
             "cycle_wall_median_s": statistics.median(walls),

@@ -351,8 +351,8 @@ def _transpose(src, dst):
 
 @numba.njit(cache=True, fastmath=True, error_model="numpy", nogil=True)
 def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k, hinge_compl, tris,
-             held, attach_map, attach_gain, grasp_targets, h, iterations, gravity, rho, cd_n, cd_t, tau, tau_b, mu,
-             offset, self_collision, sc_radius, layer, rest, stop_flag, check_every):
+             held, attach_map, attach_gain, grasp_targets, h, iterations, gravity, rho, cd_n, cd_t, tau,
+             tau_b, mu, offset, self_collision, sc_radius, layer, rest, stop_flag, check_every):
     """Advance ``x_m``, ``v_m_s`` (in place) by ``grasp_targets.shape[0]`` steps of ``h`` seconds.
 
     ``grasp_targets[s, a]`` is where the jaws hold attachment point ``a`` (the material point

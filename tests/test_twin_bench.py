@@ -1,0 +1,70 @@
+"""The twin benchmark's own machinery: the landscape statistics, the plain-numpy reference step and the
+step option.  The figures themselves come from ``flinglab bench twin``; these only check that what it
+computes them with is right."""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import pytest
+
+from robot.sim.bench import _step_s, add_arguments, landscape_stats, numpy_step, spearman
+from robot.sim.world import TwinWorld
+
+
+def _args(*argv: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    return parser.parse_args(list(argv))
+
+
+def test_a_real_landscape_is_significant_and_a_flat_one_is_not():
+    rng = np.random.default_rng(3)
+    arm_effect = np.linspace(0.4, 0.7, 16)[:, None]
+    real = landscape_stats(arm_effect + rng.normal(0, 0.05, (16, 20)), 500, rng)
+    flat = landscape_stats(0.55 + rng.normal(0, 0.05, (16, 20)), 500, rng)
+    assert real["perm_p"] < 0.01 and real["eta2"] > 0.7 and real["best_arm"] == 15
+    assert flat["perm_p"] > 0.05 and flat["eta2"] < 0.15
+    median = np.median(real["arm_means"])
+    assert real["best_minus_median"] == pytest.approx(real["best_mean"] - median, abs=1e-4)
+
+
+def test_failed_trials_are_left_out_not_counted_as_zero():
+    cov = np.full((16, 4), 0.5)
+    cov[:, 0] += np.linspace(0, 0.01, 16)
+    cov[3, 1] = np.nan
+    st = landscape_stats(cov, 50, np.random.default_rng(0))
+    assert st["failed_trials"] == 1
+    assert st["arm_means"][3] == pytest.approx((0.5 + 0.002 + 0.5 + 0.5) / 3, abs=1e-4)
+
+
+def test_spearman_is_the_rank_correlation():
+    a = [0.1, 0.5, 0.3, 0.9]
+    assert spearman(a, [1, 3, 2, 4]) == pytest.approx(1.0)
+    assert spearman(a, [4, 2, 3, 1]) == pytest.approx(-1.0)
+    assert spearman(a, np.exp(a)) == pytest.approx(1.0)
+
+
+def test_numpy_reference_step_matches_the_kernel():
+    """The speed ratio compares like with like: the reference runs the same step (jaws projected the
+    same way, the sweep colour batch by colour batch)."""
+    world = TwinWorld("tshirt-test", 4)
+    cloth = world.cloth
+    lift = np.array([0.0, 0.3, 0.4])  # m/s: the jaws moving, so the grasp projection does work
+    targets = cloth.attached_points_m()[None] + lift * cloth.config.dt_s * np.arange(1, 81)[:, None, None]
+    x0, v0 = cloth.x_m.copy(), cloth.v_m_s.copy()
+    numpy_step(cloth, targets)
+    x_np = cloth.x_m.copy()
+    cloth.set_state(x0, v0)
+    cloth.step(targets)
+    assert np.abs(cloth.x_m - x0).max() > 1e-3  # it moved
+    assert np.abs(cloth.x_m - x_np).max() < 1e-9
+
+
+def test_step_option_is_checked():
+    assert _step_s(_args()) == pytest.approx(world_step := TwinWorld("towel-test", 0).config.cloth.dt_s)
+    assert _step_s(_args("--dt-ms", "0.5")) == pytest.approx(0.0005) != world_step
+    for bad in ("0", "-1", "nan", "9"):
+        with pytest.raises(ValueError, match="--dt-ms must lie in"):
+            _step_s(_args("--dt-ms", bad))
