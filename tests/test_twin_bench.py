@@ -9,7 +9,7 @@ import argparse
 import numpy as np
 import pytest
 
-from robot.sim.bench import _step_s, add_arguments, landscape_stats, numpy_step, spearman
+from robot.sim.bench import _step_s, add_arguments, landscape_stats, numpy_step, rank_noise_ceiling, spearman
 from robot.sim.world import TwinWorld
 
 
@@ -44,6 +44,23 @@ def test_spearman_is_the_rank_correlation():
     assert spearman(a, [1, 3, 2, 4]) == pytest.approx(1.0)
     assert spearman(a, [4, 2, 3, 1]) == pytest.approx(-1.0)
     assert spearman(a, np.exp(a)) == pytest.approx(1.0)
+
+
+def test_noise_ceiling_is_what_two_runs_of_one_model_reach():
+    """Two samples of the same landscape (20 and 10 seeds per arm) correlate, on average, as the
+    ceiling computed from one of them says."""
+    rng = np.random.default_rng(11)
+    true = rng.normal(0.55, 0.04, (16, 1))
+    ceilings, pearsons = [], []
+    for _ in range(200):
+        a = landscape_stats(true + rng.normal(0, 0.1, (16, 20)), 1, rng)
+        b = landscape_stats(true + rng.normal(0, 0.1, (16, 10)), 1, rng)
+        ceilings.append(rank_noise_ceiling(a, b))
+        pearsons.append(np.corrcoef(a["arm_means"], b["arm_means"])[0, 1])
+    assert 0.5 < np.mean(pearsons) < 0.9  # a case where the ceiling matters
+    assert np.mean(ceilings) == pytest.approx(np.mean(pearsons), abs=0.05)
+    flat = landscape_stats(np.full((16, 10), 0.5) + rng.normal(0, 0.1, (16, 10)), 1, rng)
+    assert rank_noise_ceiling(flat, flat) < 0.5
 
 
 def test_numpy_reference_step_matches_the_kernel():

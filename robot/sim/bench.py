@@ -11,8 +11,9 @@ Fidelity (issue 7 item 5): the 16 bandit arms x ``--seeds`` seeds on a towel and
 mean and std of ground-truth coverage, and the landscape's statistics: permutation test on the
 best-worst gap (arm labels shuffled), eta squared, best minus median, the best arm's per-trial std; then
 the same at half the step and on a 1.5x finer mesh (``--convergence-seeds``): permutation p, Spearman
-correlation of the 16 arm means with the default run, and the ratio of the best-median gaps.  Trials
-run in ``--processes`` worker processes.
+correlation of the 16 arm means with the default run, and the ratio of the best-median gaps, with the
+correlation that sampling noise alone would leave between two runs of one model at those seed counts
+(:func:`rank_noise_ceiling`).  Trials run in ``--processes`` worker processes.
 """
 
 from __future__ import annotations
@@ -146,12 +147,15 @@ def landscape_stats(cov: np.ndarray, permutations: int, rng: np.random.Generator
         hits += (m.max() - m.min()) >= gap
     grand = values.mean()
     eta2 = float(np.sum(counts * (means - grand) ** 2) / np.sum((values - grand) ** 2))
+    within_var = float(np.sum((values - means[labels]) ** 2) / max(len(values) - cov.shape[0], 1))
+    between_var = max(float(np.var(means, ddof=1)) - within_var / float(np.mean(counts)), 0.0)
     best = int(np.argmax(means))
     best_vals = values[labels == best]
     return {
         "arm_means": means.round(4).tolist(),
         "arm_stds": [float(np.std(values[labels == a], ddof=1)) for a in range(cov.shape[0])],
         "failed_trials": int((~ok).sum()),
+        "trials": int(ok.sum()),
         "best_arm": best,
         "best_mean": float(means[best]),
         "median_arm_mean": float(np.median(means)),
@@ -163,7 +167,26 @@ def landscape_stats(cov: np.ndarray, permutations: int, rng: np.random.Generator
         "permutations": permutations,
         "eta2": eta2,
         "mean_coverage": float(grand),
+        "within_arm_var": within_var,
+        "between_arm_var": between_var,
     }
+
+
+def rank_noise_ceiling(a: dict, b: dict) -> float:
+    """The correlation of two landscapes' arm means that sampling noise alone allows when both come
+    from the same model: sqrt(r_a r_b), with r = between / (between + within / seeds) the reliability of
+    a run's arm means (variances from ``a``, the default run; seeds per arm from each).  A variant that
+    falls short of the 0.7 target but not of this is not distinguishable from a converged one at
+    these seed counts."""
+    between, within = a["between_arm_var"], a["within_arm_var"]
+    if between <= 0.0:
+        return 0.0
+
+    def reliability(st: dict) -> float:
+        seeds = st["trials"] / len(st["arm_means"])
+        return between / (between + within / seeds)
+
+    return float(np.sqrt(reliability(a) * reliability(b)))
 
 
 def spearman(a, b) -> float:
@@ -212,6 +235,7 @@ def fidelity(args: argparse.Namespace) -> dict:
                 cv = landscape(garment, args.convergence_seeds, args.processes, **kw)
                 sv = landscape_stats(cv, args.permutations, rng)
                 sv["spearman_vs_default"] = spearman(sv["arm_means"], st["arm_means"])
+                sv["spearman_noise_ceiling"] = rank_noise_ceiling(st, sv)
                 sv["gap_ratio_vs_default"] = sv["best_minus_median"] / max(st["best_minus_median"], 1e-12)
                 g[name] = {k: v for k, v in sv.items() if k != "arm_stds"}
                 g["wall_s"][name] = time.perf_counter() - t0
