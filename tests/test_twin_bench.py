@@ -9,7 +9,15 @@ import argparse
 import numpy as np
 import pytest
 
-from robot.sim.bench import _step_s, add_arguments, landscape_stats, numpy_step, rank_noise_ceiling, spearman
+from robot.sim.bench import (
+    _step_s,
+    add_arguments,
+    convergence_intervals,
+    landscape_stats,
+    numpy_step,
+    rank_noise_ceiling,
+    spearman,
+)
 from robot.sim.world import TwinWorld
 
 
@@ -61,6 +69,24 @@ def test_noise_ceiling_is_what_two_runs_of_one_model_reach():
     assert np.mean(ceilings) == pytest.approx(np.mean(pearsons), abs=0.05)
     flat = landscape_stats(np.full((16, 10), 0.5) + rng.normal(0, 0.1, (16, 10)), 1, rng)
     assert rank_noise_ceiling(flat, flat) < 0.5
+
+
+def test_convergence_intervals_cover_the_truth_and_tell_a_flat_variant_apart():
+    """Over repeated pairs of runs of one model the 90 % intervals mostly hold a gap ratio of 1 (the
+    bootstrap of a max-type statistic covers a little less than nominal); a variant whose landscape
+    shrank to a fifth is told apart."""
+    rng = np.random.default_rng(5)
+    true = np.linspace(0.4, 0.7, 16)[:, None]
+    covered = shrunk_detected = 0
+    for _ in range(60):
+        default = true + rng.normal(0, 0.08, (16, 20))
+        same = convergence_intervals(default, true + rng.normal(0, 0.08, (16, 20)), rng, n=300)
+        flat = convergence_intervals(default, 0.55 + 0.2 * (true - 0.55) + rng.normal(0, 0.08, (16, 20)),
+                                     rng, n=300)
+        covered += same["gap_ratio_ci90"][0] <= 1.0 <= same["gap_ratio_ci90"][1]
+        shrunk_detected += flat["gap_ratio_ci90"][1] < 2 / 3
+        assert same["spearman_ci90"][0] < same["spearman_ci90"][1]
+    assert covered >= 45 and shrunk_detected >= 50
 
 
 def test_numpy_reference_step_matches_the_kernel():

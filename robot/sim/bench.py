@@ -47,7 +47,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fidelity", action="store_true", help="the 16-arm landscape and its convergence")
     parser.add_argument("--seeds", type=int, default=20, help="seeds per arm in the default run (fidelity)")
     parser.add_argument(
-        "--convergence-seeds", type=int, default=10, help="seeds per arm at h/2 and 1.5x mesh"
+        "--convergence-seeds", type=int, default=20, help="seeds per arm at h/2 and 1.5x mesh"
     )
     parser.add_argument("--no-convergence", action="store_true", help="skip the h/2 and finer-mesh runs")
     parser.add_argument(
@@ -189,6 +189,35 @@ def rank_noise_ceiling(a: dict, b: dict) -> float:
     return float(np.sqrt(reliability(a) * reliability(b)))
 
 
+def _bootstrap_means(cov: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """(n, arms) arm means of ``cov`` (arms, seeds) with each arm's seeds resampled with replacement."""
+    arms, seeds = cov.shape
+    pick = rng.integers(0, seeds, size=(n, arms, seeds))
+    return np.nanmean(cov[np.arange(arms)[None, :, None], pick], axis=2)
+
+
+def _row_ranks(a: np.ndarray) -> np.ndarray:
+    return np.argsort(np.argsort(a, axis=1), axis=1).astype(float)
+
+
+def convergence_intervals(default: np.ndarray, variant: np.ndarray, rng: np.random.Generator,
+                          n: int = 1000) -> dict:
+    """90 % bootstrap intervals (seeds resampled within arms, both runs) of the variant's Spearman
+    correlation with the default run and of its best-median gap over the default's."""
+    a, b = _bootstrap_means(default, n, rng), _bootstrap_means(variant, n, rng)
+    ra, rb = _row_ranks(a), _row_ranks(b)
+    ra -= ra.mean(axis=1, keepdims=True)
+    rb -= rb.mean(axis=1, keepdims=True)
+    rho = np.sum(ra * rb, axis=1) / np.sqrt(np.sum(ra**2, axis=1) * np.sum(rb**2, axis=1))
+
+    def gap(m: np.ndarray) -> np.ndarray:
+        return m.max(axis=1) - np.median(m, axis=1)
+
+    ratio = gap(b) / np.maximum(gap(a), 1e-12)
+    return {"spearman_ci90": np.percentile(rho, [5, 95]).round(3).tolist(),
+            "gap_ratio_ci90": np.percentile(ratio, [5, 95]).round(3).tolist()}
+
+
 def spearman(a, b) -> float:
     ra = np.argsort(np.argsort(a)).astype(float)
     rb = np.argsort(np.argsort(b)).astype(float)
@@ -237,6 +266,7 @@ def fidelity(args: argparse.Namespace) -> dict:
                 sv["spearman_vs_default"] = spearman(sv["arm_means"], st["arm_means"])
                 sv["spearman_noise_ceiling"] = rank_noise_ceiling(st, sv)
                 sv["gap_ratio_vs_default"] = sv["best_minus_median"] / max(st["best_minus_median"], 1e-12)
+                sv.update(convergence_intervals(cov, cv, rng))
                 g[name] = {k: v for k, v in sv.items() if k != "arm_stds"}
                 g["wall_s"][name] = time.perf_counter() - t0
                 g["checks"][f"{name}: perm_p<0.01"] = bool(sv["perm_p"] < TARGETS["perm_p_max"])
