@@ -2,7 +2,7 @@
 vertical shake, fling arc, lay-down onto the table with friction) on a small square cloth, run through
 ``Cloth.step``, must end within 1e-6 m of the positions the kernel produced before it was optimised
 (recorded below, every 4th vertex, 17 significant digits).  The episode is self-contained (its own
-mesh, material and jaw motion), so changes elsewhere in the twin do not move the reference."""
+mesh, material, 1 ms step and jaw motion), so changes elsewhere in the twin do not move the reference."""
 
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ def _grid_cloth(sweeps: int) -> Cloth:
             tris += [(a, b, c), (a, c, d)] if (i + j) % 2 else [(a, b, d), (b, c, d)]
     material = ClothMaterial(mass_per_area_kg_m2=0.25, stretch_rigidity_n_m=100.0, bend_rigidity_n_m=2e-5)
     corners = [0, (N_SIDE - 1) * N_SIDE]  # the two corners of the v = 0 side
-    config = ClothConfig(wave_margin=1.0 if sweeps == 1 else 1.5)
+    config = ClothConfig(dt_s=0.001, wave_margin=1.0 if sweeps == 1 else 1.5)
     cloth = Cloth.held_at_vertices(rest, np.array(tris), material, corners, config)
     assert cloth.sweeps_per_step == sweeps
     return cloth
