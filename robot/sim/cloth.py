@@ -405,10 +405,17 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
             wsum += inv_mass[hinges[b, k]] * hinge_k[b, k] ** 2
         if wsum > 0.0:
             hinge_den[b] = 1.0 / ((1.0 + gamma_b) * wsum + hinge_alpha[b])
-    hinge_w = np.empty((n_hinges, 4))  # each vertex's inverse mass times its Bergou weight
+    # Per hinge: the four Bergou weights, then each vertex's inverse mass times its weight; and the
+    # factors of C and of sum_k K_k x_k in the multiplier step, (1 + gamma_b) / den and gamma_b / den.
+    hinge_kw = np.empty((n_hinges, 8))
+    hinge_dc = np.empty(n_hinges)
+    hinge_dx = np.empty(n_hinges)
     for b in range(n_hinges):
         for k in range(4):
-            hinge_w[b, k] = inv_mass[hinges[b, k]] * hinge_k[b, k]
+            hinge_kw[b, k] = hinge_k[b, k]
+            hinge_kw[b, 4 + k] = inv_mass[hinges[b, k]] * hinge_k[b, k]
+        hinge_dc[b] = (1.0 + gamma_b) * hinge_den[b]
+        hinge_dx[b] = gamma_b * hinge_den[b]
     table = 2 * n + 1
     cell_start = np.zeros(table + 1, dtype=np.int64)
     cell_items = np.zeros(n, dtype=np.int64)
@@ -468,39 +475,38 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
                 p[1, j] -= s_j * dy
                 p[2, j] -= s_j * dz
             for b in range(n_hinges):
-                if hinge_den[b] == 0.0:
-                    continue
+                # C = sum_k K_k p_k and its damping term gamma_b * (C - sum_k K_k x_k)
                 cx = 0.0
                 cy = 0.0
                 cz = 0.0
-                rx = 0.0
-                ry = 0.0
-                rz = 0.0
+                ox = 0.0
+                oy = 0.0
+                oz = 0.0
                 for k in range(4):
                     vi = hinges[b, k]
-                    kk = hinge_k[b, k]
+                    kk = hinge_kw[b, k]
                     cx += kk * p[0, vi]
                     cy += kk * p[1, vi]
                     cz += kk * p[2, vi]
-                    rx += kk * (p[0, vi] - x[0, vi])
-                    ry += kk * (p[1, vi] - x[1, vi])
-                    rz += kk * (p[2, vi] - x[2, vi])
-                d = hinge_den[b]
+                    ox += kk * x[0, vi]
+                    oy += kk * x[1, vi]
+                    oz += kk * x[2, vi]
+                d_c = hinge_dc[b]
+                d_x = hinge_dx[b]
+                lx = d_x * ox - d_c * cx
+                ly = d_x * oy - d_c * cy
+                lz = d_x * oz - d_c * cz
                 if multi_sweep:
-                    alpha = hinge_alpha[b]
-                    lx = (-cx - alpha * lam_h[b, 0] - gamma_b * rx) * d
-                    ly = (-cy - alpha * lam_h[b, 1] - gamma_b * ry) * d
-                    lz = (-cz - alpha * lam_h[b, 2] - gamma_b * rz) * d
+                    a_d = hinge_alpha[b] * hinge_den[b]
+                    lx -= a_d * lam_h[b, 0]
+                    ly -= a_d * lam_h[b, 1]
+                    lz -= a_d * lam_h[b, 2]
                     lam_h[b, 0] += lx
                     lam_h[b, 1] += ly
                     lam_h[b, 2] += lz
-                else:
-                    lx = (-cx - gamma_b * rx) * d
-                    ly = (-cy - gamma_b * ry) * d
-                    lz = (-cz - gamma_b * rz) * d
                 for k in range(4):
                     vi = hinges[b, k]
-                    s_k = hinge_w[b, k]
+                    s_k = hinge_kw[b, 4 + k]
                     p[0, vi] += s_k * lx
                     p[1, vi] += s_k * ly
                     p[2, vi] += s_k * lz
