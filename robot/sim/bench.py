@@ -415,22 +415,23 @@ def speed(args: argparse.Namespace) -> dict:
         "jit_cold_start_s": _cold_start_s(),
         "categories": {},
     }
-    for cat in CATEGORIES:
-        world = TwinWorld(f"{cat}-test", 0, config, twin)
-        executor = ArmFlingExecutor(world.arm, config, SafetyChecker(SafetyLimits.for_motion(config)))
-        walls, sims = [], []
-        for k in range(args.cycles):
+    worlds = {cat: TwinWorld(f"{cat}-test", 0, config, twin) for cat in CATEGORIES}
+    checker = SafetyChecker(SafetyLimits.for_motion(config))
+    executors = {cat: ArmFlingExecutor(w.arm, config, checker) for cat, w in worlds.items()}
+    walls: dict[str, list[float]] = {cat: [] for cat in CATEGORIES}
+    sims: dict[str, list[float]] = {cat: [] for cat in CATEGORIES}
+    # Round robin over the categories, so that a slow spell of the shared machine is spread over all
+    # of them instead of landing on one.
+    for k in range(args.cycles):
+        for cat in CATEGORIES:
             t0 = time.perf_counter()
-            outcome = executor.execute(arms[(5 * k) % len(arms)].centre)
-            walls.append(time.perf_counter() - t0)
-            sims.append(
-                sum(
-                    v
-                    for n, v in outcome.durations_s.items()
-                    if n.startswith("arm_") and not n.endswith("_wall")
-                )
-            )
-        steps = np.array(sims) / world.config.cloth.dt_s
+            outcome = executors[cat].execute(arms[(5 * k) % len(arms)].centre)
+            walls[cat].append(time.perf_counter() - t0)
+            durations = outcome.durations_s.items()
+            sims[cat].append(sum(v for n, v in durations if n.startswith("arm_") and not n.endswith("_wall")))
+    for cat in CATEGORIES:
+        world = worlds[cat]
+        steps = np.array(sims[cat]) / world.config.cloth.dt_s
         # The numpy reference: the same state and the same jaw targets, the first steps of a fling.
         world.reset_garment(np.random.default_rng(1))
         plan = plan_cycle(arms[1].centre, config, start_q_rad=world.arm.joint_positions_rad())
@@ -458,11 +459,11 @@ def speed(args: argparse.Namespace) -> dict:
             "vertices": cloth.n_vertices,
             "sweeps_per_step": cloth.sweeps_per_step,
             "triangles": len(world.mesh.triangles),
-            "cycle_wall_s": [round(w, 4) for w in walls],
-            "cycle_wall_median_s": statistics.median(walls),
-            "cycle_sim_s_median": statistics.median(sims),
+            "cycle_wall_s": [round(w, 4) for w in walls[cat]],
+            "cycle_wall_median_s": statistics.median(walls[cat]),
+            "cycle_sim_s_median": statistics.median(sims[cat]),
             "steps_per_cycle_median": float(np.median(steps)),
-            "numba_us_per_step": 1e6 * statistics.median(np.array(walls) / steps),
+            "numba_us_per_step": 1e6 * statistics.median(np.array(walls[cat]) / steps),
             "numpy_reference_us_per_step": 1e6 * numpy_per_step,
             "numpy_reference_steps_timed": len(targets),
             "numpy_cycle_estimate_s": numpy_per_step * float(np.median(steps)),
@@ -474,8 +475,8 @@ def speed(args: argparse.Namespace) -> dict:
     out["numpy_ratio_median"] = statistics.median(c["numpy_over_numba_same_segment"] for c in cats)
     out["note"] = (
         "cycle = reset (+ the move back to q_up after the first) + shakes + fling + settle, one "
-        "process, warm kernel; the numpy reference ran the first numpy_reference_steps_timed steps "
-        "of a P2->P3 fling from the same state as the kernel; numpy_cycle_estimate_s is its per-step "
-        "time x the cycle's steps (scaled, not run)"
+        "process, warm kernel, categories in turn; the numpy reference ran the first "
+        "numpy_reference_steps_timed steps of a P2->P3 fling from the same state as the kernel; "
+        "numpy_cycle_estimate_s is its per-step time x the cycle's steps (scaled, not run)"
     )
     return out

@@ -326,10 +326,11 @@ class _Category:
 
 _CATS = {
     # Nominal fabrics (one layer): terry towel 0.4 kg/m^2, B 1e-4 N m (terry is stiff: ~1 gf cm^2/cm);
-    # cotton jersey 0.16, B 5e-6; fleece 0.28, B 1.5e-5; denim 0.4, B 8e-5.  Spacing: 300-500 vertices.
+    # cotton jersey 0.16, B 5e-6; fleece 0.28, B 1.5e-5; denim 0.4, B 8e-5.  Spacing: 300-500 vertices
+    # (a long sleeve at the T-shirt's 4.5 cm had 426-606; at 4.7 cm 398-536).
     "towel": _Category(0.40, 120.0, 1.0e-4, 0.035, ((0.85, 0.2, 0.2), (0.2, 0.45, 0.85), (0.95, 0.8, 0.2))),
     "tshirt": _Category(0.16, 70.0, 5.0e-6, 0.045, ((0.15, 0.3, 0.8), (0.2, 0.65, 0.3), (0.85, 0.35, 0.1))),
-    "longsleeve": _Category(0.18, 70.0, 6.0e-6, 0.045, ((0.55, 0.1, 0.5), (0.1, 0.55, 0.6), (0.7, 0.6, 0.1))),
+    "longsleeve": _Category(0.18, 70.0, 6.0e-6, 0.047, ((0.55, 0.1, 0.5), (0.1, 0.55, 0.6), (0.7, 0.6, 0.1))),
     "dress": _Category(0.13, 60.0, 3.0e-6, 0.05, ((0.8, 0.15, 0.45), (0.3, 0.2, 0.7), (0.2, 0.6, 0.5))),
     "sweatpants": _Category(0.28, 80.0, 1.5e-5, 0.05, ((0.45, 0.45, 0.5), (0.1, 0.15, 0.4), (0.5, 0.1, 0.1))),
     "jeans": _Category(0.40, 150.0, 8.0e-5, 0.05, ((0.15, 0.25, 0.55), (0.25, 0.35, 0.6), (0.1, 0.1, 0.2))),
