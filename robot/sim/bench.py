@@ -196,8 +196,13 @@ def _bootstrap_means(cov: np.ndarray, n: int, rng: np.random.Generator) -> np.nd
     return np.nanmean(cov[np.arange(arms)[None, :, None], pick], axis=2)
 
 
-def _row_ranks(a: np.ndarray) -> np.ndarray:
-    return np.argsort(np.argsort(a, axis=1), axis=1).astype(float)
+def _rank_correlation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Spearman correlation of each row of ``a`` with the same row of ``b`` (no ties in coverages)."""
+    ra = np.argsort(np.argsort(a, axis=1), axis=1).astype(float)
+    rb = np.argsort(np.argsort(b, axis=1), axis=1).astype(float)
+    ra -= ra.mean(axis=1, keepdims=True)
+    rb -= rb.mean(axis=1, keepdims=True)
+    return np.sum(ra * rb, axis=1) / np.sqrt(np.sum(ra**2, axis=1) * np.sum(rb**2, axis=1))
 
 
 def convergence_intervals(default: np.ndarray, variant: np.ndarray, rng: np.random.Generator,
@@ -205,10 +210,7 @@ def convergence_intervals(default: np.ndarray, variant: np.ndarray, rng: np.rand
     """90 % bootstrap intervals (seeds resampled within arms, both runs) of the variant's Spearman
     correlation with the default run and of its best-median gap over the default's."""
     a, b = _bootstrap_means(default, n, rng), _bootstrap_means(variant, n, rng)
-    ra, rb = _row_ranks(a), _row_ranks(b)
-    ra -= ra.mean(axis=1, keepdims=True)
-    rb -= rb.mean(axis=1, keepdims=True)
-    rho = np.sum(ra * rb, axis=1) / np.sqrt(np.sum(ra**2, axis=1) * np.sum(rb**2, axis=1))
+    rho = _rank_correlation(a, b)
 
     def gap(m: np.ndarray) -> np.ndarray:
         return m.max(axis=1) - np.median(m, axis=1)
@@ -219,9 +221,7 @@ def convergence_intervals(default: np.ndarray, variant: np.ndarray, rng: np.rand
 
 
 def spearman(a, b) -> float:
-    ra = np.argsort(np.argsort(a)).astype(float)
-    rb = np.argsort(np.argsort(b)).astype(float)
-    return float(np.corrcoef(ra, rb)[0, 1])
+    return float(_rank_correlation(np.asarray(a, dtype=float)[None], np.asarray(b, dtype=float)[None])[0])
 
 
 def fidelity(args: argparse.Namespace) -> dict:

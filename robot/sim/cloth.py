@@ -224,7 +224,7 @@ def _drag(x, v, tris, tri_inv_mass, half_rho_cd_n, half_rho_cd_t, h, force):
         wx = x[0, c] - x[0, a]
         wy = x[1, c] - x[1, a]
         wz = x[2, c] - x[2, a]
-        # twice the area times the unit normal: the area cancels from the normal force
+        # the normal scaled by twice the triangle's area
         nx = uy * wz - uz * wy
         ny = uz * wx - ux * wz
         nz = ux * wy - uy * wx
