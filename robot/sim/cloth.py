@@ -70,7 +70,7 @@ class ClothConfig:
 
     # 4/3 ms: six steps per 8 ms UR5 control period.  At this step the fidelity bench's landscape keeps
     # its significance and ranking at half the step and on a 1.5x finer mesh, and ranks the arms as
-    # runs at 1 ms and 0.5 ms do (Spearman 0.86 / 0.82 towel, 0.95 / 0.94 T-shirt); one step costs the
+    # runs at 1 ms and 0.5 ms do (Spearman 0.86 / 0.83 towel, 0.97 / 0.95 T-shirt); one step costs the
     # same as at 1 ms while every fabric here still needs only one sweep (sweeps_per_step).
     dt_s: float = 1.0 / 750.0
     iterations: int = 1  # at least this many Gauss–Seidel sweeps per step; see sweeps_per_step
