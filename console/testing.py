@@ -107,8 +107,18 @@ async def wait_until(pilot, predicate: Callable[[], bool], timeout_s: float = 30
     deadline = time.monotonic() + timeout_s
     while not predicate():
         if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what or predicate}")
+            raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what or predicate}; "
+                                 f"{_app_state(pilot.app)}")
         await pilot.pause(0.02)
+
+
+def _app_state(app) -> str:
+    """What a timed-out test saw: the screen, its notifications and the last trials, for triage."""
+    records = getattr(app, "records", [])[-3:]
+    trials = "; ".join(f"#{r.idx} {r.status.value} {r.failure.value if r.failure else ''} {r.message}".strip()
+                       for r in records) or "none"
+    notes = " | ".join(str(n.message) for n in list(app._notifications)[-3:]) or "none"
+    return f"screen {type(app.screen).__name__}, last trials: {trials}, last notifications: {notes}"
 
 
 async def press_button(pilot, selector: str) -> None:
