@@ -28,6 +28,7 @@ from pathlib import Path
 import sqlite_utils
 
 from sessions.errors import StoreError, translated
+from sessions.schema import write_transaction
 
 ACQUIRE_PATIENCE_S = 0.2  # how long acquire() waits out someone else's momentary probe (lock_state)
 
@@ -95,7 +96,7 @@ class SessionLock:
                                     db_path, session_id, left, stale=True)
             holder = LockHolder(socket.gethostname(), os.getpid(), time.time())
             token = uuid.uuid4().hex
-            with translated(db_path, "record the session lock in"), db.atomic():
+            with translated(db_path, "record the session lock in"), write_transaction(db):
                 db["session_locks"].upsert({"session_id": session_id, "host": holder.host, "pid": holder.pid,
                                             "since": holder.since, "token": token}, pk="session_id")
             os.ftruncate(fd, 0)
@@ -115,7 +116,7 @@ class SessionLock:
         if self._fd is None:
             return
         try:
-            with translated(self.db_path, "release the session lock in"), db.atomic():
+            with translated(self.db_path, "release the session lock in"), write_transaction(db):
                 db.execute("DELETE FROM session_locks WHERE session_id = ? AND token = ?",
                            [self.session_id, self._token])
         finally:

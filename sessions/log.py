@@ -27,7 +27,7 @@ import numpy as np
 from core.protocols import FailureCode, Phase, TrialRecord, TrialStatus
 from sessions.errors import ReadOnlyLog, StoreError, translated
 from sessions.lock import SessionLock
-from sessions.schema import INITIAL_SNAPSHOT_IDX
+from sessions.schema import INITIAL_SNAPSHOT_IDX, write_transaction
 
 if TYPE_CHECKING:
     from sessions.store import Store
@@ -65,7 +65,7 @@ class SqliteTrialLog:
     def commit_initial(self, snapshot: dict) -> None:
         self._check_writer("commit the initial snapshot")
         db = self.store.db
-        with translated(self.store.path, "commit the initial snapshot to"), db.atomic():
+        with translated(self.store.path, "commit the initial snapshot to"), write_transaction(db):
             if db.execute("SELECT 1 FROM snapshots WHERE session_id = ? AND idx = ?",
                           [self.session_id, INITIAL_SNAPSHOT_IDX]).fetchone():
                 raise StoreError(f"session {self.session_id} in {self.store.path} already has its initial "
@@ -78,7 +78,7 @@ class SqliteTrialLog:
         db = self.store.db
         row = record_to_row(self.session_id, record)
         row["status"] = TrialStatus.RUNNING.value
-        with translated(self.store.path, f"record the start of trial {record.idx} in"), db.atomic():
+        with translated(self.store.path, f"record the start of trial {record.idx} in"), write_transaction(db):
             found = db.execute("SELECT status FROM trials WHERE session_id = ? AND idx = ?",
                                [self.session_id, record.idx]).fetchone()
             if found and found[0] != TrialStatus.RUNNING.value:
@@ -94,7 +94,7 @@ class SqliteTrialLog:
         row.update(self._write_images(record.idx, images or {}))  # files first, then the rows that name them
         state = dump_json(snapshot)
         db = self.store.db
-        with translated(self.store.path, f"commit trial {record.idx} to"), db.atomic():
+        with translated(self.store.path, f"commit trial {record.idx} to"), write_transaction(db):
             upsert(db, "trials", row)
             upsert(db, "snapshots", {"session_id": self.session_id, "idx": record.idx, "state": state,
                                      "created_at": time.time()})
@@ -106,7 +106,7 @@ class SqliteTrialLog:
         transaction; return the indices changed.  The runner calls it on resume."""
         self._check_writer("mark interrupted trials")
         db = self.store.db
-        with translated(self.store.path, "mark interrupted trials in"), db.atomic():
+        with translated(self.store.path, "mark interrupted trials in"), write_transaction(db):
             rows = db.execute(
                 "UPDATE trials SET status = ?, failure = ?, message = ? WHERE session_id = ? AND status = ? "
                 "RETURNING idx",

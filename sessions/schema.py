@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import sqlite3
 import urllib.parse
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import sqlite_utils
@@ -189,27 +191,41 @@ def _check_identity(path: Path, version: int, app_id: int, tables: list[str] | N
                            "Upgrade FlingLab; the file was not modified.", path)
 
 
+@contextmanager
+def write_transaction(db: sqlite_utils.Database) -> Iterator[sqlite_utils.Database]:
+    """One write transaction that takes SQLite's write lock first (``BEGIN IMMEDIATE``), so another
+    writer only makes it wait (the busy timeout).  sqlite-utils' ``atomic()`` begins a deferred
+    transaction: when its first statement reads (``upsert`` does), a writer that commits before its
+    first write makes that write fail at once with "database is locked" (WAL's stale snapshot), whatever
+    the timeout.  Inside an open transaction it is a savepoint, as ``atomic()`` is."""
+    if db.conn.in_transaction:
+        with db.atomic():
+            yield db
+        return
+    db.conn.execute("BEGIN IMMEDIATE")
+    try:
+        yield db
+        db.conn.execute("COMMIT")
+    except BaseException:
+        if db.conn.in_transaction:
+            db.conn.execute("ROLLBACK")
+        raise
+
+
 def migrate(db: sqlite_utils.Database, path: Path) -> int:
     """Bring the schema up to :data:`SCHEMA_VERSION` in one transaction; return the version found."""
-    with translated(path, "migrate database"):
-        db.conn.execute("BEGIN IMMEDIATE")  # take the write lock before reading the version
-        try:
-            found = db.conn.execute("PRAGMA user_version").fetchone()[0]
-            app_id = db.conn.execute("PRAGMA application_id").fetchone()[0]
-            tables = None if app_id == APPLICATION_ID else [
-                r[0] for r in db.conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")]
-            _check_identity(path, found, app_id, tables)
-            for version, _what, statements in MIGRATIONS:
-                if version <= found:
-                    continue
-                for sql in statements:
-                    db.conn.execute(sql)
-                db.conn.execute(f"PRAGMA user_version = {version}")
-            if found < SCHEMA_VERSION:
-                db.conn.execute(f"PRAGMA application_id = {APPLICATION_ID}")
-            db.conn.execute("COMMIT")
-        except BaseException:
-            if db.conn.in_transaction:
-                db.conn.execute("ROLLBACK")
-            raise
+    with translated(path, "migrate database"), write_transaction(db):  # the lock before the version
+        found = db.conn.execute("PRAGMA user_version").fetchone()[0]
+        app_id = db.conn.execute("PRAGMA application_id").fetchone()[0]
+        tables = None if app_id == APPLICATION_ID else [
+            r[0] for r in db.conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")]
+        _check_identity(path, found, app_id, tables)
+        for version, _what, statements in MIGRATIONS:
+            if version <= found:
+                continue
+            for sql in statements:
+                db.conn.execute(sql)
+            db.conn.execute(f"PRAGMA user_version = {version}")
+        if found < SCHEMA_VERSION:
+            db.conn.execute(f"PRAGMA application_id = {APPLICATION_ID}")
     return found

@@ -1,7 +1,8 @@
 """``Store``: the session database — garments, calibrations, sessions — and the door to trial logs.
 
 Built on sqlite-utils 4.x (checked against 4.2.1 here): every write commits by itself unless it is
-inside ``with db.atomic():`` (then the block is one transaction, nested blocks are savepoints);
+inside ``with write_transaction(db):`` (``sessions.schema``: one transaction that takes the write lock
+first, nested blocks are savepoints);
 ``upsert`` needs the primary key; a connection belongs to the thread that uses it.  The store hands
 each thread its own connection, opened lazily with the same pragmas (see :mod:`sessions.schema`).
 
@@ -30,7 +31,7 @@ from sessions.errors import ReadOnlyDatabase, StoreError, UnknownGarment, Unknow
 from sessions.lock import LockHolder, SessionLock, lock_state, read_holder
 from sessions.log import SqliteTrialLog, dump_json, write_png
 from sessions.paths import data_dir_for, describe_locations, resolve_db_path
-from sessions.schema import SESSION_STATUSES, connect, inspect_existing, migrate
+from sessions.schema import SESSION_STATUSES, connect, inspect_existing, migrate, write_transaction
 
 GARMENT_ROLES = ("train", "test")
 _GARMENT_COLUMNS = "id, name, category, role, notes, created_at"
@@ -168,7 +169,7 @@ class Store:
             raise ValueError(f"garment {name!r}: role must be one of {', '.join(GARMENT_ROLES)}, "
                              f"got {role!r}")
         db = self.db
-        with translated(self.path, f"add garment {name!r} to"), db.atomic():
+        with translated(self.path, f"add garment {name!r} to"), write_transaction(db):
             if db.execute("SELECT 1 FROM garments WHERE name = ?", [name]).fetchone():
                 raise ValueError(f"a garment named {name!r} already exists in {self.path}")
             db["garments"].insert({"name": name, "category": category, "role": role, "notes": notes,
@@ -217,7 +218,7 @@ class Store:
             rel = Path(self.data_dir.name) / "calibrations" / f"{g.id:04d}-{stamp}-frame.png"
             write_png(self.path.parent / rel, frame, what=f"calibration frame of {garment!r}")
         db = self.db
-        with translated(self.path, "add a calibration to"), db.atomic():
+        with translated(self.path, "add a calibration to"), write_transaction(db):
             cal_id = db["calibrations"].insert({
                 "garment_id": g.id, "created_at": now, "hsv_ranges": dump_json(data.get("ranges")),
                 "reference_area": None if area is None else float(area), "reference_unit": unit,
@@ -264,7 +265,7 @@ class Store:
             self.get_calibration(calibration_id)
         now = time.time()
         db = self.db
-        with translated(self.path, "create a session in"), db.atomic():
+        with translated(self.path, "create a session in"), write_transaction(db):
             return int(db["sessions"].insert({
                 "garment_id": g.id, "calibration_id": calibration_id, "grasp_point": grasp_point,
                 "prior_kind": prior_kind, "algorithm": algorithm, "n_arms": n_arms, "config": dump_json(cfg),

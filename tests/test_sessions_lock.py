@@ -103,17 +103,19 @@ def test_other_sessions_are_not_blocked(session):
 
 def test_probing_the_lock_state_never_makes_an_opener_fail(session):
     store, sid = session
-    stop = threading.Event()
+    stop, probing = threading.Event(), threading.Event()
     states = set()
 
     def probe():
         reader = Store(store.path)
         while not stop.is_set():
             states.add(reader.get_session(sid).lock_state)
+            probing.set()
         reader.close()
     t = threading.Thread(target=probe)
     t.start()
     try:
+        assert probing.wait(10), "the probe never read the session"
         for _ in range(60):
             store.open_log(sid).close()
     finally:
