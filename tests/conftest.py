@@ -8,7 +8,6 @@ import pytest
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 
-
 @pytest.fixture(scope="session", autouse=True)
 def cloth_kernel_compiled():
     """Compile (cold cache: ~5 s) or load the twin's cloth kernel before any test runs.  Otherwise the
