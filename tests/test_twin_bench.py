@@ -18,6 +18,7 @@ from robot.sim.bench import (
     rank_noise_ceiling,
     spearman,
 )
+from robot.sim.cloth import ClothConfig
 from robot.sim.world import TwinWorld
 
 
@@ -106,7 +107,7 @@ def test_numpy_reference_step_matches_the_kernel():
 
 
 def test_step_option_is_checked():
-    assert _step_s(_args()) == pytest.approx(world_step := TwinWorld("towel-test", 0).config.cloth.dt_s)
+    assert _step_s(_args()) == pytest.approx(world_step := ClothConfig().dt_s)
     assert _step_s(_args("--dt-ms", "0.5")) == pytest.approx(0.0005) != world_step
     for bad in ("0", "-1", "nan", "9"):
         with pytest.raises(ValueError, match="--dt-ms must lie in"):

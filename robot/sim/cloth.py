@@ -580,6 +580,7 @@ class Cloth:
         self.x_m = self.rest_m.copy()
         self.v_m_s = np.zeros_like(self.x_m)
         self._no_stop = np.zeros(1, dtype=np.int8)
+        self.held_vertices = np.unique(self.attach_idx[self.attach_w > 0])  # what the jaws move
         self.attach_map, self.attach_gain = self._attach_projection()
         # The kernel indexes with unsigned copies of the index arrays: numba then skips its
         # negative-index wrap-around on every gathered vertex (~6 % of a step), same arithmetic.
@@ -629,10 +630,6 @@ class Cloth:
     @property
     def n_attachments(self) -> int:
         return len(self.attach_idx)
-
-    @property
-    def held_vertices(self) -> np.ndarray:
-        return np.unique(self.attach_idx[self.attach_w > 0])
 
     @property
     def mass_kg(self) -> float:
