@@ -74,10 +74,6 @@ class Backend:
         self.closers.clear()
 
 
-# The part of the twin's table the overhead camera sees (world frame, m): TL, TR, BR, BL from above.
-TWIN_TABLE_BOX_M = np.array([[-0.9, 1.45], [0.9, 1.45], [0.9, -0.35], [-0.9, -0.35]])
-
-
 def _sensor_factory(source) -> Callable[[Any, Any], CoverageSensor]:
     from vision.coverage import CameraCoverageSensor
 
@@ -126,7 +122,7 @@ def open_camera(spec: str):
 def build_twin(options: BackendOptions, garment: str, seed: int) -> Backend:
     from dataclasses import replace
 
-    from robot.sim.camera import OverheadCamera
+    from robot.sim.camera import TABLE_BOX_M, OverheadCamera
     from robot.sim.garments import get_garment
     from robot.sim.world import TwinConfig, TwinWorld
     from vision.camera import CallableSource
@@ -158,7 +154,7 @@ def build_twin(options: BackendOptions, garment: str, seed: int) -> Backend:
         return camera.render(replace(scene, vertices_m=world.flat_state(), occluders=()), rng)
 
     def table_region(frame_size: tuple[int, int]):
-        return TableRegion(camera.table_to_pixel(TWIN_TABLE_BOX_M), frame_size)
+        return TableRegion(camera.table_to_pixel(TABLE_BOX_M), frame_size)
 
     return Backend(
         kind="twin", label=options.label, executor=executor, source=source,

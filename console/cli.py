@@ -81,7 +81,24 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--format", choices=("csv", "json"), default="csv")
     export.add_argument("--out", default=None, help="output file (default: stdout)")
     export.add_argument("--db", default=argparse.SUPPRESS, help="session database (as for the console)")
+
+    _add_study_parser(sub)
     return parser
+
+
+def _add_study_parser(sub) -> None:
+    from studies.cli import add_arguments  # argparse only; the study machinery loads when one runs
+
+    study = sub.add_parser("study", help="run one of the paper's experiments on the twin, with a report",
+                           description="Reproduce a figure or table of the paper on the digital twin: "
+                                       "Markdown report, CSV, plots, and the runs as sessions.")
+    add_arguments(study)
+
+
+def run_study(args) -> int:
+    from studies.cli import study_cli
+
+    return study_cli(args)
 
 
 def run_bench(target: str, options: Sequence[str]) -> int:
@@ -129,6 +146,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             from sessions.export import export_cli
 
             return export_cli(args)
+        if args.command == "study":
+            return run_study(args)
     except KeyboardInterrupt:
         return 130
     parser.error(f"unknown command {args.command!r}")

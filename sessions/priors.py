@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from collections import defaultdict
+from collections.abc import Iterable
 
 from core.bandit import ArmPrior
 from core.priors import ArmStats, build_prior
@@ -27,9 +28,11 @@ from sessions.store import Store
 
 
 def arm_stats(store: Store, *, n_arms: int | None = None, category: str | None = None,
-                   exclude_garment: str | None = None) -> list[ArmStats]:
+                   exclude_garment: str | None = None,
+                   session_ids: Iterable[int] | None = None) -> list[ArmStats]:
     """One :class:`core.priors.ArmStats` per (training garment, arm tried), sorted by category,
-    garment and arm.  ``n_arms`` keeps only sessions on a grid of that many arms."""
+    garment and arm.  ``n_arms`` keeps only sessions on a grid of that many arms; ``session_ids`` only
+    those sessions (a study's own training runs, say)."""
     where = ["g.role = 'train'", "s.status = 'finished'", "t.phase = ?", "t.status = ?", "t.invalid = 0",
              "t.coverage IS NOT NULL", "t.arm IS NOT NULL"]
     args: list = [Phase.MAB.value, TrialStatus.DONE.value]
@@ -38,6 +41,10 @@ def arm_stats(store: Store, *, n_arms: int | None = None, category: str | None =
         if value is not None:
             where.append(clause)
             args.append(value)
+    if session_ids is not None:
+        ids = [int(i) for i in session_ids]
+        where.append(f"s.id IN ({', '.join('?' * len(ids))})" if ids else "0")
+        args.extend(ids)
     with translated(store.path, "read training statistics from"):
         rows = store.db.execute(
             "SELECT g.name, g.category, t.arm, t.coverage FROM trials t "
@@ -60,13 +67,13 @@ def stats_by_category(store: Store, *, n_arms: int | None = None) -> dict[str, l
 
 
 def prior_for(store: Store, n_arms: int, kind: str, category: str | None = None, *,
-              exclude_garment: str | None = None) -> ArmPrior:
+              exclude_garment: str | None = None, session_ids: Iterable[int] | None = None) -> ArmPrior:
     """The prior a new session starts from: ``uninformed``, ``all`` (every training garment) or
     ``category`` (training garments of ``category``).  ``exclude_garment`` leaves the garment being
-    learned out of its own prior."""
+    learned out of its own prior; ``session_ids`` builds it from those sessions only."""
     if kind == "uninformed":
         return ArmPrior.uninformed(n_arms)
-    stats = arm_stats(store, n_arms=n_arms, exclude_garment=exclude_garment)
+    stats = arm_stats(store, n_arms=n_arms, exclude_garment=exclude_garment, session_ids=session_ids)
     return build_prior(stats, n_arms, kind, category)
 
 

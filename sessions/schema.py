@@ -108,6 +108,16 @@ MIGRATIONS: tuple[tuple[int, str, tuple[str, ...]], ...] = (
             token TEXT NOT NULL
         ) STRICT""",
     )),
+    (2, "study runs: which session ran which run of a study (flinglab study)", (
+        """CREATE TABLE study_runs (
+            study TEXT NOT NULL CHECK (length(study) > 0),
+            run_key TEXT NOT NULL CHECK (length(run_key) > 0),
+            session_id INTEGER NOT NULL UNIQUE REFERENCES sessions(id),
+            spec TEXT NOT NULL,       -- JSON: the run's specification; a rerun must match it
+            created_at REAL NOT NULL,
+            PRIMARY KEY (study, run_key)
+        ) STRICT""",
+    )),
 )
 SCHEMA_VERSION = MIGRATIONS[-1][0]
 INITIAL_SNAPSHOT_IDX = -1

@@ -73,6 +73,11 @@ class CameraConfig:
             raise ValueError("CameraConfig.noise_std and texture_std must be >= 0")
 
 
+# The part of the twin's table the overhead camera sees (world frame, m): TL, TR, BR, BL from above; the
+# table region every twin session measures coverage in.
+TABLE_BOX_M = np.array([[-0.9, 1.45], [0.9, 1.45], [0.9, -0.35], [-0.9, -0.35]])
+
+
 class OverheadCamera:
     def __init__(self, config: CameraConfig | None = None):
         self.config = c = config or CameraConfig()

@@ -1,0 +1,128 @@
+"""``flinglab study NAME [--preset quick|paper|tiny] [--seeds N] [--out DIR] [--workers N]
+[--ray ADDRESS|local] [--db PATH]``.
+
+Writes ``DIR/<study>/report.md`` (with ``plots/``, CSVs and ``run.json``) and, for ``all``,
+``DIR/README.md`` with every study's claims; the runs' sessions go to ``DIR/studies.sqlite`` (or
+``--db``), tagged with the study: ``flinglab --db DIR/studies.sqlite`` opens them in the console,
+``flinglab export SESSION --db ...`` exports one.  Rerun the same command to resume after a kill.
+
+Exit codes: 0 done, 2 bad options or a study that cannot go on, 130 interrupted (resumable).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from studies.spec import PRESETS, STUDY_NAMES
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("name", choices=(*STUDY_NAMES, "all"), help="the study (paper figure or table), or all")
+    p.add_argument("--preset", choices=tuple(PRESETS), default="quick",
+                   help="quick: ~10 min per study on two cores (default); paper: the paper's counts; "
+                        "tiny: a smoke test")
+    p.add_argument("--seeds", type=int, default=None, help="repetitions per configuration (preset's default)")
+    p.add_argument("--out", default="flinglab-studies", help="folder for reports and the study database")
+    p.add_argument("--db", default=argparse.SUPPRESS,
+                   help="session database for the runs (default: OUT/studies.sqlite)")
+    p.add_argument("--workers", type=int, default=None, help="local worker processes (default: one per core)")
+    p.add_argument("--ray", default=None, metavar="ADDRESS",
+                   help="run on a Ray cluster (ADDRESS, e.g. ray://head:10001 or auto) or 'local' "
+                        "(needs flinglab[cluster])")
+
+
+def study_cli(args) -> int:
+    import os
+    import time
+    from pathlib import Path
+
+    from rich.console import Console
+
+    from sessions.errors import StoreError
+    from sessions.store import Store
+    from studies.dispatch import make_dispatcher
+    from studies.driver import StudyContext, StudyError, run_study, study_module
+
+    err = Console(stderr=True)
+    preset = PRESETS[args.preset]
+    if args.seeds is not None and args.seeds < 1:
+        err.print(f"[red]flinglab study: --seeds must be >= 1, got {args.seeds}[/red]")
+        return 2
+    if args.workers is not None and args.workers < 1:
+        err.print(f"[red]flinglab study: --workers must be >= 1, got {args.workers}[/red]")
+        return 2
+    ctx = StudyContext(preset, args.seeds or preset.seeds)
+    names = STUDY_NAMES if args.name == "all" else (args.name,)
+    out = Path(args.out)
+    db = getattr(args, "db", None) or out / "studies.sqlite"
+    modules = [study_module(n) for n in names]
+    trials = {m.NAME: m.estimate(ctx) for m in modules}
+    err.print(f"{', '.join(names)} · {ctx.describe()} · at most {sum(trials.values()):,} trials "
+              f"({', '.join(f'{k} {v:,}' for k, v in trials.items())})")
+    if preset.name == "paper":
+        workers = args.workers or os.cpu_count() or 1
+        per_trial = probe_trial_s()
+        hours = sum(trials.values()) * per_trial / workers / 3600
+        ray_note = "; Ray: divide by its CPUs instead" if args.ray else ""
+        err.print(f"[b]expected run time: about {hours:.1f} h[/b] ({per_trial:.1f} s per T-shirt trial "
+                  f"measured here just now, {workers} worker(s){ray_note}"
+                  "); Ctrl-C stops it, the same command resumes it")
+    outcomes = []
+    dispatcher = None
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with Store(db) as store:
+            dispatcher = make_dispatcher(args.workers, args.ray)
+            err.print(f"runs on {dispatcher.label}; sessions in {store.path}")
+            for module in modules:
+                t0 = time.perf_counter()
+                outcome = run_study(module, ctx, store, dispatcher, out, console=err, log=err.print)
+                outcomes.append(outcome)
+                wall = time.perf_counter() - t0
+                err.print(f"[b green]{module.NAME}[/b green]: {outcome.report} · {wall:.0f} s, "
+                          f"{outcome.runs_run} run(s) / {outcome.trials_run} trials run, "
+                          f"{outcome.runs_skipped} already done")
+        if args.name == "all":
+            err.print(f"index: {write_index(out, outcomes, ctx)}")
+    except KeyboardInterrupt:
+        err.print("[yellow]interrupted: finished runs are kept; run the same command to resume[/yellow]")
+        return 130
+    except (StudyError, StoreError, RuntimeError, ValueError, OSError) as exc:
+        err.print(f"[red]flinglab study: {exc}[/red]")
+        return 2
+    finally:
+        if dispatcher is not None:
+            dispatcher.close()
+    return 0
+
+
+def write_index(out, outcomes, ctx) -> str:
+    """``OUT/README.md``: every study's claims, with links to the reports."""
+    from studies.report import claims_table, table_markdown
+
+    parts = [f"# FlingLab studies ({ctx.describe()})", ""]
+    for o in outcomes:
+        parts += [f"## [{o.name}]({o.name}/report.md)", "", table_markdown(claims_table(o.claims)), ""]
+    path = out / "README.md"
+    path.write_text("\n".join(parts).rstrip() + "\n")
+    return str(path)
+
+
+def probe_trial_s() -> float:
+    """Seconds one T-shirt fling cycle takes on the twin here (one measured trial after a warm-up)."""
+    import time
+
+    from studies.twin import twin_stack
+
+    stack = twin_stack("tshirt-test", None, 0)
+    try:
+        from core.params import ParamSpace
+
+        params = ParamSpace.paper().centre()
+        stack.executor.execute(params)
+        t0 = time.perf_counter()
+        stack.executor.execute(params)
+        stack.sensor.measure()
+        return time.perf_counter() - t0
+    finally:
+        stack.close()

@@ -1,0 +1,187 @@
+"""Study ``priors`` (paper Table 1 and Fig. 6, sections "Adapting to New Garments" and "Training and
+Testing Across Different Garments").
+
+Stage 1, training: each training garment (``<category>-train-i``) runs the training protocol (MAB, a
+fixed number of trials, no CEM).  Fig. 6 is the per-category arm means +- std across garments.
+Stage 2, tests: each category's test garment under the Uninformed, All-Garment and Category priors —
+built from *this study's* training sessions only (``sessions.priors.prior_for(session_ids=...)``), so
+other sessions in the store never leak in — runs MAB to EI < 1.5 % (or the cap), then the MAB-best
+action and the MAB+CEM action are each flung N times (``studies.protocol.evaluation_configs``), and
+Welch's t-test compares the two.  Repeated over seeds."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from core.params import ParamSpace
+from core.protocols import Phase
+from studies import paper
+from studies.driver import Results, StudyContext
+from studies.protocol import evaluation_configs, training_config
+from studies.report import Claim, Plot, StudyReport, Table
+from studies.spec import RunSpec
+from studies.stats import mean_std, welch_p
+
+NAME = "priors"
+TITLE = "Priors from training garments (paper Table 1, Fig. 6)"
+PAPER_REF = "Table 1, Fig. 6 and section 'Training and Testing Across Different Garments'"
+ACTIONS = ("MAB", "+CEM")
+
+
+def _train_key(category: str, i: int) -> str:
+    return f"train/{category}-train-{i}"
+
+
+def _test_key(category: str, prior: str, action: str, seed: int) -> str:
+    return f"test/{category}/{prior}/{action}/seed-{seed}"
+
+
+def _train_specs(ctx: StudyContext) -> list[RunSpec]:
+    p = ctx.preset
+    space = ParamSpace.paper()
+    return [RunSpec(NAME, _train_key(c, i), f"{c}-train-{i}",
+                    training_config(space, p.train_trials, i).to_dict(), end="learning", twin=ctx.twin,
+                    labels={"category": c})
+            for c in p.categories for i in range(1, p.train_garments + 1)]
+
+
+def _test_specs(ctx: StudyContext, results: Results) -> list[RunSpec]:
+    from sessions.priors import prior_for
+
+    p = ctx.preset
+    space = ParamSpace.paper()
+    train_ids = [results[s.key].session_id for s in _train_specs(ctx)]
+    cem = p.cem(p.test_cem_iterations)
+    out = []
+    for c in p.categories:
+        for kind in paper.PRIOR_KINDS:
+            prior = prior_for(results.store, space.n_arms, kind, c if kind == "category" else None,
+                              session_ids=train_ids)
+            for s in range(ctx.seeds):
+                configs = evaluation_configs(space, None if kind == "uninformed" else prior, p.test_mab_cap,
+                                             cem, p.test_cem_repeats, p.evaluations, s)
+                out += [RunSpec(NAME, _test_key(c, kind, a, s), f"{c}-test", configs[a].to_dict(),
+                                twin=ctx.twin, labels={"category": c, "prior": kind, "action": a})
+                        for a in ACTIONS]
+    return out
+
+
+def stages(ctx: StudyContext):
+    return [lambda results: _train_specs(ctx), lambda results: _test_specs(ctx, results)]
+
+
+def estimate(ctx: StudyContext) -> int:
+    p = ctx.preset
+    train = sum(s.expected_trials() for s in _train_specs(ctx))
+    cem_trials = p.test_cem_iterations * p.cem_samples * p.test_cem_repeats
+    per_seed = (p.test_mab_cap + p.evaluations) * 2 + cem_trials
+    return train + len(p.categories) * len(paper.PRIOR_KINDS) * ctx.seeds * per_seed
+
+
+def _fig6(ctx: StudyContext, results: Results) -> tuple[Table, Plot]:
+    """Per category and arm: mean +- std across the category's training garments of each garment's arm
+    mean (the paper's Fig. 6, all 16 arms)."""
+    p = ctx.preset
+    rows, curves = [], {}
+    for c in p.categories:
+        per_garment = []
+        for i in range(1, p.train_garments + 1):
+            means = np.full(16, np.nan)
+            by_arm: dict[int, list[float]] = {}
+            for r in results[_train_key(c, i)].records:
+                by_arm.setdefault(int(r.arm), []).append(float(r.coverage))
+            for a, v in by_arm.items():
+                means[a] = np.mean(v)
+            per_garment.append(means)
+        m = np.array(per_garment)
+        mu = np.array([np.nanmean(col) if np.isfinite(col).any() else np.nan for col in m.T])
+        sd = np.array([np.nanstd(col, ddof=1) if np.isfinite(col).sum() > 1 else np.nan for col in m.T])
+        curves[c] = (mu, sd)
+        rows += [(c, a, mu[a], sd[a], int(np.isfinite(m[:, a]).sum())) for a in range(16)]
+    table = Table("Training: per-category arm coverage (mean +- std across garments)",
+                  ("category", "arm", "mean", "std", "garments"), rows, (None, "d", ".3f", ".3f", "d"),
+                  csv_name="fig6_arms")
+
+    def draw(fig) -> None:
+        ax = fig.add_subplot(1, 1, 1)
+        for k, (c, (mu, sd)) in enumerate(curves.items()):
+            x = np.arange(16) + (k - len(curves) / 2) * 0.1
+            ax.errorbar(x, mu * 100, yerr=np.nan_to_num(sd) * 100, fmt="o", ms=3, capsize=2, label=c)
+        ax.set_xticks(range(16))
+        ax.set_xlabel("bandit arm")
+        ax.set_ylabel("coverage (%)")
+        ax.legend(fontsize=7, ncol=3)
+        ax.grid(alpha=0.3)
+
+    return table, Plot("fig6_arms.png", "Training garments: arm coverage per category (mean +- 1 std across "
+                       "garments), all 16 arms", draw)
+
+
+def analyse(ctx: StudyContext, results: Results) -> StudyReport:
+    p = ctx.preset
+    fig6_table, fig6_plot = _fig6(ctx, results)
+    rows, trials, evals, replay = [], {}, {}, [0, 0]
+    for c in p.categories:
+        for kind in paper.PRIOR_KINDS:
+            n_mab, cov = [], {a: [] for a in ACTIONS}
+            for s in range(ctx.seeds):
+                runs = {a: results[_test_key(c, kind, a, s)] for a in ACTIONS}
+                mab_phase = {a: runs[a].coverages(Phase.MAB) for a in ACTIONS}
+                replay[0] += mab_phase["MAB"] == mab_phase["+CEM"]
+                replay[1] += 1
+                n_mab.append(len(mab_phase["MAB"]))
+                for a in ACTIONS:
+                    cov[a] += runs[a].coverages(Phase.EXECUTION)
+            (m1, s1), (m2, s2) = mean_std(cov["MAB"]), mean_std(cov["+CEM"])
+            pt = paper.TABLE1[c][kind]
+            trials[c, kind] = float(np.mean(n_mab))
+            evals[c, kind] = (cov["MAB"], cov["+CEM"])
+            rows.append((c, paper.PRIOR_LABELS[kind], trials[c, kind], pt[0], m1, s1, m2, s2,
+                         welch_p(cov["MAB"], cov["+CEM"]), pt[1] / 100, pt[3] / 100, pt[5]))
+    table1 = Table("Test garments: MAB trials to EI < 1.5 % and the evaluated actions",
+                   ("category", "prior", "# MAB (twin)", "# MAB (paper)", "MAB mean", "MAB std", "+CEM mean",
+                    "+CEM std", "p (twin)", "MAB (paper)", "+CEM (paper)", "p (paper)"), rows,
+                   (None, None, ".1f", "d", ".1%", ".1%", ".1%", ".1%", ".3g", ".0%", ".0%", ".3g"),
+                   csv_name="table1",
+                   note=f"Twin: MAB trials averaged over {ctx.seeds} seed(s), each action flung "
+                        f"{p.evaluations} times per seed (paper: 20 repetitions, 20 flings); p: Welch's "
+                        "t-test, MAB-best against MAB+CEM flings.")
+    report = StudyReport(NAME, TITLE, PAPER_REF, [
+        f"{ctx.describe()}; categories: {', '.join(p.categories)}",
+        f"training: {p.train_garments} garment(s) per category (paper 5) x {p.train_trials} MAB trials "
+        "(paper 50), no CEM",
+        f"tests: MAB to EI < 1.5 % capped at {p.test_mab_cap} (paper 50), CEM {p.test_cem_iterations} "
+        f"iteration(s) x {p.cem_samples} samples x {p.test_cem_repeats} repeat(s) (paper 2 x 5 x 3), "
+        f"{p.evaluations} evaluation flings per action (paper 20)",
+        "evaluations through today's runner API (issue #11's evaluation runs not on main yet): the MAB-best "
+        "action in a `mab` session and the MAB+CEM action in a `mab+cem` session, same seed and prior; "
+        f"their MAB phases were identical trial for trial in {replay[0]} of {replay[1]} pairs"])
+    report.sections.append(("Training (Fig. 6)", [fig6_plot, fig6_table]))
+    report.sections.append(("Test garments (Table 1)", [table1]))
+    report.claims += _claims(ctx, trials, evals)
+    return report
+
+
+def _claims(ctx: StudyContext, trials: dict, evals: dict) -> list[Claim]:
+    cats = ctx.preset.categories
+    cut = {c: 1 - trials[c, "category"] / trials[c, "uninformed"] for c in cats}
+    lo, hi = min(cut.values()), max(cut.values())
+    plo, phi = paper.CATEGORY_REDUCTION_PCT
+    equal = [c for c in cats if not welch_p(evals[c, "uninformed"][0], evals[c, "category"][0]) < 0.05]
+    claims = [Claim("the Category prior needs 57-87 % fewer MAB trials (EI < 1.5 %)", f"{plo}-{phi} % fewer",
+                    f"{lo:.0%} to {hi:.0%} fewer (" + ", ".join(f"{c} {v:.0%}" for c, v in cut.items()) + ")",
+                    all(v > 0 for v in cut.values()),
+                    "reproduced when fewer in every category; the range is shown beside the paper's"),
+                Claim("... at equal coverage (MAB-best action, Category vs Uninformed)", "no significant "
+                      "difference",
+                      f"{len(equal)} of {len(cats)} categories without a significant difference",
+                      len(equal) == len(cats), "Welch p >= 0.05 in every category")]
+    better = [(c, k) for c in cats for k in paper.PRIOR_KINDS
+              if np.mean(evals[c, k][1]) > np.mean(evals[c, k][0])]
+    sig = [(c, k) for c, k in better if welch_p(*evals[c, k]) < 0.05]
+    n = len(cats) * len(paper.PRIOR_KINDS)
+    claims.append(Claim("CEM improves on the MAB-best action", "higher mean in 12 of 18 rows, significant "
+                        "(p < 0.05) in 8",
+                        f"higher mean in {len(better)} of {n} rows, significant in {len(sig)}",
+                        len(better) > n / 2, "Welch, per category and prior"))
+    return claims

@@ -1,0 +1,121 @@
+"""What one run of a study is (:class:`RunSpec`, plain data) and how big a study is (:class:`Preset`).
+
+A run is one ordinary learning session on the twin: a garment, a grasp point, a session configuration
+(``core.runner.SessionConfig`` as plain data; its ``seed`` seeds the learner *and* the twin's world) and
+where the run ends.  Everything a run produces follows from its spec, so a spec is also the run's
+identity: a study restarted in the same store skips the runs whose spec it finds there, and refuses a
+run key whose stored spec differs (another preset or seed count in the same folder).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field
+
+STUDY_NAMES = ("methods", "params", "grasp", "priors", "stopping")  # the order of `study all`
+RUN_ENDS = ("done", "learning")  # the session's own end; or once learning (MAB, CEM, baseline) is over
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    study: str
+    key: str  # unique within the study, e.g. "mab+cem/seed-0"
+    garment: str  # a twin garment (robot.sim.garments)
+    config: dict  # core.runner.SessionConfig.to_dict()
+    grasp: str | None = None  # None: the garment's default (paper)
+    end: str = "done"
+    twin: dict = field(default_factory=dict)  # robot.sim.world.TwinConfig overrides
+    labels: dict = field(default_factory=dict)  # what the analysis groups by: method, prior, ...
+
+    def __post_init__(self) -> None:
+        if self.end not in RUN_ENDS:
+            raise ValueError(f"run {self.key!r}: end must be one of {', '.join(RUN_ENDS)}, got {self.end!r}")
+        from core.runner import SessionConfig
+
+        SessionConfig.from_dict(self.config)  # a bad setting fails when the study is planned
+
+    @property
+    def seed(self) -> int:
+        return int(self.config.get("seed", 0))
+
+    def to_dict(self) -> dict:
+        return json.loads(json.dumps(asdict(self)))
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> RunSpec:
+        return cls(**dict(d))
+
+    def expected_trials(self) -> int:
+        """The trials this run takes at most (progress bars and run-time estimates)."""
+        c = self.config
+        cem, stop, repeats = c["cem"], c["stop"], int(c["repeats"])
+        algorithm = c["algorithm"]
+        if algorithm in ("mab", "mab+cem"):
+            n = int(stop["max_trials"])
+            if algorithm == "mab+cem":
+                n += int(cem["iterations"]) * int(cem["samples"]) * repeats
+        else:
+            n = int(c["baseline_trials"])
+        if self.end == "done" and algorithm in ("mab", "mab+cem"):
+            n += int(c["execution"].get("budget", 10)) * int(c["execution_episodes"])
+        return n
+
+
+@dataclass(frozen=True)
+class Preset:
+    """How big each study is.  ``quick`` fits 10 minutes per study on two cores, ``paper`` uses the
+    paper's counts; ``tiny`` is a smoke test (CI) whose numbers mean nothing."""
+
+    name: str
+    seeds: int  # repetitions of each configuration (methods, params, grasp, stopping, priors' tests)
+    # methods / params (paper Figs. 4, 5): the trial budget, and how it splits for MAB+CEM
+    budget: int
+    mab_trials: int  # MAB+CEM: fixed-length MAB (paper: 50) ...
+    cem_iterations: int  # ... then CEM iterations of 5 x 3 (paper: 10)
+    # grasp (Table 2): MAB trials per grasp point
+    grasp_trials: int
+    # priors (Table 1, Fig. 6): training garments per category and MAB trials each (paper: 5, 50);
+    # the test garments' MAB cap (EI stop at 1.5 %), CEM refinement and evaluation flings
+    train_garments: int
+    train_trials: int
+    test_mab_cap: int
+    test_cem_iterations: int
+    test_cem_repeats: int
+    evaluations: int
+    categories: tuple[str, ...]
+    # stopping (Fig. 7): test garments, MAB trials before, executions of the best action
+    stopping_garments: tuple[str, ...]
+    stopping_mab_trials: int
+    stopping_executions: int
+    cem_samples: int = 5  # every CEM iteration: samples and elites (paper: 5 and 3)
+    cem_elites: int = 3
+    twin: dict = field(default_factory=dict)  # TwinConfig overrides (tiny: a coarse mesh)
+
+    def cem(self, iterations: int):
+        from core.cem import CEMConfig
+
+        return CEMConfig(samples=self.cem_samples, elites=self.cem_elites, iterations=iterations)
+
+    def to_dict(self) -> dict:
+        return json.loads(json.dumps(asdict(self)))
+
+
+_ALL = ("towel", "tshirt", "longsleeve", "dress", "sweatpants", "jeans")
+
+PRESETS: dict[str, Preset] = {
+    "paper": Preset("paper", seeds=20, budget=210, mab_trials=50, cem_iterations=10, grasp_trials=50,
+                    train_garments=5, train_trials=50, test_mab_cap=50, test_cem_iterations=2,
+                    test_cem_repeats=3, evaluations=20, categories=_ALL,
+                    stopping_garments=tuple(f"{c}-test" for c in _ALL), stopping_mab_trials=50,
+                    stopping_executions=20),
+    "quick": Preset("quick", seeds=1, budget=45, mab_trials=15, cem_iterations=2, grasp_trials=24,
+                    train_garments=2, train_trials=16, test_mab_cap=20, test_cem_iterations=1,
+                    test_cem_repeats=1, evaluations=3, categories=_ALL,
+                    stopping_garments=("tshirt-test",), stopping_mab_trials=16, stopping_executions=20),
+    "tiny": Preset("tiny", seeds=1, budget=3, mab_trials=2, cem_iterations=1, grasp_trials=2,
+                   train_garments=2, train_trials=2, test_mab_cap=2, test_cem_iterations=1,
+                   test_cem_repeats=1, evaluations=2, categories=("towel",),
+                   stopping_garments=("towel-test",), stopping_mab_trials=2, stopping_executions=3,
+                   cem_samples=2, cem_elites=1, twin={"refine": 0.4}),
+}

@@ -1,0 +1,148 @@
+"""Study ``stopping`` (paper Fig. 7, section "Stopping Time During Execution"): the three
+execution-time stop rules over a range of thresholds, applied to bootstrap resamples of the
+executions of one action.
+
+Per test garment and seed: MAB for a fixed number of trials finds ``a_best`` and its model N(mu,
+sigma^2) (the runner's execution model: the best arm's posterior mean and predictive std); the arm
+then flings ``a_best`` a fixed number of times.  Each rule (``core.stopping``, budget 10) is replayed
+on sequences drawn with replacement from those flings: flings used and the coverage where it stopped
+(the last fling's: the garment lies as that fling left it), averaged over resamples and garments."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from core.params import ParamSpace
+from core.protocols import Phase
+from core.stopping import make_rule
+from studies import paper
+from studies.driver import Results, StudyContext
+from studies.protocol import stopping_config
+from studies.report import Claim, Plot, StudyReport, Table
+from studies.spec import RunSpec
+from studies.stats import bootstrap_stopping
+
+NAME = "stopping"
+TITLE = "Execution-time stop rules (paper Fig. 7)"
+PAPER_REF = "Fig. 7 and section 'Stopping Time During Execution'"
+RULES = {  # rule -> (its threshold setting, the thresholds swept)
+    "zscore": ("z", (0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0)),
+    "one_step_ei": ("threshold", (0.002, 0.005, 0.01, 0.02, 0.03, 0.05)),
+    "budget_ei": ("threshold", (0.005, 0.01, 0.02, 0.03, 0.05, 0.08)),
+}
+RULE_LABELS = {"zscore": "1: coverage >= mu + z sigma", "one_step_ei": "2: one-step EI < threshold",
+               "budget_ei": "3: EI over the remaining budget < threshold"}
+N_BOOT = 400
+BOOT_SEED = 7
+
+
+def _key(garment: str, seed: int) -> str:
+    return f"{garment}/seed-{seed}"
+
+
+def _specs(ctx: StudyContext) -> list[RunSpec]:
+    p = ctx.preset
+    space = ParamSpace.paper()
+    return [RunSpec(NAME, _key(g, s), g, stopping_config(space, p.stopping_mab_trials, p.stopping_executions,
+                                                          s).to_dict(), twin=ctx.twin, labels={"garment": g})
+            for g in p.stopping_garments for s in range(ctx.seeds)]
+
+
+def stages(ctx: StudyContext):
+    return [lambda results: _specs(ctx)]
+
+
+def estimate(ctx: StudyContext) -> int:
+    return sum(s.expected_trials() for s in _specs(ctx))
+
+
+def sweep(ctx: StudyContext, results: Results) -> list[tuple]:
+    """(rule, threshold, mean flings, mean coverage at stop, mean single-fling coverage) per setting."""
+    rng = np.random.default_rng(BOOT_SEED)
+    data = []
+    for spec in _specs(ctx):
+        run = results[spec.key]
+        mu, sigma = run.plan.exec_model
+        data.append((run.coverages(Phase.EXECUTION), mu, sigma))
+    rows = []
+    for rule, (setting, values) in RULES.items():
+        for v in values:
+            flings, final = [], []
+            for executions, mu, sigma in data:
+                stop = make_rule({"rule": rule, "budget": paper.EXECUTION_BUDGET, setting: v}, mu, sigma)
+                f, c = bootstrap_stopping(executions, lambda seq, g, stop=stop: stop.should_stop(seq, g)[0],
+                                          paper.EXECUTION_BUDGET, N_BOOT, rng)
+                flings.append(f)
+                final.append(c)
+            rows.append((rule, v, float(np.mean(flings)), float(np.mean(final)),
+                         float(np.mean([np.mean(e) for e, _, _ in data]))))
+    return rows
+
+
+def analyse(ctx: StudyContext, results: Results) -> StudyReport:
+    p = ctx.preset
+    rows = sweep(ctx, results)
+    table = Table("Flings needed and coverage reached against the threshold",
+                  ("rule", "threshold", "mean flings", "coverage at stop", "mean single fling"), rows,
+                  (None, "g", ".2f", ".1%", ".1%"),
+                  csv_name="stopping", note=f"{N_BOOT} bootstrap sequences per garment and seed, budget "
+                  f"{paper.EXECUTION_BUDGET} flings.")
+    report = StudyReport(NAME, TITLE, PAPER_REF, [
+        f"{ctx.describe()}; garments: {', '.join(p.stopping_garments)}",
+        f"MAB {p.stopping_mab_trials} trials (EI stop off) then {p.stopping_executions} flings of a_best per "
+        "garment and seed (paper: the 20 executions of each test garment's best action)"])
+    report.sections.append(("Stop rules", [_plot(rows), table]))
+    at = {(r[0], r[1]): r for r in rows}
+    z1, ei1, b1 = at["zscore", paper.FIG7_Z], at["one_step_ei", paper.FIG7_EI], at["budget_ei", paper.FIG7_EI]
+    for row, text in ((z1, "about 4 flings to reach mu + 1 sigma (rule 1, z = 1)"),
+                      (ei1, "about 4 flings to a one-step EI below 1 % (rule 2)")):
+        report.claims.append(Claim(text, f"~{paper.FIG7_FLINGS:.0f} flings", f"{row[2]:.2f} flings, coverage "
+                                   f"{row[3]:.1%}", abs(row[2] - paper.FIG7_FLINGS) <= 1.5,
+                                   "within 1.5 flings of 4 (the paper gives no interval)"))
+    report.claims.append(Claim("the budget-EI rule (3) flings more than rules 1 and 2", "significantly more "
+                               "trials",
+                               f"rule 3 at 1 %: {b1[2]:.2f}; rule 1 at z = 1: {z1[2]:.2f}; "
+                               f"rule 2 at 1 %: {ei1[2]:.2f}", b1[2] > max(z1[2], ei1[2]), "bootstrap means"))
+    report.claims.append(_frontier_claim(rows))
+    return report
+
+
+def _frontier_claim(rows) -> Claim:
+    """Which rule reaches a coverage with the fewest flings: per target coverage, the fewest mean flings
+    over each rule's thresholds that reach it; the rule that wins most targets."""
+    finals = [r[3] for r in rows]
+    targets = np.linspace(min(finals), max(finals), 6)[1:-1]
+    wins: dict[str, int] = {}
+    for t in targets:
+        best = {}
+        for rule in RULES:
+            reach = [r[2] for r in rows if r[0] == rule and r[3] >= t]
+            if reach:
+                best[rule] = min(reach)
+        if best:
+            w = min(best, key=best.get)
+            wins[w] = wins.get(w, 0) + 1
+    winner = max(wins, key=wins.get) if wins else "–"
+    return Claim("which stop rule needs the fewest flings for a given coverage", "rules 1 and 2 (about 4 "
+                 "flings); rule 3 more", f"rule {RULE_LABELS.get(winner, winner)[:1]} wins "
+                 f"{wins.get(winner, 0)} of {len(targets)} coverage targets ({wins})",
+                 winner in ("zscore", "one_step_ei") if wins else None, "bootstrap means")
+
+
+def _plot(rows) -> Plot:
+    def draw(fig) -> None:
+        for k, rule in enumerate(RULES):
+            ax = fig.add_subplot(1, 3, k + 1)
+            sub = [r for r in rows if r[0] == rule]
+            x = [r[1] for r in sub]
+            ax.plot(x, [r[2] for r in sub], "o-", color="C0")
+            ax.set_xlabel(RULES[rule][0])
+            ax.set_ylabel("flings", color="C0")
+            ax.set_title(RULE_LABELS[rule], fontsize=7)
+            twin = ax.twinx()
+            twin.plot(x, [r[3] * 100 for r in sub], "s--", color="C1")
+            twin.set_ylabel("coverage at stop (%)", color="C1")
+            ax.grid(alpha=0.3)
+
+    return Plot("stopping.png", "Flings needed (left axis) and coverage reached (right axis) against each "
+                "rule's threshold", draw)
