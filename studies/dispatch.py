@@ -22,6 +22,7 @@ OnRun = Callable[[dict, dict], None]  # (spec, result) of a finished run
 POLL_S = 0.25
 # Children of the pool and Ray workers: one BLAS thread each (scipy's small solves in the GP baseline
 # are 7x slower with OpenBLAS's threads on two cores, scipy#22438), set before numpy loads there.
+LOCAL_ONLY_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"  # "0": Ray's node address is 127.0.0.1
 WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
@@ -102,6 +103,11 @@ class RayDispatcher:
     nodes run the same FlingLab (the twin's outcomes are then the same as on this machine)."""
 
     def __init__(self, address: str, num_cpus: int | None = None) -> None:
+        if address == "local":
+            # Ray's single-machine mode: its node address is the loopback one, so the GCS, the raylet
+            # and the workers listen on 127.0.0.1 only (by default they listen on every interface).
+            # Read when Ray is imported.
+            os.environ.setdefault(LOCAL_ONLY_ENV, "0")
         try:
             import ray
         except ImportError:
@@ -110,9 +116,14 @@ class RayDispatcher:
         self._started = not ray.is_initialized()
         env = {"env_vars": dict(WORKER_ENV)}
         if address == "local":
-            ray.init(num_cpus=num_cpus or os.cpu_count() or 1, include_dashboard=False,
-                     _node_ip_address="127.0.0.1", runtime_env=env, logging_level="ERROR",
-                     log_to_driver=False, configure_logging=False)
+            ray.init(num_cpus=num_cpus or os.cpu_count() or 1, include_dashboard=False, runtime_env=env,
+                     logging_level="ERROR", log_to_driver=False, configure_logging=False)
+            node_ip = ray.util.get_node_ip_address()
+            if node_ip != "127.0.0.1":
+                ray.shutdown()
+                raise RuntimeError(f"--ray local: Ray's node address is {node_ip}, not loopback (Ray was "
+                                   f"imported before {LOCAL_ONLY_ENV}=0 could take effect); start it "
+                                   "yourself and pass its address")
         elif self._started:
             ray.init(address=address, runtime_env=env, logging_level="ERROR", log_to_driver=False,
                      configure_logging=False)

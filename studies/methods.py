@@ -8,7 +8,7 @@ from core.params import ParamSpace
 from studies import curves, paper
 from studies.driver import Results, StudyContext
 from studies.protocol import METHODS, method_config
-from studies.report import Claim, StudyReport
+from studies.report import Claim, StudyReport, p_text
 from studies.spec import RunSpec
 from studies.stats import welch_p
 
@@ -71,6 +71,6 @@ def beats_claim(post: dict[str, list[float]], winner: str, rivals, text: str, pa
     lower = [r for r in rivals if mean[r] < mean[winner]]
     ps = {r: welch_p(post[winner], post[r]) for r in rivals}
     twin = f"{winner} {mean[winner]:.1%}; " + ", ".join(f"{r} {mean[r]:.1%}" for r in rivals)
-    sig = ", ".join(f"{r}: p = {ps[r]:.2g}" for r in rivals)
+    sig = ", ".join(f"{r}: p = {p_text(ps[r])}" for r in rivals)
     return Claim(text, paper_text or "yes (post-convergence box plot, one run per method)", twin,
                  len(lower) == len(rivals), f"Welch, post-convergence trials: {sig}")

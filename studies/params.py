@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from studies import curves, methods
 from studies.driver import Results, StudyContext
-from studies.report import Claim, StudyReport
+from studies.report import Claim, StudyReport, p_text
 from studies.stats import welch_p
 
 NAME = "params"
@@ -46,7 +46,7 @@ def analyse(ctx: StudyContext, results: Results) -> StudyReport:
     as_good = m7 >= m9 or not p < 0.05
     report.claims.append(Claim("7 parameters are as good as 9 (MAB+CEM)", "similar performance",
                                f"7-D {m7:.1%}, 9-D {m9:.1%}", None if p != p and m7 < m9 else as_good,
-                               f"Welch p = {p:.2g} (as good: 7-D not significantly below 9-D)"))
+                               f"Welch p = {p_text(p)} (as good: 7-D not significantly below 9-D)"))
     for d in DIMS:
         report.claims.append(methods.beats_claim(
             post, f"MAB+CEM {d}-D", (f"CEM (3 repeats) {d}-D", f"BO (3 repeats) {d}-D"),

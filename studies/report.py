@@ -69,6 +69,11 @@ def pct(x: float, digits: int = 1) -> str:
         " %" if x is not None and not math.isnan(x) else "")
 
 
+def p_text(p: float) -> str:
+    """A p-value for the claims table ("n/a" where a side had fewer than two values)."""
+    return "n/a" if p != p else f"{p:.2g}"
+
+
 def _csv_value(v: Any) -> Any:
     if isinstance(v, float):
         return "" if math.isnan(v) else f"{v:.6g}"

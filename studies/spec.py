@@ -88,6 +88,7 @@ class Preset:
     stopping_garments: tuple[str, ...]
     stopping_mab_trials: int
     stopping_executions: int
+    bootstrap: int  # resampled fling sequences per garment, seed and rule setting
     cem_samples: int = 5  # every CEM iteration: samples and elites (paper: 5 and 3)
     cem_elites: int = 3
     twin: dict = field(default_factory=dict)  # TwinConfig overrides (tiny: a coarse mesh)
@@ -108,14 +109,15 @@ PRESETS: dict[str, Preset] = {
                     train_garments=5, train_trials=50, test_mab_cap=50, test_cem_iterations=2,
                     test_cem_repeats=3, evaluations=20, categories=_ALL,
                     stopping_garments=tuple(f"{c}-test" for c in _ALL), stopping_mab_trials=50,
-                    stopping_executions=20),
+                    stopping_executions=20, bootstrap=1000),
     "quick": Preset("quick", seeds=1, budget=45, mab_trials=15, cem_iterations=2, grasp_trials=24,
                     train_garments=2, train_trials=16, test_mab_cap=20, test_cem_iterations=1,
                     test_cem_repeats=1, evaluations=3, categories=_ALL,
-                    stopping_garments=("tshirt-test",), stopping_mab_trials=16, stopping_executions=20),
+                    stopping_garments=("tshirt-test",), stopping_mab_trials=16, stopping_executions=20,
+                    bootstrap=400),
     "tiny": Preset("tiny", seeds=1, budget=3, mab_trials=2, cem_iterations=1, grasp_trials=2,
                    train_garments=2, train_trials=2, test_mab_cap=2, test_cem_iterations=1,
                    test_cem_repeats=1, evaluations=2, categories=("towel",),
                    stopping_garments=("towel-test",), stopping_mab_trials=2, stopping_executions=3,
-                   cem_samples=2, cem_elites=1, twin={"refine": 0.4}),
+                   bootstrap=20, cem_samples=2, cem_elites=1, twin={"refine": 0.4}),
 }

@@ -32,7 +32,6 @@ RULES = {  # rule -> (its threshold setting, the thresholds swept)
 }
 RULE_LABELS = {"zscore": "1: coverage >= mu + z sigma", "one_step_ei": "2: one-step EI < threshold",
                "budget_ei": "3: EI over the remaining budget < threshold"}
-N_BOOT = 400
 BOOT_SEED = 7
 
 
@@ -71,7 +70,7 @@ def sweep(ctx: StudyContext, results: Results) -> list[tuple]:
             for executions, mu, sigma in data:
                 stop = make_rule({"rule": rule, "budget": paper.EXECUTION_BUDGET, setting: v}, mu, sigma)
                 f, c = bootstrap_stopping(executions, lambda seq, g, stop=stop: stop.should_stop(seq, g)[0],
-                                          paper.EXECUTION_BUDGET, N_BOOT, rng)
+                                          paper.EXECUTION_BUDGET, ctx.preset.bootstrap, rng)
                 flings.append(f)
                 final.append(c)
             rows.append((rule, v, float(np.mean(flings)), float(np.mean(final)),
@@ -85,8 +84,8 @@ def analyse(ctx: StudyContext, results: Results) -> StudyReport:
     table = Table("Flings needed and coverage reached against the threshold",
                   ("rule", "threshold", "mean flings", "coverage at stop", "mean single fling"), rows,
                   (None, "g", ".2f", ".1%", ".1%"),
-                  csv_name="stopping", note=f"{N_BOOT} bootstrap sequences per garment and seed, budget "
-                  f"{paper.EXECUTION_BUDGET} flings.")
+                  csv_name="stopping", note=f"{ctx.preset.bootstrap} bootstrap sequences per garment and "
+                  f"seed, budget {paper.EXECUTION_BUDGET} flings.")
     report = StudyReport(NAME, TITLE, PAPER_REF, [
         f"{ctx.describe()}; garments: {', '.join(p.stopping_garments)}",
         f"MAB {p.stopping_mab_trials} trials (EI stop off) then {p.stopping_executions} flings of a_best per "

@@ -1,0 +1,247 @@
+"""``flinglab study``: every study end to end on a tiny twin, the same report from one worker, a pool of
+two and a local Ray instance, and from a study SIGKILLed mid-way and restarted; the statistics and the
+store pieces underneath."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from core.protocols import Phase
+from sessions.errors import StoreError
+from sessions.export import export_session
+from sessions.store import Store
+from sessions.study_runs import import_run, session_rows, study_runs
+from studies import stats
+from studies.cli import study_cli
+from studies.dispatch import InlineDispatcher, PoolDispatcher
+from studies.driver import StudyContext, StudyError, run_study, study_module
+from studies.spec import PRESETS, STUDY_NAMES, RunSpec
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = PRESETS["tiny"]
+# The equality checks: the stopping study with three seeds is three runs of five trials.
+EQUAL = StudyContext(TINY, seeds=3)
+
+
+def report_files(out: Path, name: str) -> dict[str, str]:
+    folder = out / name
+    files = sorted(folder.glob("*.md")) + sorted(folder.glob("*.csv"))
+    assert files, f"no report in {folder}"
+    return {p.name: p.read_text() for p in files}
+
+
+def run(name: str, ctx: StudyContext, out: Path, dispatcher):
+    try:
+        with Store(out / "studies.sqlite") as store:
+            return run_study(study_module(name), ctx, store, dispatcher, out)
+    finally:
+        dispatcher.close()
+
+
+def finished_runs(db: Path, study: str) -> int:
+    if not db.exists():
+        return 0
+    conn = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
+    try:
+        return conn.execute("SELECT count(*) FROM study_runs WHERE study = ?", [study]).fetchone()[0]
+    except sqlite3.OperationalError:  # the schema is not there yet
+        return 0
+    finally:
+        conn.close()
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory) -> dict[str, str]:
+    out = tmp_path_factory.mktemp("reference")
+    outcome = run("stopping", EQUAL, out, InlineDispatcher())
+    assert outcome.runs_run == 3 and outcome.runs_skipped == 0
+    return report_files(out, "stopping")
+
+
+def test_pool_of_two_gives_the_same_report(tmp_path, reference):
+    outcome = run("stopping", EQUAL, tmp_path, PoolDispatcher(2))
+    assert outcome.runs_run == 3
+    assert report_files(tmp_path, "stopping") == reference
+
+
+@pytest.mark.slow
+def test_local_ray_gives_the_same_report(tmp_path, reference):
+    pytest.importorskip("ray", reason="Ray is the optional extra flinglab[cluster]")
+    from studies.dispatch import RayDispatcher
+
+    outcome = run("stopping", EQUAL, tmp_path, RayDispatcher("local", num_cpus=2))
+    assert outcome.runs_run == 3
+    import ray
+
+    assert not ray.is_initialized()  # the dispatcher shut its instance down
+    assert report_files(tmp_path, "stopping") == reference
+
+
+@pytest.mark.slow
+def test_killed_study_restarts_to_the_same_report(tmp_path, reference):
+    out = tmp_path / "killed"
+    db = out / "studies.sqlite"
+    cmd = [sys.executable, "-m", "console.cli", "study", "stopping", "--preset", "tiny", "--seeds", "3",
+           "--workers", "2", "--out", str(out)]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    # Its own process group: SIGKILL takes the pool's workers down with it, as a power cut would.
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 240
+    try:
+        while finished_runs(db, "stopping") < 1:
+            assert proc.poll() is None, f"the study ended before it was killed: {proc.stderr.read()}"
+            assert time.monotonic() < deadline, "no run finished within 240 s"
+            time.sleep(0.1)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    before = finished_runs(db, "stopping")
+    assert before < 3, "all runs had finished: the kill tested nothing"
+    done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert f"{before} already done" in done.stderr.replace("\n", " ")
+    assert report_files(out, "stopping") == reference
+    with Store(db) as store:
+        assert len(study_runs(store, "stopping")) == 3
+        assert len(store.list_sessions()) == 3  # the runs killed in flight left no session behind
+
+
+@pytest.mark.slow
+def test_every_study_end_to_end_on_a_tiny_twin(tmp_path):
+    args = type("Args", (), {"name": "all", "preset": "tiny", "seeds": None, "out": str(tmp_path),
+                             "workers": 1, "ray": None})()
+    assert study_cli(args) == 0
+    index = (tmp_path / "README.md").read_text()
+    with Store(tmp_path / "studies.sqlite") as store:
+        for name in STUDY_NAMES:
+            report = (tmp_path / name / "report.md").read_text()
+            assert "## Claims" in report and "| paper's claim |" in report
+            assert (tmp_path / name / "claims.csv").read_text().count("\n") >= 2
+            assert list((tmp_path / name / "plots").glob("*.png")), f"{name}: no plot"
+            assert f"[{name}]({name}/report.md)" in index
+            runs = study_runs(store, name)
+            assert runs, f"{name}: no run recorded"
+            for run in runs.values():
+                info = store.get_session(run.session_id)
+                assert info.status == "finished" and info.n_counted > 0
+        sessions = store.list_sessions()
+        assert len(sessions) == sum(len(study_runs(store, n)) for n in STUDY_NAMES)
+        # an ordinary session: exportable like any other
+        assert "coverage" in export_session(store, sessions[0].id, "csv").splitlines()[0]
+        # the same folder with another preset is refused before anything runs
+        with pytest.raises(StudyError, match="other settings"):
+            run_study(study_module("stopping"), StudyContext(PRESETS["quick"], 1), store, InlineDispatcher(),
+                      tmp_path)
+
+
+def test_cli_refuses_bad_counts(tmp_path, capsys):
+    from console.cli import main
+
+    assert main(["study", "grasp", "--seeds", "0", "--out", str(tmp_path)]) == 2
+    assert "--seeds must be >= 1" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["study", "nonsense"])
+
+
+# -- the pieces --------------------------------------------------------------------------------------
+def test_moving_average_and_post_convergence():
+    x = [1.0, 2.0, 3.0, 4.0]
+    assert stats.moving_average(x, 2).tolist() == [1.0, 1.5, 2.5, 3.5]
+    rng = np.random.default_rng(0)
+    y = rng.random(37)
+    ma = stats.moving_average(y)
+    assert ma[20] == pytest.approx(y[11:21].mean())
+    assert stats.post_convergence(list(range(10))) == [8.0, 9.0]
+    assert stats.post_convergence([5.0]) == [5.0]
+
+
+def test_welch_matches_the_formula():
+    a, b = [0.70, 0.74, 0.69, 0.80, 0.72], [0.75, 0.78, 0.81, 0.77]
+    va, vb = np.var(a, ddof=1) / len(a), np.var(b, ddof=1) / len(b)
+    t = (np.mean(a) - np.mean(b)) / math.sqrt(va + vb)
+    dof = (va + vb) ** 2 / (va**2 / (len(a) - 1) + vb**2 / (len(b) - 1))
+    from scipy.stats import t as student
+
+    assert stats.welch_p(a, b) == pytest.approx(2 * student.sf(abs(t), dof))
+    assert math.isnan(stats.welch_p([0.5], b))
+
+
+def test_bootstrap_of_a_rule_that_always_stops_takes_one_fling():
+    rng = np.random.default_rng(1)
+    flings, final = stats.bootstrap_stopping([0.2, 0.4], lambda seq, g: True, 10, 500, rng)
+    assert flings == 1.0 and final == pytest.approx(0.3, abs=0.05)
+    flings, _ = stats.bootstrap_stopping([0.2, 0.4], lambda seq, g: False, 10, 50, rng)
+    assert flings == 10.0  # never satisfied: the budget ends it
+
+
+def _finished_session(store: Store) -> int:
+    from core.runner import SessionConfig
+
+    store.ensure_garment("towel-test", "towel", "test")
+    sid = store.create_session("towel-test", SessionConfig(), backend="twin")
+    store.set_session_status(sid, "finished", "test")
+    return sid
+
+
+def test_import_run_moves_a_finished_session_and_refuses_duplicates(tmp_path):
+    with Store(tmp_path / "worker.sqlite") as worker, Store(tmp_path / "study.sqlite") as study:
+        rows = session_rows(worker, _finished_session(worker))
+        sid = import_run(study, "grasp", "k/seed-0", {"spec": 1}, rows)
+        assert study.get_session(sid).status == "finished"
+        assert study_runs(study, "grasp")["k/seed-0"].spec == {"spec": 1}
+        with pytest.raises(StoreError, match="already has run"):
+            import_run(study, "grasp", "k/seed-0", {"spec": 1}, rows)
+        unfinished = {**rows, "session": {**rows["session"], "status": "paused"}}
+        with pytest.raises(StoreError, match="only finished sessions"):
+            import_run(study, "grasp", "k/seed-1", {}, unfinished)
+        assert len(study.list_sessions()) == 1  # the refused imports left nothing
+
+
+def test_run_spec_refuses_a_bad_config_and_counts_its_trials():
+    from core.params import ParamSpace
+    from studies.protocol import evaluation_configs, training_config
+
+    space = ParamSpace.paper()
+    spec = RunSpec("priors", "k", "towel-test", training_config(space, 50, 0).to_dict(), end="learning")
+    assert spec.expected_trials() == 50
+    configs = evaluation_configs(space, None, 50, TINY.cem(2), 3, 20, 0)
+    cem_run = RunSpec("priors", "k", "towel-test", configs["+CEM"].to_dict())
+    assert cem_run.expected_trials() == 50 + 2 * 2 * 3 + 20
+    with pytest.raises(ValueError, match="algorithm"):
+        RunSpec("x", "k", "towel-test", {**spec.config, "algorithm": "magic"})
+    with pytest.raises(ValueError, match="end must be"):
+        RunSpec("x", "k", "towel-test", spec.config, end="never")
+
+
+def test_priors_can_be_built_from_chosen_sessions_only(tmp_path):
+    from core.protocols import TrialRecord, TrialStatus
+    from core.runner import SessionConfig
+    from sessions.priors import prior_for
+
+    with Store(tmp_path / "p.sqlite") as store:
+        ids = []
+        for name, coverage in (("towel-train-1", 0.8), ("towel-train-2", 0.6), ("towel-train-3", 0.1)):
+            store.ensure_garment(name, "towel", "train")
+            sid = store.create_session(name, SessionConfig(), backend="twin")
+            with store.open_log(sid) as log:
+                log.commit_initial({})
+                rec = TrialRecord(0, Phase.MAB, SessionConfig().space.centre(), 3, status=TrialStatus.DONE,
+                                  coverage=coverage)
+                log.begin(rec)
+                log.commit(rec, {})
+                log.set_status("finished")
+            ids.append(sid)
+        chosen = prior_for(store, 16, "category", "towel", session_ids=ids[:2])
+        assert chosen.mean[3] == pytest.approx(0.7)
+        assert prior_for(store, 16, "category", "towel").mean[3] == pytest.approx(0.5)
