@@ -123,27 +123,31 @@ def analyse(ctx: StudyContext, results: Results) -> StudyReport:
     rows, trials, evals, replay = [], {}, {}, [0, 0]
     for c in p.categories:
         for kind in paper.PRIOR_KINDS:
-            n_mab, cov = [], {a: [] for a in ACTIONS}
+            n_mab, at_cap, cov = [], 0, {a: [] for a in ACTIONS}
             for s in range(ctx.seeds):
                 runs = {a: results[_test_key(c, kind, a, s)] for a in ACTIONS}
                 mab_phase = {a: runs[a].coverages(Phase.MAB) for a in ACTIONS}
                 replay[0] += mab_phase["MAB"] == mab_phase["+CEM"]
                 replay[1] += 1
                 n_mab.append(len(mab_phase["MAB"]))
+                at_cap += len(mab_phase["MAB"]) >= p.test_mab_cap
                 for a in ACTIONS:
                     cov[a] += runs[a].coverages(Phase.EXECUTION)
             (m1, s1), (m2, s2) = mean_std(cov["MAB"]), mean_std(cov["+CEM"])
             pt = paper.TABLE1[c][kind]
             trials[c, kind] = float(np.mean(n_mab))
             evals[c, kind] = (cov["MAB"], cov["+CEM"])
-            rows.append((c, paper.PRIOR_LABELS[kind], trials[c, kind], pt[0], m1, s1, m2, s2,
+            rows.append((c, paper.PRIOR_LABELS[kind], trials[c, kind], f"{at_cap}/{ctx.seeds}", pt[0], m1, s1,
+                         m2, s2,
                          welch_p(cov["MAB"], cov["+CEM"]), pt[1] / 100, pt[3] / 100, pt[5]))
     table1 = Table("Test garments: MAB trials to EI < 1.5 % and the evaluated actions",
-                   ("category", "prior", "# MAB (twin)", "# MAB (paper)", "MAB mean", "MAB std", "+CEM mean",
-                    "+CEM std", "p (twin)", "MAB (paper)", "+CEM (paper)", "p (paper)"), rows,
-                   (None, None, ".1f", "d", ".1%", ".1%", ".1%", ".1%", ".3g", ".0%", ".0%", ".3g"),
+                   ("category", "prior", "# MAB (twin)", "at cap", "# MAB (paper)", "MAB mean", "MAB std",
+                    "+CEM mean", "+CEM std", "p (twin)", "MAB (paper)", "+CEM (paper)", "p (paper)"), rows,
+                   (None, None, ".1f", None, "d", ".1%", ".1%", ".1%", ".1%", ".3g", ".0%", ".0%", ".3g"),
                    csv_name="table1",
-                   note=f"Twin: MAB trials averaged over {ctx.seeds} seed(s), each action flung "
+                   note=f"Twin: MAB trials averaged over {ctx.seeds} seed(s) (at cap: seeds whose MAB hit "
+                        f"the cap of {p.test_mab_cap} before EI < 1.5 %: their count is a lower bound), each "
+                        "action flung "
                         f"{p.evaluations} times per seed (paper: 20 repetitions, 20 flings); p: Welch's "
                         "t-test, MAB-best against MAB+CEM flings.")
     report = StudyReport(NAME, TITLE, PAPER_REF, [
@@ -168,10 +172,13 @@ def _claims(ctx: StudyContext, trials: dict, evals: dict) -> list[Claim]:
     lo, hi = min(cut.values()), max(cut.values())
     plo, phi = paper.CATEGORY_REDUCTION_PCT
     equal = [c for c in cats if not welch_p(evals[c, "uninformed"][0], evals[c, "category"][0]) < 0.05]
+    capped = [c for c in cats if trials[c, "uninformed"] >= ctx.preset.test_mab_cap]
+    note = (f"; the uninformed MAB hit the cap of {ctx.preset.test_mab_cap} in {', '.join(capped)}: "
+            "there the reduction is a lower bound") if capped else ""
     claims = [Claim("the Category prior needs 57-87 % fewer MAB trials (EI < 1.5 %)", f"{plo}-{phi} % fewer",
                     f"{lo:.0%} to {hi:.0%} fewer (" + ", ".join(f"{c} {v:.0%}" for c, v in cut.items()) + ")",
                     all(v > 0 for v in cut.values()),
-                    "reproduced when fewer in every category; the range is shown beside the paper's"),
+                    "reproduced when fewer in every category; the range is shown beside the paper's" + note),
                 Claim("... at equal coverage (MAB-best action, Category vs Uninformed)", "no significant "
                       "difference",
                       f"{len(equal)} of {len(cats)} categories without a significant difference",

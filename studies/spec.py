@@ -110,11 +110,13 @@ PRESETS: dict[str, Preset] = {
                     test_cem_repeats=3, evaluations=20, categories=_ALL,
                     stopping_garments=tuple(f"{c}-test" for c in _ALL), stopping_mab_trials=50,
                     stopping_executions=20, bootstrap=1000),
-    "quick": Preset("quick", seeds=1, budget=45, mab_trials=15, cem_iterations=2, grasp_trials=24,
+    # quick, sized from ~1.4-2.5 s of CPU per trial (towel .. dress) measured on this machine: about
+    # 360 trials (methods, params), 320 (grasp), 550 (priors, three categories), 70 (stopping).
+    "quick": Preset("quick", seeds=1, budget=60, mab_trials=15, cem_iterations=3, grasp_trials=40,
                     train_garments=2, train_trials=16, test_mab_cap=20, test_cem_iterations=1,
-                    test_cem_repeats=1, evaluations=3, categories=_ALL,
-                    stopping_garments=("tshirt-test",), stopping_mab_trials=16, stopping_executions=20,
-                    bootstrap=400),
+                    test_cem_repeats=1, evaluations=3, categories=("towel", "tshirt", "jeans"),
+                    stopping_garments=("tshirt-test", "towel-test"), stopping_mab_trials=16,
+                    stopping_executions=20, bootstrap=400),
     "tiny": Preset("tiny", seeds=1, budget=3, mab_trials=2, cem_iterations=1, grasp_trials=2,
                    train_garments=2, train_trials=2, test_mab_cap=2, test_cem_iterations=1,
                    test_cem_repeats=1, evaluations=2, categories=("towel",),

@@ -31,6 +31,12 @@ ROOT = Path(__file__).resolve().parents[1]
 TINY = PRESETS["tiny"]
 # The equality checks: the stopping study with three seeds is three runs of five trials.
 EQUAL = StudyContext(TINY, seeds=3)
+try:
+    import matplotlib  # noqa: F401  (the optional extra flinglab[report])
+
+    HAVE_MATPLOTLIB = True
+except ImportError:
+    HAVE_MATPLOTLIB = False
 
 
 def report_files(out: Path, name: str) -> dict[str, str]:
@@ -76,7 +82,10 @@ def test_pool_of_two_gives_the_same_report(tmp_path, reference):
 
 @pytest.mark.slow
 def test_local_ray_gives_the_same_report(tmp_path, reference):
-    pytest.importorskip("ray", reason="Ray is the optional extra flinglab[cluster]")
+    import importlib.util
+
+    if importlib.util.find_spec("ray") is None:  # not importorskip: Ray must first be imported loopback-only
+        pytest.skip("Ray is the optional extra flinglab[cluster]")
     from studies.dispatch import RayDispatcher
 
     outcome = run("stopping", EQUAL, tmp_path, RayDispatcher("local", num_cpus=2))
@@ -128,7 +137,10 @@ def test_every_study_end_to_end_on_a_tiny_twin(tmp_path):
             report = (tmp_path / name / "report.md").read_text()
             assert "## Claims" in report and "| paper's claim |" in report
             assert (tmp_path / name / "claims.csv").read_text().count("\n") >= 2
-            assert list((tmp_path / name / "plots").glob("*.png")), f"{name}: no plot"
+            if HAVE_MATPLOTLIB:
+                assert list((tmp_path / name / "plots").glob("*.png")), f"{name}: no plot"
+            else:
+                assert "matplotlib is not installed" in report
             assert f"[{name}]({name}/report.md)" in index
             runs = study_runs(store, name)
             assert runs, f"{name}: no run recorded"
