@@ -26,7 +26,9 @@ class FailureCode(enum.StrEnum):
     UNREACHABLE = "unreachable"  # the kinematics found no configuration for a waypoint
     SPEED_SCALING = "speed_scaling"  # speed scaled below 100 %: not the planned fling
     CONNECTION_LOST = "connection_lost"
-    GARMENT_DROPPED = "garment_dropped"
+    GARMENT_DROPPED = "garment_dropped"  # the garment left the gripper during the cycle
+    GRASP_LOST = "grasp_lost"  # before a cycle the gripper held no garment; nothing was sent
+    GRIPPER_FAILED = "gripper_failed"  # the gripper reported a fault or did not answer
     CAMERA_FAILED = "camera_failed"
     STOPPED = "stopped"  # the operator's stop request halted the motion
     INTERRUPTED = "interrupted"  # the process died while the trial was running (set on resume)

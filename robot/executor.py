@@ -7,6 +7,13 @@ exceptions, so the session runner records them and goes on: an unreachable waypo
 parameters that fail validation, a segment Ruckig cannot plan and a safety violation are
 SAFETY_REJECTED (nothing was sent); the arm's own failures pass through with its message.
 
+The grasp is verified around every cycle (paper: the gripper stays closed through every cycle) when a
+``robot.gripper.Gripper`` that senses objects is given: before the cycle, no object held is
+GRASP_LOST and a fault or a gripper that does not answer is GRIPPER_FAILED, and nothing is planned or
+sent; after a cycle that went well, no object held is GARMENT_DROPPED (the garment left the jaws
+during the fling: the trial failed, its coverage is not a result).  A gripper that reports
+``object_held=None`` (``--gripper none``) is not checked: the operator confirmed the grasp by hand.
+
 The plan is made at the arm's control period (``arm.control_period_s``: the driver reads it from the
 controller) even if ``config.control_period_s`` says otherwise, so a CB3 config on an e-Series arm
 still streams at 500 Hz.
@@ -21,13 +28,15 @@ from core.params import Params
 from core.protocols import FailureCode, FlingOutcome
 from robot.arm import Arm
 from robot.config import MotionConfig
+from robot.gripper import Gripper, GripperError
 from robot.kinematics import UnreachableError
 from robot.primitives import plan_cycle
 from robot.safety import SafetyChecker, SafetyViolation
 
 
 class ArmFlingExecutor:
-    def __init__(self, arm: Arm, config: MotionConfig, checker: SafetyChecker) -> None:
+    def __init__(self, arm: Arm, config: MotionConfig, checker: SafetyChecker,
+                 gripper: Gripper | None = None) -> None:
         lim = checker.limits
         if (lim.robot_model, lim.tool_length_m) != (config.robot_model, config.tool_length_m):
             raise ValueError(f"the safety limits are for a {lim.robot_model} with a {lim.tool_length_m} m "
@@ -36,6 +45,7 @@ class ArmFlingExecutor:
         self.arm = arm
         self.config = config
         self.checker = checker
+        self.gripper = gripper
 
     def _config_for_arm(self) -> MotionConfig:
         period = float(self.arm.control_period_s)
@@ -43,8 +53,30 @@ class ArmFlingExecutor:
             return self.config
         return dataclasses.replace(self.config, control_period_s=period)
 
+    def _grasp_problem(self, after_cycle: bool) -> tuple[FailureCode, str] | None:
+        """None when the gripper holds the garment (or nothing senses it), else why not."""
+        if self.gripper is None:
+            return None
+        when = "after the cycle" if after_cycle else "before the cycle, nothing sent"
+        try:
+            state = self.gripper.state()
+        except GripperError as exc:
+            return FailureCode.GRIPPER_FAILED, f"the gripper did not answer {when}: {exc}"
+        if state.fault or not state.activated:
+            return FailureCode.GRIPPER_FAILED, f"gripper {when}: {state.describe()}"
+        if state.object_held is None or state.object_held:
+            return None
+        if after_cycle:
+            return FailureCode.GARMENT_DROPPED, ("the gripper lost the garment during the cycle "
+                                                 f"({state.describe()}); re-grasp it")
+        return FailureCode.GRASP_LOST, (f"the gripper holds no garment ({state.describe()}); nothing sent: "
+                                        "re-grasp it")
+
     def execute(self, params: Params) -> FlingOutcome:
         t0 = time.perf_counter()
+        problem = self._grasp_problem(after_cycle=False)
+        if problem is not None:
+            return self._refused(*problem, t0)
         try:
             q_now = self.arm.joint_positions_rad()
         except Exception as exc:  # a driver that lost the controller; the protocol says: never raise
@@ -68,6 +100,10 @@ class ArmFlingExecutor:
         durations = {"plan_s": t1 - t0, "check_s": t2 - t1, "motion_s": t3 - t2,
                      "planned_motion_s": float(sum(plan.meta["durations_s"].values()))}
         durations.update({f"arm_{k}": float(v) for k, v in result.durations_s.items()})
+        if result.ok:
+            problem = self._grasp_problem(after_cycle=True)
+            if problem is not None:
+                return FlingOutcome(*problem, durations)
         return FlingOutcome(result.failure, result.message, durations)
 
     def request_stop(self) -> None:

@@ -10,6 +10,7 @@ from core.protocols import FailureCode, FlingExecutor
 from robot.arm import ArmResult, CheckedPlan
 from robot.config import MotionConfig, SafetyLimits
 from robot.executor import ArmFlingExecutor
+from robot.gripper import GripperError, GripperState, ManualGripper
 from robot.primitives import plan_cycle, reset_configurations
 from robot.safety import SafetyChecker
 
@@ -126,3 +127,70 @@ def test_a_single_shake_repeat_plans_with_its_period():
     plan = plan_cycle(PARAMS, dataclasses.replace(CFG, shake_repeats=1))
     assert set(plan.meta["shake_period_s"]) == {"vertical", "horizontal"}
     assert all(p > 0 for p in plan.meta["shake_period_s"].values())
+
+
+class ScriptedGripper:
+    """Test double: answers state() with the next of ``states`` (a GripperError instance is raised)."""
+
+    name = "scripted"
+    controllable = True
+
+    def __init__(self, *states) -> None:
+        self.states = list(states)
+        self.reads = 0
+
+    def state(self):
+        self.reads += 1
+        s = self.states.pop(0)
+        if isinstance(s, Exception):
+            raise s
+        return s
+
+
+HELD = GripperState(position=228, object_held=True)
+EMPTY = GripperState(position=255, object_held=False)
+
+
+def test_no_object_held_before_a_cycle_is_grasp_lost_and_nothing_is_planned_or_sent():
+    arm = FakeArm(reset_configurations(CFG)[0])
+    out = ArmFlingExecutor(arm, CFG, SafetyChecker(SafetyLimits.for_motion(CFG)),
+                           ScriptedGripper(EMPTY)).execute(PARAMS)
+    assert out.failure is FailureCode.GRASP_LOST
+    assert "holds no garment (position 255/255 · no object held); nothing sent" in out.message
+    assert arm.executed == []
+
+
+@pytest.mark.parametrize("before", [GripperError("no reply to 'GET STA' within 2 s"),
+                                    GripperState(228, True, fault="0x0E overcurrent triggered"),
+                                    GripperState(0, False, activated=False)])
+def test_a_gripper_fault_silence_or_inactivity_before_a_cycle_sends_nothing(before):
+    arm = FakeArm(reset_configurations(CFG)[0])
+    out = ArmFlingExecutor(arm, CFG, SafetyChecker(SafetyLimits.for_motion(CFG)),
+                           ScriptedGripper(before)).execute(PARAMS)
+    assert out.failure is FailureCode.GRIPPER_FAILED and "before the cycle, nothing sent" in out.message
+    assert ("within 2 s" in out.message or "overcurrent" in out.message or "not activated" in out.message)
+    assert arm.executed == []
+
+
+def test_a_garment_lost_during_the_cycle_fails_the_trial_after_it_ran():
+    arm = FakeArm(reset_configurations(CFG)[0])
+    gripper = ScriptedGripper(HELD, EMPTY)
+    out = ArmFlingExecutor(arm, CFG, SafetyChecker(SafetyLimits.for_motion(CFG)), gripper).execute(PARAMS)
+    assert out.failure is FailureCode.GARMENT_DROPPED and "lost the garment during the cycle" in out.message
+    assert len(arm.executed) == 1 and gripper.reads == 2 and "motion_s" in out.durations_s
+
+
+def test_a_held_garment_and_a_manual_gripper_let_the_cycle_run():
+    for gripper in (ScriptedGripper(HELD, HELD), ManualGripper()):
+        arm = FakeArm(reset_configurations(CFG)[0])
+        out = ArmFlingExecutor(arm, CFG, SafetyChecker(SafetyLimits.for_motion(CFG)), gripper).execute(PARAMS)
+        assert out.ok and len(arm.executed) == 1
+    with pytest.raises(GripperError, match="--gripper none"):
+        ManualGripper().close()
+
+
+def test_an_arm_failure_is_reported_before_the_grasp():
+    arm = FakeArm(reset_configurations(CFG)[0], ArmResult(FailureCode.PROTECTIVE_STOP, "protective stop", 2))
+    gripper = ScriptedGripper(HELD, EMPTY)
+    out = ArmFlingExecutor(arm, CFG, SafetyChecker(SafetyLimits.for_motion(CFG)), gripper).execute(PARAMS)
+    assert out.failure is FailureCode.PROTECTIVE_STOP and gripper.reads == 1

@@ -1,6 +1,7 @@
 """A loopback UR controller emulator for rehearsing and testing the ur_rtde driver without a robot.
 
-RTDE on 30004, dashboard on 29999, script on 30003 of one 127.0.0.0/8 address; it follows the
+RTDE on 30004, dashboard on 29999, script on 30003 and the Robotiq URCap's gripper socket on 63352 of
+one 127.0.0.0/8 address; it follows the
 register handshake of ur_rtde's control script (``robot.emulator.controller``), integrates the
 commanded joints, records what it received and injects faults (``robot.emulator.testing``).
 """
@@ -22,7 +23,7 @@ def serve_forever(host: str = "127.0.0.1", controller: str = "cb3") -> int:
         return 2
     hz = round(1.0 / server.model.period_s)
     print(f"UR controller emulator ({controller}, {hz} Hz) on {server.host}: RTDE 30004, dashboard 29999, "
-          "script 30003. Ctrl-C stops it.", flush=True)
+          "script 30003, Robotiq gripper 63352. Ctrl-C stops it.", flush=True)
     try:
         server.serve()
     except KeyboardInterrupt:

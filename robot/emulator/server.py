@@ -1,6 +1,7 @@
-"""The emulator's network side: RTDE (30004), dashboard (29999) and script (30003) servers on one
-loopback address, served by a single-threaded selector loop that also steps the controller once per
-control period (125 Hz CB3, 500 Hz e-Series) and streams each client's output recipe.
+"""The emulator's network side: RTDE (30004), dashboard (29999), script (30003) and the Robotiq URCap's
+gripper socket (63352, ``robot.emulator.gripper``) on one loopback address, served by a single-threaded
+selector loop that also steps the controller and the gripper once per control period (125 Hz CB3,
+500 Hz e-Series) and streams each client's output recipe.
 
 One thread and no locks: socket input is handled as it arrives (so the arrival time of every servo
 command is stamped when it is read), and the controller step plus all output packages happen at the
@@ -23,10 +24,14 @@ from dataclasses import dataclass, field
 
 from robot.emulator import rtde_wire as wire
 from robot.emulator.controller import Controller, ControllerModel, Record
+from robot.emulator.gripper import EmulatedRobotiq
+from robot.robotiq import ROBOTIQ_PORT
 
 RTDE_PORT = 30004
 DASHBOARD_PORT = 29999
 SCRIPT_PORT = 30003
+PORTS = {RTDE_PORT: "rtde", DASHBOARD_PORT: "dashboard", SCRIPT_PORT: "script", ROBOTIQ_PORT: "gripper"}
+GRIPPER_FAULT_KINDS = ("gripper_object", "gripper_fault", "drop_gripper")
 _MAX_PENDING_OUT = 4 * 1024 * 1024  # a client that stops reading this long is dropped
 
 
@@ -47,7 +52,7 @@ def check_loopback(host: str) -> str:
 @dataclass
 class _Client:
     sock: socket.socket
-    kind: str  # "rtde" | "dashboard" | "script"
+    kind: str  # "rtde" | "dashboard" | "script" | "gripper"
     inbuf: bytearray = field(default_factory=bytearray)
     outbuf: bytearray = field(default_factory=bytearray)
 
@@ -70,22 +75,25 @@ class _RtdeSession:
 
 
 class EmulatorServer:
-    """Binds the three UR ports on ``host`` and runs until :meth:`stop` (or a ``stop`` request)."""
+    """Binds the UR ports and the gripper's on ``host`` and runs until :meth:`stop` (or a ``stop``
+    request).  ``gripper_object``: whether an object lies between the gripper's jaws at the start."""
 
     def __init__(self, host: str, controller: str = "cb3", *, unlock_delay_s: float = 5.0,
-                 q0_rad: tuple[float, ...] | None = None, record_limit: int = 200_000, control=None) -> None:
+                 q0_rad: tuple[float, ...] | None = None, record_limit: int = 200_000, control=None,
+                 gripper_object: bool = False) -> None:
         self.host = check_loopback(host)
         self.model = ControllerModel.named(controller)
         kwargs = {"unlock_delay_s": unlock_delay_s, "record_limit": record_limit}
         if q0_rad is not None:
             kwargs["q0_rad"] = q0_rad
         self.ctrl = Controller(self.model, **kwargs)
+        self.gripper = EmulatedRobotiq(object_present=gripper_object)
         self.control = control  # JsonLineChannel of the side channel, or None
         self.sel = selectors.DefaultSelector()
         self.listeners: dict[int, socket.socket] = {}
         self.clients: dict[int, _Client] = {}
         self.rtde: dict[int, _RtdeSession] = {}
-        self.refuse_until = 0.0
+        self.refuse_until: dict[int, float] = {}  # port -> when it accepts connections again
         self.running = False
         self.overruns = 0
         self._open_listeners()
@@ -93,8 +101,9 @@ class EmulatorServer:
             self.sel.register(control, selectors.EVENT_READ, ("control", None))
 
     # ---- sockets -----------------------------------------------------------------------------------
-    def _open_listeners(self) -> None:
-        for port, kind in ((RTDE_PORT, "rtde"), (DASHBOARD_PORT, "dashboard"), (SCRIPT_PORT, "script")):
+    def _open_listeners(self, ports=tuple(PORTS)) -> None:
+        for port in ports:
+            kind = PORTS[port]
             s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
             s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             try:
@@ -109,12 +118,14 @@ class EmulatorServer:
             self.listeners[port] = s
             self.sel.register(s, selectors.EVENT_READ, ("listen", kind))
 
-    def _close_listeners(self) -> None:
-        for s in self.listeners.values():
+    def _close_listeners(self, ports=tuple(PORTS)) -> None:
+        for port in ports:
+            s = self.listeners.pop(port, None)
+            if s is None:
+                continue
             with contextlib.suppress(KeyError, ValueError):
                 self.sel.unregister(s)
             s.close()
-        self.listeners.clear()
 
     def _accept(self, listener: socket.socket, kind: str) -> None:
         sock, _ = listener.accept()
@@ -183,6 +194,8 @@ class EmulatorServer:
             self._on_rtde(client)
         elif client.kind == "dashboard":
             self._on_dashboard(client)
+        elif client.kind == "gripper":
+            self._on_gripper(client)
         else:
             self._on_script(client)
 
@@ -196,6 +209,12 @@ class EmulatorServer:
             if reply == "Disconnected":
                 self._drop(client)
                 return
+
+    def _on_gripper(self, client: _Client) -> None:
+        while b"\n" in client.inbuf:
+            line, _, rest = bytes(client.inbuf).partition(b"\n")
+            client.inbuf[:] = rest
+            self._send(client, self.gripper.handle(line.decode(errors="replace").strip()).encode() + b"\n")
 
     def _on_script(self, client: _Client) -> None:
         """A ``def name():`` program is complete at its unindented ``end``; other lines run one by one."""
@@ -322,7 +341,7 @@ class EmulatorServer:
         if op == "counts":
             return self.ctrl.record.counts()
         if op == "state":
-            return {**self.ctrl.state(), "overruns": self.overruns,
+            return {**self.ctrl.state(), "overruns": self.overruns, "gripper": self.gripper.snapshot(),
                     "clients": sorted(c.kind for c in self.clients.values())}
         if op == "clear":
             self.ctrl.record = Record(self.ctrl.record.limit)
@@ -333,16 +352,32 @@ class EmulatorServer:
         raise ValueError(f"unknown emulator request {op!r}")
 
     def inject(self, kind: str, **kw) -> None:
+        if kind in GRIPPER_FAULT_KINDS:
+            self._inject_gripper(kind, **kw)
+            return
         if kind == "drop_connection":
             self.ctrl.inject(kind, **kw)  # validated and recorded
-            for client in list(self.clients.values()):
-                self._drop(client)
-            refuse_s = float(kw.get("refuse_s", 0.0))
-            if refuse_s > 0:
-                self._close_listeners()
-                self.refuse_until = time.monotonic() + refuse_s
+            self._drop_and_refuse(tuple(PORTS), float(kw.get("refuse_s", 0.0)))
             return
         self.ctrl.inject(kind, **kw)
+
+    def _inject_gripper(self, kind: str, **kw) -> None:
+        if kind == "gripper_object":
+            self.gripper.set_object(bool(kw.get("present", True)), kw.get("contact_position"))
+        elif kind == "gripper_fault":
+            self.gripper.inject_fault(int(kw.get("code", 0x0E)))
+        else:  # drop_gripper: only the URCap's socket, as when the URCap restarts
+            self._drop_and_refuse((ROBOTIQ_PORT,), float(kw.get("refuse_s", 0.0)))
+        self.ctrl.record.events.append({"t": time.monotonic(), "event": "fault", "kind": kind, **kw})
+
+    def _drop_and_refuse(self, ports: tuple[int, ...], refuse_s: float) -> None:
+        kinds = {PORTS[p] for p in ports}
+        for client in list(self.clients.values()):
+            if client.kind in kinds:
+                self._drop(client)
+        if refuse_s > 0:
+            self._close_listeners(ports)
+            self.refuse_until.update(dict.fromkeys(ports, time.monotonic() + refuse_s))
 
     # ---- the loop ----------------------------------------------------------------------------------
     def serve(self) -> None:
@@ -369,14 +404,17 @@ class EmulatorServer:
                 self.ctrl.late_cycles -= 1
                 time.sleep(self.ctrl.late_delay_s)  # an overrunning cycle: nothing is sent meanwhile
             self.ctrl.step(period)
+            self.gripper.step(period)
             self._stream_outputs()
             next_tick += period
             if now - next_tick > 5 * period:
                 self.overruns += 1
                 next_tick = now + period
-            if self.refuse_until and now >= self.refuse_until:
-                self.refuse_until = 0.0
-                self._open_listeners()
+            reopen = tuple(p for p, until in self.refuse_until.items() if now >= until)
+            if reopen:
+                for p in reopen:
+                    del self.refuse_until[p]
+                self._open_listeners(reopen)
         self.close()
 
     def close(self) -> None:

@@ -34,12 +34,13 @@ class EmulatorProcess:
     """Context manager around one emulator process on ``host`` (a 127.0.0.0/8 address)."""
 
     def __init__(self, host: str | None = None, controller: str = "cb3", *, unlock_delay_s: float = 5.0,
-                 q0_rad: tuple[float, ...] | None = None, start_timeout_s: float = 15.0) -> None:
+                 q0_rad: tuple[float, ...] | None = None, gripper_object: bool = False,
+                 start_timeout_s: float = 15.0) -> None:
         self.host = check_loopback(host) if host is not None else _free_loopback_host()
         if controller not in ("cb3", "e-series"):
             raise ValueError(f"controller must be 'cb3' or 'e-series', got {controller!r}")
         self.controller = controller
-        self._options = {"unlock_delay_s": unlock_delay_s, "q0_rad": q0_rad}
+        self._options = {"unlock_delay_s": unlock_delay_s, "q0_rad": q0_rad, "gripper_object": gripper_object}
         self._start_timeout_s = start_timeout_s
         self._proc = None
         self._lock = threading.Lock()
@@ -100,7 +101,9 @@ class EmulatorProcess:
     def inject(self, kind: str, **kw) -> None:
         """``protective_stop``, ``emergency_stop``, ``release_emergency_stop``, ``drop_connection``
         (``refuse_s``: refuse new connections that long), ``speed_scaling`` (``value`` in [0, 1]),
-        ``late_cycles`` (``count``, ``delay_s``), ``stop_program``."""
+        ``late_cycles`` (``count``, ``delay_s``), ``stop_program``; the gripper's: ``gripper_object``
+        (``present``: an object between the jaws or not, ``contact_position``), ``gripper_fault``
+        (``code``, a Robotiq gFLT such as 0x0E), ``drop_gripper`` (``refuse_s``)."""
         self._call("inject", kind, **kw)
 
     def received(self) -> dict:

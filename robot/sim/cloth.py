@@ -554,7 +554,8 @@ class Cloth:
     there), ``layer`` the layer index of each vertex (for self-collision).  The jaws hold
     *attachment points*: material points ``sum_k attach_w[a, k] * x[attach_idx[a, k]]`` (barycentric
     in a rest triangle, so a grasp does not depend on where the mesh happens to have vertices);
-    ``step(targets)`` runs ``len(targets)`` steps of ``config.dt_s`` with the points on the targets.
+    ``step(targets)`` runs ``len(targets)`` steps of ``config.dt_s`` with the points on the targets;
+    with ``released`` set (the jaws open) nothing is held and the cloth falls freely.
     """
 
     def __init__(self, rest_m: np.ndarray, triangles: np.ndarray, material: ClothMaterial,
@@ -582,6 +583,8 @@ class Cloth:
         self._no_stop = np.zeros(1, dtype=np.int8)
         self.held_vertices = np.unique(self.attach_idx[self.attach_w > 0])  # what the jaws move
         self.attach_map, self.attach_gain = self._attach_projection()
+        self.released = False  # open jaws: no point is held and the targets are ignored
+        self._released_hold = (np.zeros(0, dtype=np.uint64), np.zeros((0, 0)), np.zeros((0, 0)))
         # The kernel indexes with unsigned copies of the index arrays: numba then skips its
         # negative-index wrap-around on every gathered vertex (~6 % of a step), same arithmetic.
         t = self.topology
@@ -658,9 +661,13 @@ class Cloth:
         flag = self._no_stop if stop_flag is None else stop_flag
         c, t = self.config, self.topology
         edges, hinges, tris, held = self._kernel_index
+        attach_map, attach_gain = self.attach_map, self.attach_gain
+        if self.released:
+            held, attach_map, attach_gain = self._released_hold
+            targets = np.ascontiguousarray(targets[:, :0])
         return int(simulate(self.x_m, self.v_m_s, self.inv_mass, edges, t.edge_rest_m,
                             t.edge_compliance, hinges, t.hinge_k, t.hinge_compliance, tris,
-                            held, self.attach_map, self.attach_gain, targets,
+                            held, attach_map, attach_gain, targets,
                             c.dt_s, self.sweeps_per_step, c.gravity_m_s2, c.air_density_kg_m3,
                             c.drag_normal_cd, c.drag_tangential_cd, c.damping_tau_s, c.bend_damping_tau_s,
                             c.friction_mu, c.contact_offset_m,
@@ -668,7 +675,7 @@ class Cloth:
                             max(1, int(check_every))))
 
     def hold(self, n_steps: int) -> None:
-        """Run ``n_steps`` with the jaws where they are."""
+        """Run ``n_steps`` with the jaws where they are (released: the cloth falls freely)."""
         here = self.attached_points_m()
         self.step(np.broadcast_to(here, (n_steps, *here.shape)))
 

@@ -10,8 +10,11 @@ computes coverage from the fling parameters.
 
 Physics of one cycle (paper, "Motion Primitives and Pipeline"): the joint samples are interpolated
 linearly to the physics step (what servoJ does between set points), the jaw vertices follow the tool
-pose from ``robot.kinematics.arm_points_m``, the gripper never opens, and after the last segment the
-arm holds still while the garment settles on the table (until it is at rest or ``settle_max_s``).
+pose from ``robot.kinematics.arm_points_m``, and after the last segment the arm holds still while the
+garment settles on the table (until it is at rest or ``settle_max_s``).  The gripper stays closed
+through a cycle (paper); between cycles ``TwinGripper`` (``robot.sim.gripper``) opens it — the cloth
+is then held nowhere and falls — and closes it, which holds the garment again only where its grasp
+point lies between the jaws (``place_garment``: the operator hangs it there).
 
 Frames: the kinematics work in the UR's base frame (table at z = -0.25 m); the cloth lives in the
 world frame of CONTRACTS.md (table at z = 0, base at (0, 0, 0.25)), one translation apart.
@@ -41,6 +44,7 @@ from robot.sim.scene import Capsule, TwinScene
 
 BASE_TO_WORLD_M = np.array([0.0, 0.0, -TABLE_Z_M])
 JAW_GAP_M = 0.003  # the two layers of a pinch sit this far apart between the fingers
+JAW_CAPTURE_M = 0.005  # closing jaws hold the garment when each grasp point lies this close to its pad
 
 
 @dataclass(frozen=True)
@@ -172,6 +176,7 @@ class TwinWorld:
         self._jaw_local = self._jaw_frame_coordinates(self.jaw.uv_m, self.jaw.layer)
         self._extent_m = float(np.max(np.linalg.norm(self.mesh.rest_m[:, :2] - self._grasp_uv, axis=1)))
         self.arm = SimArm(self, self.motion_config, limits or SafetyLimits.for_motion(self.motion_config))
+        self.jaws_closed = True
         self.rng = np.random.default_rng(seed)
         self.reset_garment(self.rng)
 
@@ -188,6 +193,40 @@ class TwinWorld:
         """World positions (S, A, 3) of the held material points for joint samples (S, 6)."""
         tcp, frames = jaw_frames(np.atleast_2d(q_rad), self.motion_config)
         return tcp[:, None, :] + np.einsum("sij,pj->spi", frames, self._jaw_local)
+
+    # -- the gripper (between cycles) ----------------------------------------------------------------
+    @property
+    def holding(self) -> bool:
+        """Whether the closed jaws hold the garment."""
+        return self.jaws_closed and not self.cloth.released
+
+    def open_jaws(self) -> None:
+        """The fingers open: nothing holds the garment, and it falls for ``reset_fall_s``."""
+        if not self.jaws_closed:
+            return
+        self.jaws_closed = False
+        self.cloth.released = True
+        self.cloth.hold(max(1, round(self.config.reset_fall_s / self.config.cloth.dt_s)))
+
+    def close_jaws(self) -> bool:
+        """The fingers close; they hold the garment if every grasp point lies between them (within
+        ``JAW_CAPTURE_M`` of its pad).  Returns whether they hold it."""
+        self.jaws_closed = True
+        pads = self.jaw_targets(self.arm.joint_positions_rad())[0]
+        gap_m = np.linalg.norm(self.cloth.attached_points_m() - pads, axis=1)
+        self.cloth.released = bool(gap_m.max() > JAW_CAPTURE_M)
+        return not self.cloth.released
+
+    def place_garment(self) -> None:
+        """The operator hangs the garment by its grasp point between the open jaws (a fresh random
+        hanging state, as :meth:`reset_garment` makes, held by hand until the jaws close)."""
+        if self.jaws_closed:
+            raise ValueError("open the jaws first: the grasp point goes between open jaws")
+        self.cloth.released = False  # the operator's hand holds it at the jaws while it hangs
+        try:
+            self.reset_garment(self.rng)
+        finally:
+            self.cloth.released = True
 
     # -- the garment's state ------------------------------------------------------------------------
     def reset_garment(self, rng: np.random.Generator) -> None:
