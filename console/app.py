@@ -405,12 +405,15 @@ def create_app(*, robot: str = "twin", host: str | None = None, camera: str | No
                db: str | None = None,
                backend_factory: Callable[[BackendOptions, str, int], Backend] = build_backend,
                config_overrides: dict | None = None, twin_overrides: dict | None = None,
-               ur5_overrides: dict | None = None) -> FlingLabApp:
+               ur5_overrides: dict | None = None, gripper: str | None = None,
+               gripper_overrides: dict | None = None) -> FlingLabApp:
     """The console, for the CLI and the tests alike.  ``config_overrides`` are merged into every new
     session's ``SessionConfig.to_dict()`` (e.g. a low trial cap for tests); ``backend_factory`` lets a
     test supply its own executor and sensor."""
-    options = BackendOptions(robot=robot, host=host, camera=camera, twin_overrides=dict(twin_overrides or {}),
-                             ur5_overrides=dict(ur5_overrides or {}))
+    options = BackendOptions(robot=robot, host=host, camera=camera, gripper=gripper,
+                             twin_overrides=dict(twin_overrides or {}),
+                             ur5_overrides=dict(ur5_overrides or {}),
+                             gripper_overrides=dict(gripper_overrides or {}))
     controller = Controller(options, db, backend_factory=backend_factory, config_overrides=config_overrides,
                             operator=os.environ.get("USER", ""))
     return FlingLabApp(controller)
@@ -427,7 +430,8 @@ def prepare_terminal(environ: dict | None = None) -> None:
 def run_app(args) -> int:
     prepare_terminal()
     try:
-        app = create_app(robot=args.robot, host=args.host, camera=args.camera, db=args.db)
+        app = create_app(robot=args.robot, host=args.host, camera=args.camera, db=args.db,
+                         gripper=getattr(args, "gripper", None))
     except BackendError as exc:
         print(f"flinglab: {exc}")
         return 2

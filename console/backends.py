@@ -1,5 +1,10 @@
-"""One place that builds what a session runs on: the executor, the camera source, the coverage sensor,
-and the recovery hooks, for the digital twin ("twin") or a real UR5 ("ur5").
+"""One place that builds what a session runs on: the executor, the gripper, the camera source, the
+coverage sensor, and the recovery hooks, for the digital twin ("twin") or a real UR5 ("ur5").
+
+Grippers (``--gripper``): on a UR5 the Robotiq URCap's socket on the controller (``robot.robotiq``,
+the default) or "none" (the operator sets and confirms the grasp by hand); on the twin its own jaws
+(``robot.sim.gripper``, the default) or "none".  The executor verifies the grasp around every cycle
+with whichever it is (``robot.executor``).
 
 The twin: ``robot.sim.world.TwinWorld`` (cloth physics + simulated arm) driven by the same
 ``robot.executor.ArmFlingExecutor`` (plan -> safety check -> arm) as the real robot, and measured by the
@@ -19,6 +24,7 @@ import numpy as np
 from core.protocols import CoverageSensor, FlingExecutor
 
 BACKENDS = ("twin", "ur5")
+GRIPPERS = ("robotiq", "none")  # --gripper; not given: robotiq on a UR5, the twin's own jaws on the twin
 
 
 class BackendError(RuntimeError):
@@ -27,13 +33,15 @@ class BackendError(RuntimeError):
 
 @dataclass(frozen=True)
 class BackendOptions:
-    """What the command line chose: ``--robot``, ``--host``, ``--camera``."""
+    """What the command line chose: ``--robot``, ``--host``, ``--camera``, ``--gripper``."""
 
     robot: str = "twin"
     host: str | None = None
     camera: str | None = None
+    gripper: str | None = None  # None: the robot's default (see GRIPPERS)
     twin_overrides: dict = field(default_factory=dict)  # TwinConfig fields, e.g. a coarse mesh for tests
     ur5_overrides: dict = field(default_factory=dict)  # UR5Arm keyword arguments (gain, watchdog, ...)
+    gripper_overrides: dict = field(default_factory=dict)  # robot.robotiq.RobotiqConfig fields
 
     def __post_init__(self) -> None:
         if self.robot not in BACKENDS:
@@ -43,6 +51,16 @@ class BackendOptions:
         if self.robot == "ur5" and self.camera in (None, "twin"):
             raise BackendError("--robot ur5 needs --camera (a device index, /dev path, video file or image "
                                "folder); the twin's camera cannot see a real garment")
+        if self.gripper is not None and self.gripper not in GRIPPERS:
+            raise BackendError(f"--gripper: {self.gripper!r} is not one of {', '.join(GRIPPERS)}")
+        if self.robot == "twin" and self.gripper == "robotiq":
+            raise BackendError("--gripper robotiq talks to the Robotiq URCap of a real UR controller; the "
+                               "twin has its own jaws (leave --gripper out) or use --gripper none")
+
+    @property
+    def gripper_kind(self) -> str:
+        """"robotiq", "twin" or "none"."""
+        return self.gripper or ("robotiq" if self.robot == "ur5" else "twin")
 
     @property
     def label(self) -> str:
@@ -67,6 +85,7 @@ class Backend:
     recover: Callable[[], str] | None = None  # guided protective-stop recovery (operator confirmed)
     limits_text: str = ""
     closers: list[Callable[[], None]] = field(default_factory=list)
+    gripper: Any = field(default_factory=lambda: _manual_gripper())  # robot.gripper.Gripper
 
     def close(self) -> None:
         for close in reversed(self.closers):
@@ -78,15 +97,22 @@ class Backend:
 TWIN_TABLE_BOX_M = np.array([[-0.9, 1.45], [0.9, 1.45], [0.9, -0.35], [-0.9, -0.35]])
 
 
+def _manual_gripper():
+    from robot.gripper import ManualGripper
+
+    return ManualGripper()
+
+
 def _sensor_factory(source) -> Callable[[Any, Any], CoverageSensor]:
     from vision.coverage import CameraCoverageSensor
 
     return lambda calibration, region: CameraCoverageSensor(source, calibration, region)
 
 
-def _motion_stack(arm_factory: Callable[[Any, Any], Any]) -> tuple[Any, FlingExecutor, str]:
-    """(arm, executor, limits text): one MotionConfig and the SafetyLimits made for it, shared by the
-    arm and the executor's checker (one place for each limit)."""
+def _motion_stack(arm_factory: Callable[[Any, Any], Any],
+                  gripper_factory: Callable[[Any], Any]) -> tuple[Any, Any, FlingExecutor, str]:
+    """(arm, gripper, executor, limits text): one MotionConfig and the SafetyLimits made for it, shared
+    by the arm and the executor's checker (one place for each limit); ``gripper_factory(arm)``."""
     from robot.config import MotionConfig, SafetyLimits
     from robot.executor import ArmFlingExecutor
     from robot.safety import SafetyChecker
@@ -94,7 +120,14 @@ def _motion_stack(arm_factory: Callable[[Any, Any], Any]) -> tuple[Any, FlingExe
     config = MotionConfig()
     checker = SafetyChecker(SafetyLimits.for_motion(config))
     arm = arm_factory(config, checker)
-    return arm, ArmFlingExecutor(arm, config, checker), describe_limits(checker.limits)
+    try:
+        gripper = gripper_factory(arm)
+    except BaseException:
+        close = getattr(arm, "close", None)
+        if close is not None:
+            close()
+        raise
+    return arm, gripper, ArmFlingExecutor(arm, config, checker, gripper), describe_limits(checker.limits)
 
 
 def describe_limits(limits: Any) -> str:
@@ -144,7 +177,12 @@ def build_twin(options: BackendOptions, garment: str, seed: int) -> Backend:
         worlds.append(TwinWorld(spec, seed, config, sim_config, limits=checker.limits))
         return worlds[0].arm  # the SimArm: the same Arm interface as the UR5 driver
 
-    _, executor, limits_text = _motion_stack(make_arm)
+    def make_gripper(arm):
+        from robot.sim.gripper import TwinGripper
+
+        return TwinGripper(worlds[0]) if options.gripper_kind == "twin" else _manual_gripper()
+
+    _, gripper, executor, limits_text = _motion_stack(make_arm, make_gripper)
     world = worlds[0]
     camera = OverheadCamera()
     rng = np.random.default_rng(seed + 1)
@@ -164,8 +202,19 @@ def build_twin(options: BackendOptions, garment: str, seed: int) -> Backend:
         kind="twin", label=options.label, executor=executor, source=source,
         make_sensor=_sensor_factory(source), default_region=table_region,
         flat_frame=flat_frame if options.camera in (None, "twin") else None, recover=None,
-        limits_text=limits_text, closers=[source.close],
+        limits_text=limits_text, closers=[source.close], gripper=gripper,
     )
+
+
+def _robotiq(options: BackendOptions):
+    from robot.gripper import GripperError
+    from robot.robotiq import RobotiqConfig, RobotiqGripper
+
+    try:
+        return RobotiqGripper(options.host, RobotiqConfig(**options.gripper_overrides))
+    except GripperError as exc:
+        raise BackendError(f"--gripper robotiq: {exc}. A cell without a controllable gripper runs with "
+                           "--gripper none (the grasp is then set and confirmed by hand)") from exc
 
 
 def build_ur5(options: BackendOptions, garment: str, seed: int) -> Backend:
@@ -175,20 +224,24 @@ def build_ur5(options: BackendOptions, garment: str, seed: int) -> Backend:
     if not options.host:
         raise BackendError("--robot ur5 needs --host")
     try:
-        arm, executor, limits_text = _motion_stack(
-            lambda config, checker: UR5Arm(options.host, checker=checker, **options.ur5_overrides))
+        arm, gripper, executor, limits_text = _motion_stack(
+            lambda config, checker: UR5Arm(options.host, checker=checker, **options.ur5_overrides),
+            lambda arm: _robotiq(options) if options.gripper_kind == "robotiq" else _manual_gripper())
+    except BackendError:
+        raise
     except Exception as exc:
         raise BackendError(f"cannot connect to the UR controller at {options.host}: {exc}") from exc
     try:
         source = open_camera(options.camera)
     except Exception as exc:
+        gripper.disconnect()
         arm.close()
         raise BackendError(f"--camera {options.camera!r}: {exc}") from exc
     return Backend(
         kind="ur5", label=options.label, executor=executor, source=source,
         make_sensor=_sensor_factory(source), default_region=TableRegion.whole_frame,
         flat_frame=None, recover=lambda: arm.recover_protective_stop(confirm=None),
-        limits_text=limits_text, closers=[arm.close, source.close],
+        limits_text=limits_text, closers=[arm.close, gripper.disconnect, source.close], gripper=gripper,
     )
 
 

@@ -35,6 +35,9 @@ def _add_backend_options(p: argparse.ArgumentParser, *, top: bool = True) -> Non
     p.add_argument("--robot", choices=("twin", "ur5"), default=default("twin"),
                    help="arm backend: the built-in digital twin (default) or a real UR5 over ur_rtde")
     p.add_argument("--host", default=default(None), help="UR controller address (with --robot ur5)")
+    p.add_argument("--gripper", choices=("robotiq", "none"), default=default(None),
+                   help="robotiq: the Robotiq URCap on the UR controller (default with --robot ur5); none: "
+                        "the grasp is set and confirmed by hand. The twin has its own jaws by default")
     p.add_argument("--camera", default=default(None),
                    help="camera: 'twin' (default on the twin), a device index or /dev path, a video file "
                         "or an image folder")

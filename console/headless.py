@@ -124,6 +124,7 @@ def run_headless(args, *, backend_factory=build_backend, config_overrides: dict 
     err = Console(stderr=True)
     try:
         options = BackendOptions(robot=args.robot, host=args.host, camera=args.camera,
+                                 gripper=getattr(args, "gripper", None),
                                  twin_overrides=dict(twin_overrides or {}))
     except BackendError as exc:
         err.print(f"[red]flinglab: {exc}[/red]")

@@ -56,7 +56,7 @@ async def test_protective_stop_modal_recovers_through_the_driver(tmp_path):
         # process itself can be descheduled for over 100 ms and then reports the watchdog expired.
         app = create_app(robot="ur5", host=emu.host, camera=str(camera), db=str(tmp_path / "ur5.sqlite"),
                          config_overrides={"stop": {"max_trials": 5, "ei_threshold": 0.01}},
-                         ur5_overrides={"watchdog_min_hz": 2.0})
+                         ur5_overrides={"watchdog_min_hz": 2.0}, gripper="none")
         async with app.run_test(size=(100, 30)) as pilot:
             await pilot.press("n")
             screen = app.screen
