@@ -76,6 +76,10 @@ class Backend:
 
 # The part of the twin's table the overhead camera sees (world frame, m): TL, TR, BR, BL from above.
 TWIN_TABLE_BOX_M = np.array([[-0.9, 1.45], [0.9, 1.45], [0.9, -0.35], [-0.9, -0.35]])
+# ArUco markers DICT_4X4_50 #0..3 taped at the twin table's corners (TL, TR, BR, BL), just outside the
+# default region (so they never enter its coverage) and inside the camera's view: an ArUco region can be
+# tried on the twin as on a real table.
+TWIN_CORNER_MARKERS_M = ((-0.95, 1.38), (0.95, 1.38), (0.95, -0.28), (-0.95, -0.28))
 
 
 def _sensor_factory(source) -> Callable[[Any, Any], CoverageSensor]:
@@ -126,7 +130,7 @@ def open_camera(spec: str):
 def build_twin(options: BackendOptions, garment: str, seed: int) -> Backend:
     from dataclasses import replace
 
-    from robot.sim.camera import OverheadCamera
+    from robot.sim.camera import CameraConfig, OverheadCamera, TableMarker
     from robot.sim.garments import get_garment
     from robot.sim.world import TwinConfig, TwinWorld
     from vision.camera import CallableSource
@@ -146,7 +150,8 @@ def build_twin(options: BackendOptions, garment: str, seed: int) -> Backend:
 
     _, executor, limits_text = _motion_stack(make_arm)
     world = worlds[0]
-    camera = OverheadCamera()
+    camera = OverheadCamera(CameraConfig(markers=tuple(TableMarker(i, xy)
+                                                       for i, xy in enumerate(TWIN_CORNER_MARKERS_M))))
     rng = np.random.default_rng(seed + 1)
     if options.camera in (None, "twin"):
         source = CallableSource(lambda: camera.render(world.scene(), rng), name="twin overhead camera")

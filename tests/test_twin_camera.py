@@ -4,11 +4,12 @@ rendered frames against the top-down ground truth."""
 import numpy as np
 import pytest
 
-from robot.sim.camera import CameraConfig, OverheadCamera, ground_truth_coverage
+from console.backends import TWIN_CORNER_MARKERS_M, TWIN_TABLE_BOX_M
+from robot.sim.camera import CameraConfig, OverheadCamera, TableMarker, ground_truth_coverage
 from robot.sim.scene import Capsule, TwinScene, flat_grid
 from vision.calibration import auto_calibrate
 from vision.coverage import measure_coverage
-from vision.table import TableRegion
+from vision.table import TableRegion, detect_aruco
 
 TABLE_BOX = np.array([[-0.9, 1.45], [0.9, 1.45], [0.9, -0.35], [-0.9, -0.35]])  # TL, TR, BR, BL from above
 
@@ -155,3 +156,37 @@ def test_bad_scenes_and_configs_are_refused():
         CameraConfig(width_px=7680, height_px=4320)
     with pytest.raises(ValueError, match="above the table"):
         CameraConfig(position_m=(0.0, 0.5, -1.0))
+
+
+def test_corner_markers_are_found_where_they_lie_and_stay_outside_the_default_region():
+    markers = tuple(TableMarker(i, xy) for i, xy in enumerate(TWIN_CORNER_MARKERS_M))
+    cam = OverheadCamera(CameraConfig(markers=markers))
+    rng = np.random.default_rng(9)
+    flat = flat_grid(0.5, 0.7, 26, 36)
+    frame = cam.render(flat, rng)
+    search = detect_aruco(frame)
+    assert search.complete, search.describe()
+    truth = cam.table_to_pixel(np.array(TWIN_CORNER_MARKERS_M))
+    for marker, centre in zip(search.corners, truth, strict=True):
+        assert np.linalg.norm(marker.centre_px - centre) < 1.0
+    size = (cam.config.width_px, cam.config.height_px)
+    default = TableRegion(cam.table_to_pixel(TWIN_TABLE_BOX_M), size)
+    outline = np.concatenate([m.corners_px for m in search.corners])
+    assert not np.any(default.mask()[np.rint(outline[:, 1]).astype(int), np.rint(outline[:, 0]).astype(int)])
+    plain = OverheadCamera(CameraConfig())
+    assert np.array_equal(plain.render(flat, np.random.default_rng(1))[default.mask() > 0],
+                          cam.render(flat, np.random.default_rng(1))[default.mask() > 0])  # same inside
+    aruco = search.region()
+    calib, quality = auto_calibrate(frame, aruco)
+    assert quality.ok, quality.warnings
+    assert measure_coverage(cam.render(_folded(flat, 0.75), rng), calib).coverage == pytest.approx(
+        ground_truth_coverage(_folded(flat, 0.75)), abs=0.02)
+
+
+def test_markers_that_cannot_be_printed_or_do_not_lie_on_the_table_are_refused():
+    with pytest.raises(ValueError, match=r"marker id 60 is not in DICT_4X4_50 \(0..49\)"):
+        CameraConfig(markers=(TableMarker(60, (0.0, 0.5)),))
+    with pytest.raises(ValueError, match=r"marker 1 at \(1.2, 0.5\) does not lie on the table"):
+        CameraConfig(markers=(TableMarker(1, (1.2, 0.5)),))
+    with pytest.raises(ValueError, match="not an OpenCV ArUco dictionary"):
+        CameraConfig(markers=(TableMarker(1, (0.0, 0.5)),), marker_dictionary="DICT_9X9")

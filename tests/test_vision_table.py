@@ -1,12 +1,14 @@
-"""Table region: ArUco corners, metric rectification round trip, masks, plain data, bad input."""
+"""Table region: the three ways to set it (rectangle, polygon, ArUco markers found in the frame), metric
+rectification round trip, masks, plain data and its round trip through a stored calibration, bad input."""
 
 import cv2
 import numpy as np
 import pytest
 
+from sessions.store import Store
 from vision.calibration import HSVCalibration, HSVRange
 from vision.coverage import measure_coverage
-from vision.table import RegionError, TableRegion
+from vision.table import ArucoSpec, RegionError, TableRegion, detect_aruco
 
 TABLE_MM = (900.0, 600.0)  # between the marker centres
 OFFSET = 100  # canvas px (= mm) from the canvas corner to the top-left marker centre
@@ -101,3 +103,79 @@ def test_bad_regions_are_refused_clearly():
         region.check_frame(np.zeros((100, 200, 3), np.uint8))
     with pytest.raises(RegionError, match="lacks field 'frame_size'"):
         TableRegion.from_dict({"polygon_px": [[0, 0], [10, 0], [10, 10]]})
+
+
+def test_aruco_detection_says_where_each_marker_is_and_which_are_missing():
+    canvas, _ = _canvas()
+    frame, H_true = _view(canvas, POSES[0])
+    search = detect_aruco(frame)
+    assert search.complete and search.missing == ()
+    h, w = canvas.shape[:2]
+    centres = [(OFFSET, OFFSET), (w - OFFSET, OFFSET), (w - OFFSET, h - OFFSET), (OFFSET, h - OFFSET)]
+    truth = cv2.perspectiveTransform(np.float64([centres]), H_true)[0]
+    for marker, centre in zip(search.corners, truth, strict=True):
+        assert np.linalg.norm(marker.centre_px - centre) < 1.0
+        assert marker.corners_px.shape == (4, 2)  # the outline the console draws
+        assert cv2.pointPolygonTest(marker.corners_px.astype(np.float32), tuple(centre), False) > 0
+    region = search.region()
+    assert region.kind == "aruco" and region.aruco == ArucoSpec()
+    assert "top-left #0 found" in search.describe()
+
+    hidden = canvas.copy()
+    hidden[h - OFFSET - 50:h - OFFSET + 50, w - OFFSET - 50:w - OFFSET + 50] = (30, 30, 200)  # cloth over #2
+    search = detect_aruco(_view(hidden, POSES[0])[0])
+    assert search.missing == (2,) and search.corners[2] is None and not search.complete
+    assert "bottom-right #2 MISSING" in search.describe()
+    with pytest.raises(RegionError, match=r"markers \[2\] \(DICT_4X4_50\) not found; found \[0, 1, 3\]"):
+        search.region()
+    other = detect_aruco(frame, ArucoSpec(marker_ids=(3, 2, 1, 0)))  # taped the other way round
+    assert np.allclose(other.region().polygon_px, region.polygon_px[::-1])
+
+
+def test_rectangle_polygon_and_aruco_regions_keep_their_kind_through_a_stored_calibration(tmp_path):
+    canvas, true_px = _canvas()
+    rect = TableRegion.rectangle(20, 20, canvas.shape[1] - 20, canvas.shape[0] - 20,
+                                 (canvas.shape[1], canvas.shape[0]))
+    poly = rect.with_polygon([(20, 20), (canvas.shape[1] - 20, 40), (canvas.shape[1] - 40, 600), (30, 650),
+                              (10, 300)])
+    aruco = TableRegion.from_aruco(canvas)
+    assert (rect.kind, poly.kind, aruco.kind) == ("rectangle", "polygon", "aruco")
+    assert TableRegion.whole_frame((400, 300)).kind == "rectangle"
+    assert aruco.with_polygon(aruco.polygon_px + np.array([[5, 0], [0, 0], [0, 0], [0, 0]])).kind == "polygon"
+    with Store(tmp_path / "lab.sqlite") as store:
+        store.add_garment("red", "towel")
+        for region in (rect, poly, aruco):
+            calib = HSVCalibration(RED.ranges, "red", reference_area_px=float(true_px), region=region)
+            store.add_calibration("red", calib, table_region=region)
+            stored = store.latest_calibration("red")
+            again = TableRegion.from_dict(stored.table_region)
+            assert (again.kind, again.aruco, again.key()) == (region.kind, region.aruco, region.key())
+            back = HSVCalibration.from_dict(stored.data)
+            assert back.region.kind == region.kind
+            # coverage measures inside the stored region: the garment lies wholly inside all three
+            assert measure_coverage(canvas, back).coverage == pytest.approx(1.0, abs=0.01)
+    cut = TableRegion.rectangle(0, 0, 500, canvas.shape[0], (canvas.shape[1], canvas.shape[0]))
+    half = measure_coverage(canvas, HSVCalibration(RED.ranges, "red", float(true_px), region=cut))
+    assert 0.2 < half.coverage < 0.8  # a region through the garment measures only its part
+
+
+def test_region_data_stored_before_regions_had_a_kind_reads_as_a_polygon():
+    old = {"polygon_px": [[0, 0], [100, 0], [100, 80], [0, 80]], "frame_size": [100, 80],
+           "table_size_mm": None, "px_per_mm": 1.0}
+    region = TableRegion.from_dict(old)
+    assert region.kind == "polygon" and region.aruco is None
+
+
+def test_regions_set_wrongly_are_refused_naming_the_problem():
+    with pytest.raises(RegionError, match="edge from corner 2 to 3 crosses the edge from corner 4 to 1"):
+        TableRegion([(0, 0), (100, 0), (0, 100), (100, 100)], (200, 200))  # TL, TR, BL, BR: a bow-tie
+    with pytest.raises(RegionError, match=r"must lie inside the 200x100 frame"):
+        TableRegion.rectangle(10, 10, 250, 90, (200, 100))
+    with pytest.raises(RegionError, match="axis-aligned box"):
+        TableRegion([(0, 0), (100, 5), (100, 100), (0, 100)], (200, 200), kind="rectangle")
+    with pytest.raises(RegionError, match="kind must be one of rectangle, polygon, aruco"):
+        TableRegion([(0, 0), (100, 0), (100, 100)], (200, 200), kind="circle")
+    with pytest.raises(RegionError, match="names the markers"):
+        TableRegion([(0, 0), (100, 0), (100, 100)], (200, 200), kind="aruco")
+    with pytest.raises(RegionError, match="4 distinct ids"):
+        ArucoSpec(marker_ids=(0, 1, 1, 2))

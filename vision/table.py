@@ -1,9 +1,13 @@
 """The table region of the overhead frame, optionally with a metric (top-down) rectification.
 
-A region is a polygon in camera pixels: clicked by the operator, or the centres of four ArUco markers
-taped at the table's corners.  When the table's true size between those four points is known, the
-region also carries the homography from camera pixels to a top-down metric view at ``px_per_mm``, so
-areas are measured in mm^2 and a coverage stays comparable after the camera is moved or re-aimed.
+A region is a polygon in camera pixels, set one of three ways (``REGION_KINDS``, recorded with it so a
+stored calibration says how it was set): a ``rectangle`` typed as a pixel box, a ``polygon`` of corner
+points placed by the operator, or ``aruco``: the centres of four ArUco markers taped at the table's
+corners, found in the live frame by :func:`detect_aruco`, which also says where each marker it saw lies
+(for the console to draw) and which are missing.  When the table's true size between those four points
+is known, the region also carries the homography from camera pixels to a top-down metric view at
+``px_per_mm``, so areas are measured in mm^2 and a coverage stays comparable after the camera is moved
+or re-aimed.
 
 Coverage never warps the whole frame: it weights each (downsampled) camera pixel by the area it covers
 on the table plane, ``|det J_H(u, v)|`` of the homography (``area_weights``), which gives the same
@@ -23,6 +27,8 @@ import numpy as np
 
 ARUCO_DICTIONARIES = ("DICT_4X4_50", "DICT_4X4_100", "DICT_5X5_50", "DICT_5X5_100", "DICT_6X6_50",
                       "DICT_6X6_250", "DICT_APRILTAG_36h11")
+REGION_KINDS = ("rectangle", "polygon", "aruco")
+CORNER_NAMES = ("top-left", "top-right", "bottom-right", "bottom-left")  # the order of the four corners
 
 
 class RegionError(ValueError):
@@ -32,6 +38,46 @@ class RegionError(ValueError):
 def _polygon_area(p: np.ndarray) -> float:
     x, y = p[:, 0], p[:, 1]
     return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+
+
+def _crossing_edges(p: np.ndarray) -> tuple[int, int] | None:
+    """The first pair of non-adjacent edges (i, j) that cross, or None for a simple polygon (corners
+    moved by keys can easily cross two edges: the fill and the area of a bow-tie mean nothing)."""
+    k = len(p)
+
+    def orient(a, b, c) -> float:
+        return float((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
+
+    for i in range(k):
+        a, b = p[i], p[(i + 1) % k]
+        for j in range(i + 2, k):
+            if i == 0 and j == k - 1:
+                continue  # adjacent through the closing edge
+            c, d = p[j], p[(j + 1) % k]
+            if (orient(a, b, c) * orient(a, b, d) < 0) and (orient(c, d, a) * orient(c, d, b) < 0):
+                return i, j
+    return None
+
+
+@dataclass(frozen=True)
+class ArucoSpec:
+    """Which markers mark the table corners: four distinct ids (TL, TR, BR, BL) of one dictionary."""
+
+    dictionary: str = "DICT_4X4_50"
+    marker_ids: tuple[int, int, int, int] = (0, 1, 2, 3)
+
+    def __post_init__(self) -> None:
+        if self.dictionary not in ARUCO_DICTIONARIES:
+            raise RegionError(f"unknown ArUco dictionary {self.dictionary!r}; "
+                              f"one of {', '.join(ARUCO_DICTIONARIES)}")
+        ids = tuple(self.marker_ids)
+        if len(ids) != 4 or len(set(ids)) != 4 or not all(isinstance(i, int | np.integer) and i >= 0
+                                                           for i in ids):
+            raise RegionError(f"marker_ids must be 4 distinct ids >= 0 (TL, TR, BR, BL), got {ids}")
+        object.__setattr__(self, "marker_ids", tuple(int(i) for i in ids))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"dictionary": self.dictionary, "marker_ids": list(self.marker_ids)}
 
 
 @dataclass(frozen=True, eq=False)
@@ -47,6 +93,8 @@ class TableRegion:
     frame_size: tuple[int, int]
     table_size_mm: tuple[float, float] | None = None
     px_per_mm: float = 1.0
+    kind: str = "polygon"  # one of REGION_KINDS: how it was set
+    aruco: ArucoSpec | None = None  # the markers it was found from (kind "aruco" only)
 
     def __post_init__(self) -> None:
         p = np.asarray(self.polygon_px, dtype=np.float64)
@@ -57,8 +105,20 @@ class TableRegion:
         w, h = (int(v) for v in self.frame_size)
         if w <= 0 or h <= 0:
             raise RegionError(f"frame_size must be positive (width, height), got {self.frame_size}")
+        crossing = _crossing_edges(p)
+        if crossing is not None:
+            (i, j), k = crossing, len(p)
+            raise RegionError(f"region polygon crosses itself: the edge from corner {i + 1} to "
+                              f"{(i + 1) % k + 1} crosses the edge from corner {j + 1} to {(j + 1) % k + 1} "
+                              "(corners out of order)")
         if abs(_polygon_area(p)) < 100.0:
             raise RegionError(f"region polygon is degenerate (area {abs(_polygon_area(p)):.1f} px^2)")
+        if self.kind not in REGION_KINDS:
+            raise RegionError(f"region kind must be one of {', '.join(REGION_KINDS)}, got {self.kind!r}")
+        if (self.kind == "aruco") != (self.aruco is not None):
+            raise RegionError("an 'aruco' region, and only one, names the markers it was found from")
+        if self.kind == "rectangle" and not _axis_aligned_box(p):
+            raise RegionError("a 'rectangle' region is four corners of an axis-aligned box (TL, TR, BR, BL)")
         object.__setattr__(self, "polygon_px", p)
         object.__setattr__(self, "frame_size", (w, h))
         if self.table_size_mm is not None:
@@ -75,27 +135,35 @@ class TableRegion:
     # -- construction ----------------------------------------------------------------------------
 
     @classmethod
+    def rectangle(cls, x0: float, y0: float, x1: float, y1: float,
+                  frame_size: tuple[int, int]) -> TableRegion:
+        """The pixel box from (x0, y0) to (x1, y1), which must lie inside the frame."""
+        w, h = frame_size
+        if not (0 <= x0 < x1 <= w and 0 <= y0 < y1 <= h):
+            raise RegionError(f"rectangle ({x0}, {y0})-({x1}, {y1}) must lie inside the {w}x{h} frame with "
+                              "x0 < x1 and y0 < y1")
+        return cls(np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], float), (w, h), kind="rectangle")
+
+    @classmethod
     def whole_frame(cls, frame_size: tuple[int, int]) -> TableRegion:
         w, h = frame_size
-        return cls(np.array([[0, 0], [w, 0], [w, h], [0, h]], float), (w, h))
+        return cls.rectangle(0, 0, w, h, (w, h))
 
     @classmethod
     def from_aruco(cls, frame: np.ndarray, marker_ids: Sequence[int] = (0, 1, 2, 3),
                    dictionary: str = "DICT_4X4_50", table_size_mm: tuple[float, float] | None = None,
                    px_per_mm: float = 1.0) -> TableRegion:
         """Find the four markers ``marker_ids`` (table corners TL, TR, BR, BL) and use their centres."""
-        if dictionary not in ARUCO_DICTIONARIES:
-            raise RegionError(f"unknown ArUco dictionary {dictionary!r}; "
-                              f"one of {', '.join(ARUCO_DICTIONARIES)}")
-        if len(marker_ids) != 4 or len(set(marker_ids)) != 4:
-            raise RegionError(f"marker_ids must be 4 distinct ids (TL, TR, BR, BL), got {tuple(marker_ids)}")
-        centres = find_aruco_centres(frame, dictionary)
-        missing = [i for i in marker_ids if i not in centres]
-        if missing:
-            raise RegionError(f"ArUco markers {missing} ({dictionary}) not found; found "
-                              f"{sorted(centres) or 'none'}")
-        poly = np.array([centres[i] for i in marker_ids])
-        return cls(poly, (frame.shape[1], frame.shape[0]), table_size_mm, px_per_mm)
+        spec = ArucoSpec(dictionary, tuple(marker_ids))
+        return detect_aruco(frame, spec).region(table_size_mm, px_per_mm)
+
+    def with_polygon(self, polygon_px: np.ndarray | Sequence[Sequence[float]]) -> TableRegion:
+        """The same kind of region (and metric settings) over a new polygon: corners moved by the operator
+        make it a ``polygon`` (an ArUco region whose corners were moved no longer follows the markers)."""
+        p = np.asarray(polygon_px, float)
+        kind = "rectangle" if self.kind == "rectangle" and _axis_aligned_box(p) else "polygon"
+        return TableRegion(p, self.frame_size, self.table_size_mm if len(p) == 4 else None, self.px_per_mm,
+                           kind=kind)
 
     # -- geometry --------------------------------------------------------------------------------
 
@@ -167,14 +235,18 @@ class TableRegion:
     def to_dict(self) -> dict[str, Any]:
         return {"polygon_px": self.polygon_px.tolist(), "frame_size": list(self.frame_size),
                 "table_size_mm": list(self.table_size_mm) if self.table_size_mm else None,
-                "px_per_mm": self.px_per_mm}
+                "px_per_mm": self.px_per_mm, "kind": self.kind,
+                "aruco": self.aruco.to_dict() if self.aruco else None}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> TableRegion:
+        """Reads what :meth:`to_dict` writes; data stored before regions had a kind reads as a polygon."""
         try:
+            aruco = d.get("aruco")
             return cls(np.asarray(d["polygon_px"], float), tuple(d["frame_size"]),
                        tuple(d["table_size_mm"]) if d.get("table_size_mm") else None,
-                       float(d.get("px_per_mm", 1.0)))
+                       float(d.get("px_per_mm", 1.0)), kind=d.get("kind", "polygon"),
+                       aruco=ArucoSpec(aruco["dictionary"], tuple(aruco["marker_ids"])) if aruco else None)
         except KeyError as exc:
             raise RegionError(f"table region data lacks field {exc.args[0]!r}") from None
 
@@ -183,16 +255,77 @@ class TableRegion:
         return (self.polygon_px.tobytes(), self.frame_size, self.table_size_mm, self.px_per_mm)
 
 
-def find_aruco_centres(frame: np.ndarray, dictionary: str = "DICT_4X4_50") -> dict[int, np.ndarray]:
-    """Centres (x, y) in pixels of the ArUco markers found in a BGR or grey frame, by id."""
-    d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
-    detector = cv2.aruco.ArucoDetector(d, cv2.aruco.DetectorParameters())
+def _axis_aligned_box(p: np.ndarray) -> bool:
+    """Four corners TL, TR, BR, BL of an axis-aligned box (x right, y down)."""
+    if p.shape != (4, 2):
+        return False
+    (x0, y0), (x1, y1b), (x1b, y1), (x0b, y0b) = p
+    return bool(x0 == x0b and x1 == x1b and y0 == y1b and y1 == y0b and x0 < x1 and y0 < y1)
+
+
+@dataclass(frozen=True)
+class ArucoMarker:
+    """One marker seen in a frame: its id, its four corners in pixels (the marker's own order) and its
+    centre (where the diagonals cross)."""
+
+    marker_id: int
+    corners_px: np.ndarray
+    centre_px: np.ndarray
+
+
+@dataclass(frozen=True)
+class ArucoSearch:
+    """What :func:`detect_aruco` found in one frame: every marker of the dictionary it saw (the table's
+    four and any others), which of the four are missing, and the region once all four are there."""
+
+    spec: ArucoSpec
+    frame_size: tuple[int, int]
+    markers: Mapping[int, ArucoMarker]
+
+    @property
+    def corners(self) -> tuple[ArucoMarker | None, ...]:
+        """The table's four markers in corner order (TL, TR, BR, BL), None where not found."""
+        return tuple(self.markers.get(i) for i in self.spec.marker_ids)
+
+    @property
+    def missing(self) -> tuple[int, ...]:
+        return tuple(i for i in self.spec.marker_ids if i not in self.markers)
+
+    @property
+    def complete(self) -> bool:
+        return not self.missing
+
+    def describe(self) -> str:
+        """One line for the operator: which corner markers are seen, which are not."""
+        parts = [f"{name} #{i} {'found' if i in self.markers else 'MISSING'}"
+                 for name, i in zip(CORNER_NAMES, self.spec.marker_ids, strict=True)]
+        others = sorted(set(self.markers) - set(self.spec.marker_ids))
+        extra = f"; other markers seen: {', '.join(map(str, others))}" if others else ""
+        return f"ArUco {self.spec.dictionary}: " + ", ".join(parts) + extra
+
+    def region(self, table_size_mm: tuple[float, float] | None = None, px_per_mm: float = 1.0) -> TableRegion:
+        """The region through the four markers' centres; :class:`RegionError` naming those not found."""
+        if self.missing:
+            raise RegionError(f"ArUco markers {list(self.missing)} ({self.spec.dictionary}) not found; "
+                              f"found {sorted(self.markers) or 'none'}")
+        poly = np.array([m.centre_px for m in self.corners if m is not None])
+        return TableRegion(poly, self.frame_size, table_size_mm, px_per_mm, kind="aruco", aruco=self.spec)
+
+
+def detect_aruco(frame: np.ndarray, spec: ArucoSpec | None = None) -> ArucoSearch:
+    """Find the ArUco markers of ``spec``'s dictionary in a BGR or grey frame."""
+    spec = spec or ArucoSpec()
+    d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, spec.dictionary))
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX  # whole-pixel corners shift a centre ~1 px
+    detector = cv2.aruco.ArucoDetector(d, params)
     grey = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
     corners, ids, _ = detector.detectMarkers(grey)
-    if ids is None:
-        return {}
-    return {int(i): _diagonal_crossing(c.reshape(4, 2).astype(np.float64))
-            for i, c in zip(ids.ravel(), corners, strict=True)}
+    markers: dict[int, ArucoMarker] = {}
+    for i, c in zip(() if ids is None else ids.ravel(), corners, strict=True):
+        quad = c.reshape(4, 2).astype(np.float64)
+        markers[int(i)] = ArucoMarker(int(i), quad, _diagonal_crossing(quad))
+    return ArucoSearch(spec, (frame.shape[1], frame.shape[0]), markers)
 
 
 def _diagonal_crossing(c: np.ndarray) -> np.ndarray:

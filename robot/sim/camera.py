@@ -12,6 +12,10 @@ and table as a real sensor's do, and the rasteriser's habit of filling every pix
 from a fixed noise tile at a random offset per frame (generating millions of normals per frame would
 cost more than the rest of the render).
 
+Printed ArUco markers lying on the table (``CameraConfig.markers``, none by default) are part of the
+table's background image, warped through the same table-plane homography, so the vision code that finds
+a real table's corner markers can be tried on twin frames.
+
 ``ground_truth_coverage`` is independent of the camera: the garment's triangles projected straight
 down onto a 1 mm grid, their union's area (overlapping layers counted once) over the flat area.
 ``OverheadCamera.garment_mask`` is the camera's noise-free truth: which pixels show garment.
@@ -29,6 +33,17 @@ from robot.sim.scene import TwinScene
 
 _SHIFT = 4  # fillPoly fractional bits: 1/16 px
 _ARM_RGB = (0.62, 0.66, 0.72)  # UR light blue-grey
+_PAPER, _INK = 0.93, 0.08  # reflectance of a printed marker's white and black
+
+
+@dataclass(frozen=True)
+class TableMarker:
+    """A printed ArUco marker lying flat on the table: its id, its centre on the table (m) and the side of
+    its black square (m); a white quiet zone one module wide surrounds it, as printed markers have."""
+
+    marker_id: int
+    centre_xy_m: tuple[float, float]
+    side_m: float = 0.07
 
 
 @dataclass(frozen=True)
@@ -57,6 +72,8 @@ class CameraConfig:
     seed: int = 0
     supersample: int = 0  # render this many times finer and box-filter down; 0: 2 up to 1280 px wide,
     # else 1 (the pixels are small enough already, and a 4K canvas at 2x would be 100 MB)
+    markers: tuple[TableMarker, ...] = ()
+    marker_dictionary: str = "DICT_4X4_50"  # an OpenCV ArUco dictionary name
 
     def __post_init__(self) -> None:
         if not (16 <= self.width_px <= 3840 and 16 <= self.height_px <= 2160):
@@ -71,6 +88,21 @@ class CameraConfig:
             raise ValueError(f"CameraConfig.supersample must be 0 (auto) or 1..4, got {self.supersample}")
         if self.noise_std < 0 or self.texture_std < 0:
             raise ValueError("CameraConfig.noise_std and texture_std must be >= 0")
+        if self.markers:
+            if not hasattr(cv2.aruco, self.marker_dictionary):
+                raise ValueError(f"CameraConfig.marker_dictionary {self.marker_dictionary!r} is not an "
+                                 "OpenCV ArUco dictionary")
+            size = _dictionary(self.marker_dictionary).bytesList.shape[0]
+            for m in self.markers:
+                (x, y), half = m.centre_xy_m, m.side_m / 2
+                if not 0 <= m.marker_id < size:
+                    raise ValueError(f"marker id {m.marker_id} is not in {self.marker_dictionary} "
+                                     f"(0..{size - 1})")
+                if not m.side_m > 0:
+                    raise ValueError(f"marker {m.marker_id}: side_m must be > 0, got {m.side_m}")
+                if not (self.table_x_m[0] <= x - half and x + half <= self.table_x_m[1]
+                        and self.table_y_m[0] <= y - half and y + half <= self.table_y_m[1]):
+                    raise ValueError(f"marker {m.marker_id} at {m.centre_xy_m} does not lie on the table")
 
 
 class OverheadCamera:
@@ -164,7 +196,39 @@ class OverheadCamera:
         img = np.empty((size[1], size[0], 3), np.float32)
         for ch in range(3):  # BGR from RGB
             img[..., ch] = np.where(on_table, 255 * c.table_rgb[2 - ch] + blotch, 255 * c.floor_rgb[2 - ch])
+        for marker in c.markers:
+            self._paint_marker(img, marker)
         return np.clip(img, 0, 255).astype(np.uint8)
+
+    def _paint_marker(self, img: np.ndarray, marker: TableMarker) -> None:
+        """Warp the marker's printed image (quiet zone included) onto the canvas through the table plane;
+        image rows run towards -y, as the camera sees the table (image up = +y)."""
+        d = _dictionary(self.config.marker_dictionary)
+        modules = d.markerSize + 2  # the data bits and the black border
+        module_px = 16
+        printed = cv2.aruco.generateImageMarker(d, marker.marker_id, modules * module_px)
+        printed = cv2.copyMakeBorder(printed, module_px, module_px, module_px, module_px, cv2.BORDER_CONSTANT,
+                                     value=255)
+        side_px = printed.shape[0]
+        res = marker.side_m / (modules * module_px)  # m per printed pixel
+        half = res * side_px / 2
+        x, y = marker.centre_xy_m
+        # printed pixel centre (j, i) -> table point (x - half + (j + 0.5) res, y + half - (i + 0.5) res)
+        to_table = np.array([[res, 0, x - half + res / 2], [0, -res, y + half - res / 2], [0, 0, 1.0]])
+        to_px = self._to_ss @ self.table_homography @ to_table
+        corners = np.array([[0, 0], [side_px, 0], [side_px, side_px], [0, side_px]], np.float64) - 0.5
+        uv = cv2.perspectiveTransform(corners[None], to_px)[0]
+        x0, y0 = np.maximum(np.floor(uv.min(axis=0)).astype(int) - 1, 0)
+        x1, y1 = np.minimum(np.ceil(uv.max(axis=0)).astype(int) + 2, [img.shape[1], img.shape[0]])
+        if x1 <= x0 or y1 <= y0:
+            return  # out of view
+        to_roi = np.array([[1, 0, -x0], [0, 1, -y0], [0, 0, 1.0]]) @ to_px  # warp only the marker's box
+        size = (int(x1 - x0), int(y1 - y0))
+        ink = cv2.warpPerspective(printed.astype(np.float32) / 255, to_roi, size, flags=cv2.INTER_LINEAR)
+        inside = cv2.warpPerspective(np.ones(printed.shape, np.uint8), to_roi, size,
+                                     flags=cv2.INTER_NEAREST) > 0
+        roi = img[y0:y1, x0:x1]
+        roi[inside] = (255 * (_INK + (_PAPER - _INK) * ink[inside]))[:, None]
 
     @cached_property
     def _noise(self) -> tuple[np.ndarray, np.ndarray]:
@@ -236,6 +300,10 @@ class OverheadCamera:
         if self.ss == 1:
             return canvas
         return cv2.resize(canvas, (self.config.width_px, self.config.height_px), interpolation=cv2.INTER_AREA)
+
+
+def _dictionary(name: str):
+    return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name))
 
 
 def _paint_capsule(img: np.ndarray, a: np.ndarray, b: np.ndarray, ra: float, rb: float, colour) -> None:
