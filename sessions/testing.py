@@ -10,9 +10,11 @@ Run as ``python -m sessions.testing COMMAND ...`` (the tests start it with ``sub
 
 - ``hold-lock DB SESSION``: open the session for writing, print ``ready``, wait until killed;
 - ``hold-exclusive DB``: hold an exclusive SQLite transaction on DB (another program locking the file);
-- ``run DB SESSION [KILL]``: resume the session with ``core.runner.SessionRunner`` on the synthetic
-  executor and sensor; ``KILL`` = ``point:n`` sends SIGKILL to itself at the n-th (1-based) arrival at
-  ``point`` — see :data:`KILL_POINTS`.  :func:`fork_resume` does the same in a forked child.
+- ``run DB SESSION [KILL] [--hold-at-end]``: resume the session with ``core.runner.SessionRunner`` on
+  the synthetic executor and sensor; ``KILL`` = ``point:n`` sends SIGKILL to itself at the n-th
+  (1-based) arrival at ``point`` — see :data:`KILL_POINTS`.  :func:`fork_resume` does the same in a
+  forked child.  ``--hold-at-end``: after the last trial, print ``ended`` and wait to be killed instead
+  of marking the session finished (a kill from outside at a random time then always lands mid-session).
 """
 
 from __future__ import annotations
@@ -162,7 +164,8 @@ def drive(runner) -> None:
 
 
 # -- child-process commands -----------------------------------------------------------------------
-def resume_synthetic(db: str, session: int, kill: str = "", move_s: float = 0.02) -> int:
+def resume_synthetic(db: str, session: int, kill: str = "", move_s: float = 0.02, *,
+                     hold_at_end: bool = False) -> int:
     """Resume ``session`` (taking a stale lock over) and run it to its end on the synthetic pair; the
     ``run`` command, and the body of :func:`fork_resume`."""
     from core.runner import SessionConfig, SessionRunner
@@ -183,6 +186,9 @@ def resume_synthetic(db: str, session: int, kill: str = "", move_s: float = 0.02
     executor, sensor = synthetic_pair(config.seed, log.records(), move_s=move_s, kill=switch)
     print("started", flush=True)
     drive(SessionRunner(config, executor, sensor, log))
+    if hold_at_end:
+        print("ended", flush=True)
+        time.sleep(3600)
     log.set_status("finished", "synthetic run complete")
     log.close()
     return 0
@@ -232,8 +238,9 @@ def main(argv: list[str]) -> int:
     if command == "hold-exclusive":
         return _hold_exclusive(*rest)
     if command == "run":
-        db, session, *kill = rest
-        return resume_synthetic(db, int(session), *kill)
+        hold = "--hold-at-end" in rest
+        db, session, *kill = (a for a in rest if a != "--hold-at-end")
+        return resume_synthetic(db, int(session), *kill, hold_at_end=hold)
     raise SystemExit(f"unknown command {command!r}")
 
 

@@ -10,8 +10,15 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def _lint_imports() -> str | None:
+    """import-linter's script beside this interpreter (a venv's Python run without activating the venv
+    has its scripts off PATH), else on PATH."""
+    beside = Path(sys.executable).with_name("lint-imports")
+    return str(beside) if beside.is_file() else shutil.which("lint-imports")
+
+
 def test_import_contracts_hold():
-    lint_imports = shutil.which("lint-imports")
+    lint_imports = _lint_imports()
     assert lint_imports, "import-linter is a test dependency: pip install -e '.[test]'"
     result = subprocess.run([lint_imports], cwd=ROOT, capture_output=True, text=True)
     assert result.returncode == 0, result.stdout + result.stderr

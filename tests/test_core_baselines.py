@@ -48,6 +48,7 @@ def run(learner, seed: int, trials: int) -> float:
     return bump(learner.best())
 
 
+@pytest.mark.slow
 def test_bo_finds_the_optimum_region_better_than_random_at_equal_trials():
     seeds = range(6)
     bo = np.array([run(BayesOpt(SPACE), s, 30) for s in seeds])

@@ -22,9 +22,10 @@ from robot.emulator.testing import EmulatorError, EmulatorProcess
 pytestmark = pytest.mark.timeout(60)
 
 Q0 = (0.0, -1.57, 1.57, -1.57, -1.57, 0.0)
+UNLOCK_DELAY_S = 2.0
 
 
-def wait_until(condition, timeout_s: float = 3.0) -> bool:
+def wait_until(condition, timeout_s: float = 10.0) -> bool:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if condition():
@@ -164,8 +165,11 @@ def test_servoj_stream_arrives_in_order_with_its_arguments(controller):
 
 def test_watchdog_expiry_stops_the_program(emu):
     with clients(emu.host) as ur:
-        assert ur.c.setWatchdog(20.0)  # expects an update of the command register every 50 ms
-        for _ in range(10):
+        # 5 Hz: an update of the command register every 200 ms; kicked every 10 ms for two of its periods
+        # (a 200 ms gap between two kicks would take a badly overloaded machine)
+        assert ur.c.setWatchdog(5.0)
+        t_end = time.monotonic() + 0.4
+        while time.monotonic() < t_end:
             assert ur.c.kickWatchdog()
             time.sleep(0.01)
         assert ur.c.isProgramRunning()
@@ -179,7 +183,9 @@ def test_watchdog_expiry_stops_the_program(emu):
 
 
 def test_protective_stop_refuses_motion_until_unlocked_and_reuploaded():
-    with EmulatorProcess(unlock_delay_s=0.3) as e, clients(e.host) as ur:
+    # The early unlock must come within the controller's pause after the stop: 2 s leaves room for a
+    # loaded machine between the injection and that attempt.
+    with EmulatorProcess(unlock_delay_s=UNLOCK_DELAY_S) as e, clients(e.host) as ur:
         db = dashboard_client.DashboardClient(e.host)
         db.connect()
         try:
@@ -192,7 +198,7 @@ def test_protective_stop_refuses_motion_until_unlocked_and_reuploaded():
             with pytest.raises(RuntimeError, match="Cannot unlock protective stop"):
                 db.unlockProtectiveStop()  # too early: the controller insists on a pause
             assert ur.r.isProtectiveStopped()
-            time.sleep(0.3)
+            time.sleep(UNLOCK_DELAY_S)  # the pause the controller insists on (counted from the stop)
             db.closeSafetyPopup()
             db.unlockProtectiveStop()
             assert wait_until(lambda: not ur.r.isProtectiveStopped())
@@ -230,8 +236,8 @@ def test_emergency_stop_then_release_and_power_on():
 def test_dropped_connection_is_seen_and_reconnect_works(emu):
     with clients(emu.host, control=False) as ur:
         emu.inject("drop_connection", refuse_s=0.3)
-        assert wait_until(lambda: not ur.r.isConnected(), 3.0)
-        time.sleep(0.4)
+        assert wait_until(lambda: not ur.r.isConnected())
+        assert wait_until(lambda: emu.state()["listening"])  # the refusal is over
         assert ur.r.reconnect()
         assert ur.r.isConnected()
         t0 = ur.r.getTimestamp()

@@ -256,7 +256,7 @@ def test_dropped_connection_mid_stream_then_reconnect():
         assert not [row for row in rec["servo"] if row[0] > t_drop]  # ur_rtde did not sneak one in
         with pytest.raises(URConnectionError):
             arm.joint_positions_rad()
-        time.sleep(0.6)
+        assert _wait(lambda: emu.state()["listening"], 10.0)  # the emulator accepts connections again
         arm.reconnect()
         q = arm.joint_positions_rad()
         assert np.isfinite(q).all()

@@ -101,6 +101,7 @@ def test_other_sessions_are_not_blocked(session):
         child.wait()
 
 
+@pytest.mark.slow
 def test_probing_the_lock_state_never_makes_an_opener_fail(session):
     store, sid = session
     stop, probing = threading.Event(), threading.Event()

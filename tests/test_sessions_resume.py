@@ -2,8 +2,9 @@
 
 Each test kills a child process that drives ``core.runner.SessionRunner`` on the synthetic executor and
 sensor — forked from the test at fixed points, or a fresh ``python -m sessions.testing run`` at random
-times — resumes it in a fresh interpreter, and compares the final trial sequence with an uninterrupted
-in-process run of the same configuration and seed.
+moments after given numbers of trials (waited for, not timed) — resumes it in a fresh interpreter, and
+compares the final trial sequence with an uninterrupted in-process run of the same configuration and
+seed.
 """
 
 import copy
@@ -54,8 +55,9 @@ def _session(tmp_path):
     return store, store.create_session("synthetic", CONFIG, backend="synthetic")
 
 
-def _child(store, sid, kill=""):
-    command = [sys.executable, "-m", "sessions.testing", "run", str(store.path), str(sid), kill]
+def _child(store, sid, kill="", hold_at_end=False):
+    command = [sys.executable, "-m", "sessions.testing", "run", str(store.path), str(sid), kill,
+               *(["--hold-at-end"] if hold_at_end else [])]
     return subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -101,6 +103,7 @@ def _finish_and_compare(store, sid, reference, interrupted):
     assert store.get_session(sid).status == "finished"
 
 
+@pytest.mark.slow
 def test_sigkill_at_each_point_then_resume_gives_the_uninterrupted_sequence(tmp_path, reference):
     store, sid = _session(tmp_path)
     interrupted, phases_hit = [], set()
@@ -119,22 +122,33 @@ def test_sigkill_at_each_point_then_resume_gives_the_uninterrupted_sequence(tmp_
     _finish_and_compare(store, sid, reference, interrupted)
 
 
+def _finished_trials(log) -> int:
+    return sum(r.status in (TrialStatus.DONE, TrialStatus.FAILED) for r in log.records())
+
+
+@pytest.mark.slow
 def test_sigkill_at_random_times_then_resume_gives_the_uninterrupted_sequence(tmp_path, reference):
+    """Four kills, each at a random moment (up to two trials' time) after a random number of trials has
+    been committed — the numbers drawn in advance, the trials waited for: however loaded the machine,
+    every kill lands in the session, and wherever the child is then (inside SQLite, the learner, a
+    sleep), nothing committed is lost."""
     store, sid = _session(tmp_path)
     rng = random.Random(2026)
     log = store.open_log(sid, writer=False)
-    kills = 0
-    for _ in range(4):
-        p = _child(store, sid)
+    after = sorted(rng.sample(range(len(reference) - 1), 4))
+    for n in after:
+        p = _child(store, sid, hold_at_end=True)
         assert p.stdout.readline().strip() == "started", p.stderr.read()
-        time.sleep(rng.uniform(0.0, 0.2))
+        deadline = time.monotonic() + 60
+        while _finished_trials(log) < n and p.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.005)
+        assert p.poll() is None, f"the run ended before {n} trials: {p.stderr.read()}"
+        assert _finished_trials(log) >= n, f"fewer than {n} trials within 60 s"
+        time.sleep(rng.uniform(0.0, 0.04))  # SyntheticExecutor: 0.02 s per trial
         p.send_signal(signal.SIGKILL)
         p.communicate(timeout=60)
-        if p.returncode == 0:
-            break  # it finished before the kill came
-        assert p.returncode == -signal.SIGKILL
-        kills += 1
-    assert kills >= 3  # the run takes longer than the delays: the kills landed mid-session
+        assert p.returncode == -signal.SIGKILL  # held at the end at the latest: never finished
+        assert store.get_session(sid).status != "finished"
     records = log.records()
     interrupted = [r.idx for r in records if r.status in (TrialStatus.RUNNING, TrialStatus.INTERRUPTED)]
     _finish_and_compare(store, sid, reference, interrupted)

@@ -138,6 +138,7 @@ def test_energy_decays_at_the_same_rate_per_second_when_the_step_is_halved():
     assert rate_half == pytest.approx(rate_1ms, rel=0.15)
 
 
+@pytest.mark.slow
 def test_horizontal_sheet_falls_at_its_drag_terminal_speed():
     """A sheet falling face-on reaches v = sqrt(2 sigma g / (rho Cd))."""
     rest, tris = _sheet()

@@ -92,6 +92,7 @@ def test_grasp_patch_tracks_the_tool():
     assert checked.plan is plan
 
 
+@pytest.mark.slow
 def test_same_seed_same_result_and_seeds_differ():
     finals = []
     for seed in (4, 4, 5):
@@ -114,6 +115,7 @@ def test_garment_settles_on_the_table_still_held():
     assert scene.flat_area_m2 == world.mesh.flat_area_m2 and len(scene.occluders) == 6
 
 
+@pytest.mark.slow
 def test_a_fling_covers_more_than_merely_lowering():
     flung, lowered = [], []
     for seed in range(3):

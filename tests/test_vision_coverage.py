@@ -41,6 +41,7 @@ def test_coverage_of_known_areas(red):
         assert iou > 0.97
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("size", [(1080, 1920), (2160, 3840)])
 def test_downsampled_mask_is_within_half_a_point_of_full_resolution(size):
     rng = np.random.default_rng(7)

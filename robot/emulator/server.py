@@ -323,7 +323,8 @@ class EmulatorServer:
             return self.ctrl.record.counts()
         if op == "state":
             return {**self.ctrl.state(), "overruns": self.overruns,
-                    "clients": sorted(c.kind for c in self.clients.values())}
+                    "clients": sorted(c.kind for c in self.clients.values()),
+                    "listening": bool(self.listeners)}  # False while a drop_connection refuses
         if op == "clear":
             self.ctrl.record = Record(self.ctrl.record.limit)
             return None
