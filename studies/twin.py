@@ -53,8 +53,9 @@ def twin_stack(garment: str, grasp: str | None, seed: int, overrides: Mapping | 
     from robot.config import MotionConfig, SafetyLimits
     from robot.executor import ArmFlingExecutor
     from robot.safety import SafetyChecker
-    from robot.sim.camera import TABLE_BOX_M, OverheadCamera
+    from robot.sim.camera import CameraConfig, OverheadCamera, TableMarker
     from robot.sim.garments import get_garment
+    from robot.sim.scene import CORNER_MARKERS_M, TABLE_BOX_M
     from robot.sim.world import TwinConfig, TwinWorld
     from vision.calibration import auto_calibrate
     from vision.camera import CallableSource
@@ -67,7 +68,8 @@ def twin_stack(garment: str, grasp: str | None, seed: int, overrides: Mapping | 
     checker = SafetyChecker(SafetyLimits.for_motion(motion))
     world = TwinWorld(spec, seed, motion, sim_config, limits=checker.limits)
     executor = ArmFlingExecutor(world.arm, motion, checker)
-    camera = OverheadCamera()
+    markers = tuple(TableMarker(i, xy) for i, xy in enumerate(CORNER_MARKERS_M))
+    camera = OverheadCamera(CameraConfig(markers=markers))  # as the console's twin camera
     rng = np.random.default_rng(seed + 1)
     source = CallableSource(lambda: camera.render(world.scene(), rng), name="twin overhead camera")
     try:
