@@ -10,7 +10,7 @@ import pytest
 from core.protocols import CameraError, CoverageReading, CoverageSensor
 from vision.calibration import CalibrationError, HSVCalibration, HSVRange, auto_calibrate
 from vision.camera import CallableSource
-from vision.coverage import CameraCoverageSensor, CoverageSettings, measure_coverage
+from vision.coverage import CameraCoverageSensor, CoverageSettings, mask_overlay, measure_coverage
 from vision.synthetic import SyntheticGarment, synthetic_frame
 from vision.table import TableRegion
 
@@ -136,6 +136,12 @@ def test_overlay_tints_the_mask(red):
     far = np.zeros_like(inside)
     far[H // 2 - 50:H // 2 + 50, 20:60] = True
     assert not (far & inside).any() and np.array_equal(over[far], frame[far])
+    # a session's stored frame and mask (PNG: lossless) give the picture the live measurement gave
+    _, png = cv2.imencode(".png", r.mask)
+    stored = cv2.imdecode(png, cv2.IMREAD_GRAYSCALE)
+    assert np.array_equal(mask_overlay(frame, stored, f"{100 * r.coverage:.1f} %"), over)
+    with pytest.raises(ValueError, match="mask is 640x360 but the frame is 1280x720"):
+        mask_overlay(frame, stored[::2, ::2])
 
 
 def test_camera_coverage_sensor_over_a_callable_source(red):

@@ -8,7 +8,7 @@ import pytest
 from sessions.store import Store
 from vision.calibration import HSVCalibration, HSVRange
 from vision.coverage import measure_coverage
-from vision.table import ArucoSpec, RegionError, TableRegion, detect_aruco
+from vision.table import ArucoSpec, RegionError, TableRegion, detect_aruco, draw_region
 
 TABLE_MM = (900.0, 600.0)  # between the marker centres
 OFFSET = 100  # canvas px (= mm) from the canvas corner to the top-left marker centre
@@ -179,3 +179,21 @@ def test_regions_set_wrongly_are_refused_naming_the_problem():
         TableRegion([(0, 0), (100, 0), (100, 100)], (200, 200), kind="aruco")
     with pytest.raises(RegionError, match="4 distinct ids"):
         ArucoSpec(marker_ids=(0, 1, 1, 2))
+
+
+def test_the_region_and_the_markers_found_are_drawn_where_they_lie():
+    canvas, _ = _canvas()
+    frame, _ = _view(canvas, POSES[0])
+    search = detect_aruco(frame)
+    region = search.region()
+    drawn = draw_region(frame, region.polygon_px, markers=[m for m in search.corners if m], selected=2,
+                        thickness_px=6)
+    assert drawn.shape == frame.shape and not np.array_equal(drawn, frame)
+    x, y = np.round(region.polygon_px[2]).astype(int)
+    assert tuple(drawn[y, x]) == (0, 0, 255)  # the selected corner, red
+    x, y = np.round(region.polygon_px[0]).astype(int)
+    assert tuple(drawn[y, x]) == (0, 255, 0)  # another corner, green
+    mid = np.round(search.corners[1].corners_px[:2].mean(axis=0)).astype(int)  # on marker 1's outline
+    assert tuple(drawn[mid[1], mid[0]]) == (0, 200, 255)
+    far = (slice(5, 40), slice(5, 40))  # nothing drawn far from the region and markers
+    assert np.array_equal(drawn[far], frame[far])

@@ -214,24 +214,32 @@ class CoverageResult:
 
     def overlay(self, color_bgr: tuple[int, int, int] = (255, 0, 255), alpha: float = 0.45) -> np.ndarray:
         """The frame with the garment mask tinted, its contour drawn and the coverage written."""
-        out = self.frame.copy()
-        m = self.mask > 0
-        tint = np.array(color_bgr, np.float32)
-        out[m] = (out[m].astype(np.float32) * (1 - alpha) + tint * alpha).astype(np.uint8)
-        g = self.segmentation.geometry
-        contours, _ = cv2.findContours(self.segmentation.mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-        offset = np.array([g.crop[0], g.crop[1]]) + (g.scale - 1) / 2
-        thick = max(2, self.frame.shape[0] // 360)
-        scaled = [(c * g.scale + offset).astype(np.int32) for c in contours]
-        cv2.drawContours(out, scaled, -1, color_bgr, thick)
         text = f"{100 * self.coverage:.1f} %" + (" (over reference)" if self.over_reference else "")
-        cv2.putText(out, text, (20, 20 + 20 * thick), cv2.FONT_HERSHEY_SIMPLEX, thick / 2, (255, 255, 255),
-                    thick, cv2.LINE_AA)
-        return out
+        return mask_overlay(self.frame, self.mask, text, color_bgr, alpha)
 
     def to_reading(self) -> CoverageReading:
         return CoverageReading(coverage=self.coverage, warnings=self.warnings,
                                over_reference=self.over_reference, frame=self.frame, mask=self.mask)
+
+
+def mask_overlay(frame: np.ndarray, mask: np.ndarray, text: str = "",
+                 color_bgr: tuple[int, int, int] = (255, 0, 255), alpha: float = 0.45) -> np.ndarray:
+    """``frame`` with ``mask`` (0/255 or bool, the frame's size) tinted, its outline drawn and ``text``
+    written: a live measurement, or one read back from a session's stored frame and mask."""
+    if mask.shape[:2] != frame.shape[:2]:
+        raise ValueError(f"mask is {mask.shape[1]}x{mask.shape[0]} but the frame is "
+                         f"{frame.shape[1]}x{frame.shape[0]}")
+    out = frame.copy() if frame.ndim == 3 else cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
+    m = np.asarray(mask) > 0
+    tint = np.array(color_bgr, np.float32)
+    out[m] = (out[m].astype(np.float32) * (1 - alpha) + tint * alpha).astype(np.uint8)
+    contours, _ = cv2.findContours(m.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    thick = max(2, frame.shape[0] // 360)
+    cv2.drawContours(out, contours, -1, color_bgr, thick)
+    if text:
+        cv2.putText(out, text, (20, 20 + 20 * thick), cv2.FONT_HERSHEY_SIMPLEX, thick / 2, (255, 255, 255),
+                    thick, cv2.LINE_AA)
+    return out
 
 
 def measure_coverage(frame: np.ndarray, calibration: HSVCalibration, region: TableRegion | None = None,

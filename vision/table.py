@@ -328,6 +328,29 @@ def detect_aruco(frame: np.ndarray, spec: ArucoSpec | None = None) -> ArucoSearc
     return ArucoSearch(spec, (frame.shape[1], frame.shape[0]), markers)
 
 
+def draw_region(frame: np.ndarray, polygon_px: np.ndarray | None, *, markers: Sequence[ArucoMarker] = (),
+                selected: int | None = None, thickness_px: int = 2) -> np.ndarray:
+    """A copy of ``frame`` with the region's outline and numbered corners (``selected`` ringed), and the
+    outline and id of each ArUco marker found: what the operator checks before calibrating.  Lines are
+    ``thickness_px`` wide: a preview in a terminal shows many frame pixels per cell."""
+    out = frame.copy() if frame.ndim == 3 else cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
+    t = max(1, int(thickness_px))
+    for m in markers:
+        cv2.polylines(out, [np.round(m.corners_px).astype(np.int32)], True, (0, 200, 255), t, cv2.LINE_AA)
+        x, y = np.round(m.centre_px).astype(int)
+        cv2.putText(out, str(m.marker_id), (x + 2 * t, y - 2 * t), cv2.FONT_HERSHEY_SIMPLEX, t / 3,
+                    (0, 200, 255), max(1, t // 2), cv2.LINE_AA)
+    if polygon_px is not None:
+        pts = np.round(np.asarray(polygon_px, float)).astype(np.int32)
+        cv2.polylines(out, [pts], True, (0, 255, 0), t, cv2.LINE_AA)
+        for i, (x, y) in enumerate(pts):
+            colour = (0, 0, 255) if i == selected else (0, 255, 0)
+            cv2.circle(out, (int(x), int(y)), 3 * t if i == selected else 2 * t, colour, -1, cv2.LINE_AA)
+            cv2.putText(out, str(i + 1), (int(x) + 3 * t, int(y) + 3 * t), cv2.FONT_HERSHEY_SIMPLEX, t / 3,
+                        colour, max(1, t // 2), cv2.LINE_AA)
+    return out
+
+
 def _diagonal_crossing(c: np.ndarray) -> np.ndarray:
     """Where the marker's diagonals cross: its true centre under perspective (the corners' mean is not)."""
     d1, d2 = c[2] - c[0], c[3] - c[1]
