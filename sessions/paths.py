@@ -66,3 +66,13 @@ def describe_locations(db_path: Path) -> dict[str, str]:
     else:
         source = "--db"
     return {"database": str(db_path), "files": str(data_dir_for(db_path)), "chosen_by": source}
+
+
+def display_path(path: str | os.PathLike) -> str:
+    """``path`` as the operator reads it: under the home directory as ``~/...`` (shorter in an 80-column
+    terminal), else absolute."""
+    p = Path(path).absolute()
+    try:
+        return "~/" + p.relative_to(Path.home()).as_posix()
+    except ValueError:
+        return str(p)

@@ -8,6 +8,7 @@ from sessions.paths import (
     default_data_dir,
     default_db_path,
     describe_locations,
+    display_path,
     resolve_db_path,
 )
 from sessions.store import Store
@@ -55,3 +56,10 @@ def test_bench_runs_small_and_reports_what_it_measured(tmp_path):
     assert figures["resume"]["trials"] == 40 and figures["resume"]["resume"]["n"] == 2
     assert figures["resume"]["median_s"] > 0 and isinstance(figures["resume"]["meets_target"], bool)
     assert list(tmp_path.iterdir()) == []  # its temporary databases are gone
+
+
+def test_paths_are_shown_home_relative(tmp_path, monkeypatch):
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert display_path(tmp_path / "home" / ".local" / "share" / "flinglab" / "flinglab.sqlite") == \
+        "~/.local/share/flinglab/flinglab.sqlite"
+    assert display_path(tmp_path / "elsewhere" / "lab.sqlite") == str(tmp_path / "elsewhere" / "lab.sqlite")
