@@ -1,0 +1,65 @@
+"""What a trial's measurement looked like: its stored overhead frame with the garment mask laid over it,
+read back from the session's files, shrunk for a half-block view.  The Learning screen shows the last
+trial's (so a wrong measurement is marked invalid or corrected on sight), Review pages through them all.
+
+Reading and shrinking run in a thread worker: a PNG decode and an area resize of a 4K frame take tens of
+milliseconds, which the UI thread must not pay (the half-block widget then only bins a small image).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from core.protocols import TrialRecord, TrialStatus
+
+MAX_WIDTH_PX = 320  # a half-block view of 160 columns; any terminal shows fewer
+
+
+@dataclass(frozen=True)
+class TrialPicture:
+    idx: int
+    image: np.ndarray | None  # BGR, at most MAX_WIDTH_PX wide; None when nothing was stored
+    caption: str
+
+
+def caption(record: TrialRecord) -> str:
+    """``trial 12 · mab · coverage 63.2 %`` with what the operator did to it (invalid, corrected)."""
+    head = f"trial {record.idx} · {record.phase.value}"
+    if record.status is TrialStatus.DONE and record.coverage is not None:
+        head += f" · coverage {record.coverage:.1%}"
+    else:
+        head += f" · {record.status.value}" + (f" ({record.failure.value})" if record.failure else "")
+    if record.invalid:
+        head += f" · INVALID: {record.invalid_reason}"
+    if record.note:
+        head += f" · note: {record.note}"
+    return head
+
+
+def trial_picture(record: TrialRecord, paths: dict[str, Path], max_width_px: int = MAX_WIDTH_PX
+                  ) -> TrialPicture:
+    """The picture of ``record`` from its stored image ``paths`` (``SqliteTrialLog.image_paths``)."""
+    import cv2
+
+    from vision.coverage import mask_overlay
+
+    text = caption(record)
+    frame_path = paths.get("frame")
+    frame = cv2.imread(str(frame_path), cv2.IMREAD_COLOR) if frame_path else None
+    if frame is None:
+        why = "no frame stored" if not frame_path else f"cannot read {frame_path}"
+        return TrialPicture(record.idx, None, f"{text} · {why}")
+    mask_path = paths.get("mask")
+    mask = cv2.imread(str(mask_path), cv2.IMREAD_GRAYSCALE) if mask_path else None
+    if mask is not None and mask.shape == frame.shape[:2]:
+        frame = mask_overlay(frame, mask)
+    else:
+        text += " · no mask stored"
+    h, w = frame.shape[:2]
+    if w > max_width_px:
+        frame = cv2.resize(frame, (max_width_px, max(1, round(h * max_width_px / w))),
+                           interpolation=cv2.INTER_AREA)
+    return TrialPicture(record.idx, frame, text)
