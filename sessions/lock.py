@@ -40,9 +40,12 @@ class LockHolder:
     since: float  # seconds since the epoch
 
     def describe(self, now: float | None = None) -> str:
+        return f"pid {self.pid} on host {self.host} since {self.since_text(now)}"
+
+    def since_text(self, now: float | None = None) -> str:
         when = datetime.fromtimestamp(self.since, UTC).strftime("%Y-%m-%d %H:%M:%S UTC")
         ago = max(0.0, (now if now is not None else time.time()) - self.since)
-        return f"pid {self.pid} on host {self.host} since {when} ({_ago(ago)} ago)"
+        return f"{when} ({_ago(ago)} ago)"
 
 
 class SessionLocked(StoreError):
@@ -55,6 +58,27 @@ class SessionLocked(StoreError):
         self.session_id = session_id
         self.holder = holder
         self.stale = stale
+
+    def for_operator(self) -> str:
+        """What happened and what to do, in a lab's words (``str()`` speaks to a programmer)."""
+        h, sid = self.holder, self.session_id
+        if h is None:
+            return (f"Session {sid} is being opened by another program right now. Only one console can run a "
+                    "session: wait for it, or close it.")
+        here = h.host == socket.gethostname()
+        since = f"since {h.since_text()}"
+        if not self.stale:
+            where = "this computer" if here else f"host {h.host}"
+            return (f"Session {sid} is open in another console: process {h.pid} on {where}, {since}. Only "
+                    "one console can run a session: close it there first, or open this session there.")
+        redo = ("Its last trial may have been cut short: resuming records that trial as interrupted and does "
+                "its action again. Nothing that was committed is lost.")
+        if here:
+            return (f"Session {sid} was left open by a console that is no longer running (process {h.pid} on "
+                    f"this computer, {since}). {redo}")
+        return (f"Session {sid} was left open by a console on host {h.host} (process {h.pid}, {since}). This "
+                f"computer cannot tell whether that console still runs: make sure no console on {h.host} has "
+                f"this session open before resuming it here. {redo}")
 
 
 def lock_file_path(data_dir: Path, session_id: int) -> Path:

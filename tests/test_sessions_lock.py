@@ -14,7 +14,7 @@ import pytest
 
 from core.params import ParamSpace
 from core.protocols import Phase, TrialRecord
-from sessions.lock import SessionLocked
+from sessions.lock import LockHolder, SessionLocked
 from sessions.store import Store
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -50,6 +50,9 @@ def test_second_process_is_refused_with_the_holder_named_then_stale_lock_taken_o
         msg = str(e)
         assert f"pid {child.pid}" in msg and socket.gethostname() in msg and " UTC " in msg
         assert str(store.path) in msg and f"session {sid}" in msg
+        words = e.for_operator()
+        assert words.startswith(f"Session {sid} is open in another console: process {child.pid} on this "
+                                "computer, since ") and "close it there first" in words
         with pytest.raises(SessionLocked) as again:  # take_over does not break a live lock
             store.open_log(sid, take_over=True)
         assert not again.value.stale
@@ -65,6 +68,10 @@ def test_second_process_is_refused_with_the_holder_named_then_stale_lock_taken_o
         store.open_log(sid)
     assert err.value.stale and err.value.holder.pid == child.pid
     assert "no longer running" in str(err.value) and "take_over=True" in str(err.value)
+    words = err.value.for_operator()
+    assert words.startswith(f"Session {sid} was left open by a console that is no longer running (process "
+                            f"{child.pid} on this computer, since ")
+    assert "records that trial as interrupted" in words and "take_over" not in words
     info = store.get_session(sid)
     assert (info.lock_state, info.display_status, info.needs_resume) == ("stale", "interrupted", True)
     log = store.open_log(sid, take_over=True)
@@ -123,3 +130,11 @@ def test_probing_the_lock_state_never_makes_an_opener_fail(session):
         stop.set()
         t.join()
     assert states <= {"held", "free"} and "held" in states
+
+
+def test_a_lock_left_on_another_host_asks_the_operator_to_check_there(tmp_path):
+    left = LockHolder("lab-pc-2", 4242, time.time() - 3600)
+    e = SessionLocked("…", tmp_path / "lab.sqlite", 5, left, stale=True)
+    words = e.for_operator()
+    assert words.startswith("Session 5 was left open by a console on host lab-pc-2 (process 4242, since ")
+    assert "(60 min ago)" in words and "make sure no console on lab-pc-2 has this session open" in words
