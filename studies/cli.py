@@ -26,6 +26,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--db", default=argparse.SUPPRESS,
                    help="session database for the runs (default: OUT/studies.sqlite)")
     p.add_argument("--workers", type=int, default=None, help="local worker processes (default: one per core)")
+    p.add_argument("--estimate", action="store_true",
+                   help="print the trial count and the expected run time (one trial timed here); run nothing")
     p.add_argument("--ray", default=None, metavar="ADDRESS",
                    help="run on a Ray cluster (ADDRESS, e.g. ray://head:10001 or auto) or 'local' "
                         "(needs flinglab[cluster])")
@@ -59,7 +61,7 @@ def study_cli(args) -> int:
     trials = {m.NAME: m.estimate(ctx) for m in modules}
     err.print(f"{', '.join(names)} · {ctx.describe()} · at most {sum(trials.values()):,} trials "
               f"({', '.join(f'{k} {v:,}' for k, v in trials.items())})")
-    if preset.name == "paper":
+    if preset.name == "paper" or args.estimate:
         workers = args.workers or os.cpu_count() or 1
         per_trial = probe_trial_s()
         hours = sum(trials.values()) * per_trial / workers / 3600
@@ -67,6 +69,8 @@ def study_cli(args) -> int:
         err.print(f"[b]expected run time: about {hours:.1f} h[/b] ({per_trial:.1f} s per T-shirt trial "
                   f"measured here just now, {workers} worker(s){ray_note}"
                   "); Ctrl-C stops it, the same command resumes it")
+    if args.estimate:
+        return 0
     outcomes = []
     dispatcher = None
     try:

@@ -199,9 +199,22 @@ def run_study(module: Any, ctx: StudyContext, store: Store, dispatcher, out_dir:
     (out_dir / name / "run.json").write_text(json.dumps({
         "study": name, "preset": ctx.preset.name, "seeds": ctx.seeds, "wall_s": round(wall, 1),
         "runs_run": ran, "runs_skipped": skipped, "trials_run": trials, "dispatcher": dispatcher.label,
-        "load_average": list(os.getloadavg()), "database": str(store.path), "runs": where,
+        "load_average": list(os.getloadavg()), "flinglab_commit": _commit(), "database": str(store.path),
+        "runs": where,
     }, indent=2) + "\n")
     return StudyOutcome(name, path, wall, ran, skipped, trials, report.claims)
+
+
+def _commit() -> str | None:
+    """The git commit of the code that ran (run.json: which twin produced the numbers)."""
+    import subprocess
+
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).resolve().parent,
+                             capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None if out.returncode == 0 else None
 
 
 def study_module(name: str):

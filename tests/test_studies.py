@@ -129,7 +129,7 @@ def test_killed_study_restarts_to_the_same_report(tmp_path, reference):
 @pytest.mark.slow
 def test_every_study_end_to_end_on_a_tiny_twin(tmp_path):
     args = type("Args", (), {"name": "all", "preset": "tiny", "seeds": None, "out": str(tmp_path),
-                             "workers": 1, "ray": None})()
+                             "workers": 1, "ray": None, "estimate": False})()
     assert study_cli(args) == 0
     index = (tmp_path / "README.md").read_text()
     with Store(tmp_path / "studies.sqlite") as store:
@@ -155,6 +155,18 @@ def test_every_study_end_to_end_on_a_tiny_twin(tmp_path):
         with pytest.raises(StudyError, match="other settings"):
             run_study(study_module("stopping"), StudyContext(PRESETS["quick"], 1), store, InlineDispatcher(),
                       tmp_path)
+
+
+def test_paper_preset_says_its_expected_run_time(tmp_path, capsys):
+    from console.cli import main
+
+    assert main(["study", "priors", "--preset", "paper", "--estimate", "--out", str(tmp_path)]) == 0
+    err = capsys.readouterr().err
+    assert "expected run time: about" in err and "s per T-shirt trial" in err
+    # 30 training garments x 50 trials, then 6 test garments x 3 priors x 20 seeds x two sessions of at
+    # most 50 MAB trials and 20 evaluation flings, one with 2 x 5 x 3 CEM trials between
+    assert "at most 62,700 trials" in err, err
+    assert not (tmp_path / "studies.sqlite").exists()  # nothing ran
 
 
 def test_cli_refuses_bad_counts(tmp_path, capsys):
