@@ -11,12 +11,16 @@ limit; nothing is sent.  All checks are vectorised over the samples.
 
 An approved plan comes back as a ``CheckedPlan`` whose sample arrays are made read-only, and is
 registered so that :meth:`SafetyChecker.check_start` (the arm's last-moment check) can tell it from a
-``CheckedPlan`` built by hand.
+``CheckedPlan`` built by hand.  Only an approved plan can be pickled (to reach the UR5 driver's own
+process, ``robot.ur5``); it arrives approved there, read-only again, and that process's
+``check_start`` runs against the joints it reads.
 """
 
 from __future__ import annotations
 
+import copyreg
 import math
+import pickle
 import weakref
 
 import numpy as np
@@ -63,22 +67,15 @@ class SafetyChecker:
         q_now = self._joint_vector(current_q_rad, "current joint positions")
         self._check_structure(plan)
         self._check_samples(_Stream(plan), q_now)
-        for seg in plan.segments:
-            for a in (seg.trajectory.q_rad, seg.trajectory.qd_rad_s, seg.trajectory.qdd_rad_s2):
-                a.setflags(write=False)
-        checked = CheckedPlan(plan, q_now.copy(), self.limits.name)
-        key = id(checked)
-        _APPROVED[key] = weakref.ref(checked, lambda _ref, k=key: _APPROVED.pop(k, None))
-        return checked
+        return _approve(plan, q_now.copy(), self.limits.name)
 
     def check_start(self, checked: CheckedPlan, q_now_rad) -> None:
         """The arm's last check before it moves: an approved plan, these limits, the arm where the plan
         starts (within ``continuity_tol_rad``)."""
-        if not isinstance(checked, CheckedPlan):
-            raise SafetyViolation(f"expected a CheckedPlan, got {type(checked).__name__}")
-        ref = _APPROVED.get(id(checked))
-        if ref is None or ref() is not checked:
-            raise SafetyViolation("this CheckedPlan was not approved by SafetyChecker.check_plan")
+        if not is_approved(checked):
+            raise SafetyViolation("this CheckedPlan was not approved by SafetyChecker.check_plan"
+                                  if isinstance(checked, CheckedPlan)
+                                  else f"expected a CheckedPlan, got {type(checked).__name__}")
         if checked.limits_name != self.limits.name:
             raise SafetyViolation(f"the plan was checked against limits {checked.limits_name!r}, "
                                   f"this arm enforces {self.limits.name!r}")
@@ -214,6 +211,32 @@ class SafetyChecker:
         shown = v if what == "position" else abs(v)
         s.fail(k + offset, JOINT_NAMES[j], what, v, float(lim[j]),
                f"{what} {shown:.4g} {unit} {verb} {lim[j]:.4g} {unit}")
+
+
+def is_approved(checked) -> bool:
+    """Whether ``checked`` is a ``CheckedPlan`` that :meth:`SafetyChecker.check_plan` returned."""
+    ref = _APPROVED.get(id(checked))
+    return isinstance(checked, CheckedPlan) and ref is not None and ref() is checked
+
+
+def _approve(plan: CyclePlan, start_q_rad: np.ndarray, limits_name: str) -> CheckedPlan:
+    for seg in plan.segments:
+        for a in (seg.trajectory.q_rad, seg.trajectory.qd_rad_s, seg.trajectory.qdd_rad_s2):
+            a.setflags(write=False)
+    checked = CheckedPlan(plan, start_q_rad, limits_name)
+    key = id(checked)
+    _APPROVED[key] = weakref.ref(checked, lambda _ref, k=key: _APPROVED.pop(k, None))
+    return checked
+
+
+def _reduce_checked(checked: CheckedPlan):
+    if not is_approved(checked):
+        raise pickle.PicklingError("only a CheckedPlan approved by SafetyChecker.check_plan can be sent "
+                                   "to an arm")
+    return _approve, (checked.plan, checked.start_q_rad, checked.limits_name)
+
+
+copyreg.pickle(CheckedPlan, _reduce_checked)
 
 
 def _first(bad: np.ndarray) -> tuple[int, int]:

@@ -1,195 +1,200 @@
-"""The real UR5 behind :class:`robot.arm.Arm`, driven through ``ur_rtde`` (RTDE 30004, dashboard 29999,
-script 30003).
+"""The real UR5 behind :class:`robot.arm.Arm`: the ur_rtde driver (``robot.ur5_driver.URDriver``) in a
+process of its own, so that nothing the console does (Textual, the camera, vision, SQLite, numba
+compiling the twin) can hold the GIL across a servoJ or let the RTDE watchdog expire.
 
-How a checked fling cycle runs (paper, "Motion Primitives and Pipeline"; the paper does not say how the
-motion reaches the robot, so these are this driver's choices):
+The process boundary (this module's choices; the paper does not say how motion reaches the robot):
 
-- MOVE segments (the reset) go out as an asynchronous ``moveJ`` to the segment's last sample at its
-  speed/acceleration; the driver then polls once per control period, so a stop request or a fault is
-  seen within one period while the arm moves on its own.
-- Consecutive STREAM segments (shakes, fling) are one ``servoJ`` stream: one sample per control period
-  (``initPeriod``/``waitPeriod``), ``servoStop`` only where the stream ends, since the fling segments
-  chain at non-zero speed.
-- Before every command the driver reads the controller's state (all local reads of the last RTDE
-  package): a protective or emergency stop ends the cycle with that failure code and nothing more is
-  sent; a lost connection or a control script that no longer runs (watchdog expired, stopped from the
-  pendant) gives ``CONNECTION_LOST``; speed scaling below 100 % during a stream (speed slider, reduced
-  mode) stops the stream and gives ``SPEED_SCALING``, since the garment would not see the planned fling.
-- A stop request (any thread) is seen at the next control period: the stream sends no further sample
-  and calls ``servoStop`` (a move gets ``stopJ``).  A request made while no cycle runs is kept, and the
-  next cycle returns ``STOPPED`` without sending anything: a stop is never lost to a race.
-- The RTDE watchdog (``setWatchdog``) stops the control script when the command register is not
-  updated for 1/``watchdog_min_hz`` s.  Each servoJ updates it; during moves and while idle the driver
-  kicks it (idle: a keep-alive thread), so only a stalled or dead driver trips it.
-- ur_rtde's control client reconnects on its own after a drop and would resend the command; the
-  receive client does not, so the driver checks both before each command and reports the drop.
+- :class:`UR5Arm` starts the driver process with the ``spawn`` start method (a fresh interpreter: the
+  console holds threads, ur_rtde clients and numba state that must never be forked) and keeps the
+  ``Arm`` interface.  Requests go down one pipe and are answered in order: ``execute`` sends the whole
+  ``CheckedPlan`` pickled (its sample arrays as one pickle: ``flinglab bench robot`` measured it
+  against shared memory, and both cost well under a millisecond next to a cycle of seconds), and the
+  reply carries the ``ArmResult`` with its durations, the send time of every servoJ and, after
+  ``CONNECTION_LOST``, its :class:`~robot.ur5_driver.LostCause`.
+- The safety check stays in the caller; only approved plans can be pickled (``robot.safety``), and the
+  driver process re-runs ``check_start`` against the joints it reads before it sends anything.
+- A stop request is a :class:`~robot.ur5_driver.StopFlag` in shared memory, read by the stream loop
+  before every sample: it is never queued behind a plan.
+- Dies safe.  The driver watches its parent: while idle it waits on the pipe at most a quarter of a
+  watchdog period at a time, and the stream and move loops look at ``getppid`` every control period;
+  if the parent is gone it halts the arm (``servoStop``/``stopJ``), closes its clients and exits.  If
+  the driver dies, the reply pipe closes: the cycle ends with ``CONNECTION_LOST``
+  (``LostCause.DRIVER_EXITED``) and :meth:`UR5Arm.reconnect` starts a new driver process.
+- Real time: the driver process asks for ``SCHED_FIFO`` and pins itself to one core (where there is
+  more than one); where the OS refuses it runs normally.  :attr:`UR5Arm.realtime` says what it got, and
+  it is logged on the ``robot.ur5`` logger.
 """
 
 from __future__ import annotations
 
-import contextlib
-import math
-import sys
+import logging
+import multiprocessing
+import os
+import pickle
+import signal
 import threading
 import time
 from collections.abc import Callable
-from datetime import timedelta
 
 import numpy as np
 
 from core.protocols import FailureCode
-from robot.arm import ArmResult, CheckedPlan, Segment, SegmentKind
+from robot.arm import ArmResult, CheckedPlan
 from robot.config import SafetyLimits
-from robot.safety import SafetyChecker
+from robot.safety import SafetyChecker, is_approved
+from robot.ur5_driver import (PROTECTIVE_STOP_MIN_WAIT_S, LostCause, RecoveryError, StopFlag, URConnectionError,
+                              URDriver, URSettings)
 
-# safety_status_bits (UR's RTDE guide)
-_PROTECTIVE_STOPPED = 1 << 2
-_SAFEGUARD_STOPPED = 1 << 4
-_EMERGENCY_STOPPED = (1 << 5) | (1 << 6) | (1 << 7)  # system, robot, any
-# robot_status_bits
-_PROGRAM_RUNNING = 1 << 1
-PROTECTIVE_STOP_MIN_WAIT_S = 5.0  # UR refuses to unlock a protective stop earlier
-_SCALING_TOL = 1e-3
+__all__ = ["PROTECTIVE_STOP_MIN_WAIT_S", "LostCause", "RecoveryError", "UR5Arm", "URConnectionError",
+           "URDriver", "URSettings"]
 
-
-class URConnectionError(RuntimeError):
-    """The UR controller could not be reached, or the driver is not connected."""
+log = logging.getLogger("robot.ur5")
+_CTX = multiprocessing.get_context("spawn")
+RT_PRIORITY = 20  # SCHED_FIFO priority of the driver process (1-99); above every normal process
+_START_TIMEOUT_S = 60.0  # interpreter start + imports + connect, on a loaded machine
+_CALL_TIMEOUT_S = 30.0  # any request but execute (a recovery waits >= 5 s)
 
 
-class RecoveryError(RuntimeError):
-    """The guided protective-stop recovery could not be completed (the message says why)."""
-
-
-class _Abort(Exception):
-    """Ends a cycle with a failure code (internal to :meth:`UR5Arm.execute`)."""
-
-    def __init__(self, code: FailureCode, message: str) -> None:
-        super().__init__(message)
-        self.code = code
+class _DriverGone(Exception):
+    """The driver process exited or stopped answering."""
 
 
 class UR5Arm:
-    """A UR5 (CB3, 125 Hz) or UR5e (e-Series, 500 Hz) through ur_rtde.
+    """A UR5 (CB3, 125 Hz) or UR5e (e-Series, 500 Hz) through ur_rtde, driven from its own process.
 
-    ``frequency_hz``: the control rate; None takes it from the controller's PolyScope version, as
-    ur_rtde does.  ``lookahead_time_s`` (0.03-0.2) and ``gain`` (100-2000) go to every servoJ.
-    ``checker`` must be the limits the plans were checked with (default ``SafetyLimits()``).
+    Keyword settings are :class:`~robot.ur5_driver.URSettings` (checked here, before any process
+    starts).  ``checker`` must be the limits the plans were checked with (default ``SafetyLimits()``).
     """
 
-    def __init__(self, host: str, *, frequency_hz: float | None = None, lookahead_time_s: float = 0.1,
-                 gain: float = 300.0, watchdog_min_hz: float | None = 10.0,
-                 checker: SafetyChecker | None = None,
-                 protective_stop_wait_s: float = PROTECTIVE_STOP_MIN_WAIT_S, stop_decel_rad_s2: float = 10.0,
-                 connect: bool = True) -> None:
-        if not isinstance(host, str) or not host:
-            raise ValueError(f"host must be the UR controller's address, got {host!r}")
-        if frequency_hz is not None and not (0 < frequency_hz <= 500):
-            raise ValueError(f"frequency_hz must be in (0, 500] Hz, got {frequency_hz!r}")
-        if not 0.03 <= lookahead_time_s <= 0.2:
-            raise ValueError(f"lookahead_time_s must be in [0.03, 0.2] s (ur_rtde servoJ), "
-                             f"got {lookahead_time_s!r}")
-        if not 100 <= gain <= 2000:
-            raise ValueError(f"gain must be in [100, 2000] (ur_rtde servoJ), got {gain!r}")
-        if watchdog_min_hz is not None and not watchdog_min_hz > 0:
-            raise ValueError(f"watchdog_min_hz must be positive or None, got {watchdog_min_hz!r}")
-        if not protective_stop_wait_s >= PROTECTIVE_STOP_MIN_WAIT_S:
-            raise ValueError(f"protective_stop_wait_s must be >= {PROTECTIVE_STOP_MIN_WAIT_S} s (UR refuses "
-                             f"an earlier unlock), got {protective_stop_wait_s!r}")
-        if not stop_decel_rad_s2 > 0:
-            raise ValueError(f"stop_decel_rad_s2 must be positive, got {stop_decel_rad_s2!r}")
-        self.host = host
-        self.frequency_hz = frequency_hz
-        self.lookahead_time_s = float(lookahead_time_s)
-        self.gain = float(gain)
-        self.watchdog_min_hz = watchdog_min_hz
+    def __init__(self, host: str, *, checker: SafetyChecker | None = None, connect: bool = True,
+                 **settings) -> None:
+        self.settings = URSettings(host, **settings)
+        self.host = self.settings.host
         self.checker = checker if checker is not None else SafetyChecker(SafetyLimits())
-        self.protective_stop_wait_s = float(protective_stop_wait_s)
-        self.stop_decel_rad_s2 = float(stop_decel_rad_s2)
-        self._control = None
-        self._receive = None
-        self._dashboard = None
+        self._stop = StopFlag()
+        self._proc = None
+        self._conn = None
         self._period_s: float | None = None
-        self._lock = threading.Lock()  # one user of the ur_rtde clients at a time
-        self._stop = threading.Event()
-        self._closed = threading.Event()
-        self._keepalive: threading.Thread | None = None
-        self._protective_since: float | None = None
+        self._busy = threading.Lock()  # one request on the pipe at a time
+        self.realtime = ""  # what the driver process got: scheduling policy and core
+        self.lost_cause: LostCause | None = None  # of the last CONNECTION_LOST
         self.last_stream_send_times_s: list[float] = []  # time.monotonic() of each servoJ of the last cycle
+        self.last_plan_transfer_s: float | None = None  # execute: send start to plan unpickled in the driver
         if connect:
             self.connect()
 
-    # ---- connection -------------------------------------------------------------------------------
+    # ---- the driver process -----------------------------------------------------------------------
+    @property
+    def driver_pid(self) -> int | None:
+        return self._proc.pid if self._proc is not None else None
+
     def connect(self) -> None:
-        """Open the control (uploads the control script), receive and dashboard clients."""
-        import dashboard_client
-        import rtde_control
-        import rtde_receive
-
-        with self._lock:
-            freq = float(self.frequency_hz) if self.frequency_hz is not None else -1.0
-            try:
-                self._control = rtde_control.RTDEControlInterface(self.host, freq)
-                self._receive = rtde_receive.RTDEReceiveInterface(self.host, freq)
-                self._dashboard = dashboard_client.DashboardClient(self.host)
-                self._dashboard.connect()
-                self._period_s = 1.0 / self.frequency_hz if self.frequency_hz else self._controller_period_s()
-                self._arm_watchdog()
-            except RuntimeError as e:
-                self._drop_clients()
-                raise URConnectionError(f"cannot connect to the UR controller at {self.host}: {e}") from e
-        self._closed.clear()
-        if self.watchdog_min_hz is not None and (self._keepalive is None or not self._keepalive.is_alive()):
-            self._keepalive = threading.Thread(target=self._keep_alive, name=f"ur5-keepalive-{self.host}",
-                                               daemon=True)
-            self._keepalive.start()
-
-    def _controller_period_s(self) -> float:
-        """0.002 s from PolyScope 5 (e-Series) on, 0.008 s before (CB3): the rule ur_rtde applies."""
-        version = self._dashboard.polyscopeVersion().strip()
+        """Start the driver process; it connects to the controller (uploads the control script, arms
+        the watchdog).  Raises :class:`URConnectionError` if it cannot."""
+        if self._proc is not None and self._proc.is_alive():
+            return
+        parent_conn, child_conn = _CTX.Pipe()
+        proc = _CTX.Process(target=_driver_main, name=f"ur5-driver-{self.host}", daemon=True,
+                            args=(child_conn, self.settings, self.checker.limits, self._stop.shared, os.getpid()))
+        proc.start()
+        child_conn.close()  # so that the driver's death closes the pipe here
+        self._proc, self._conn = proc, parent_conn
         try:
-            major = int(version.split(".")[0])
-        except ValueError:
-            raise URConnectionError(f"unexpected PolyScope version {version!r} from {self.host}") from None
-        return 0.002 if major >= 5 else 0.008
+            status, info = self._reply(_START_TIMEOUT_S)
+        except _DriverGone as e:
+            self._reap()
+            raise URConnectionError(f"the UR driver process for {self.host} did not start: {e}") from None
+        if status != "ready":
+            self._reap()
+            raise info
+        self._period_s = info["period_s"]
+        self.realtime = info["realtime"]
+        self.lost_cause = None
+        log.info("UR driver process %d for %s: %s", proc.pid, self.host, self.realtime)
 
-    def _arm_watchdog(self) -> None:
-        if self.watchdog_min_hz is not None and not self._control.setWatchdog(float(self.watchdog_min_hz)):
-            raise URConnectionError(f"the controller at {self.host} did not accept setWatchdog")
-
-    def _keep_alive(self) -> None:
-        """Feed the watchdog while no cycle runs; a running cycle feeds it itself (and holds the lock)."""
-        interval = 0.25 / self.watchdog_min_hz
-        while not self._closed.wait(interval):
-            if not self._lock.acquire(blocking=False):
-                continue
+    def _reply(self, timeout_s: float):
+        """The driver's next message; :class:`_DriverGone` if it exits or stays silent ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        while True:
             try:
-                c, r = self._control, self._receive
-                running = r is not None and r.isConnected() and r.getRobotStatus() & _PROGRAM_RUNNING
-                if c is not None and running:
-                    c.kickWatchdog()
-            finally:
-                self._lock.release()
+                if self._conn.poll(0.05):
+                    return self._conn.recv()
+            except (EOFError, OSError):
+                raise _DriverGone(self._exit_text()) from None
+            if not self._proc.is_alive() and not self._conn.poll(0):
+                raise _DriverGone(self._exit_text())
+            if time.monotonic() > deadline:
+                raise _DriverGone(f"it did not answer within {timeout_s:.0f} s and was killed")
 
-    def _drop_clients(self) -> None:
-        # ur_rtde's destructors disconnect; an explicit disconnect() as well would only repeat that.
-        self._control = self._receive = None
-        if self._dashboard is not None:
-            with contextlib.suppress(RuntimeError):
-                self._dashboard.disconnect()
-        self._dashboard = None
+    def _exit_text(self) -> str:
+        self._proc.join(2.0)
+        code = self._proc.exitcode
+        if code is None:
+            return "it stopped answering"
+        if code < 0:
+            return f"it was killed by signal {signal.Signals(-code).name}"
+        return f"it exited with code {code}"
+
+    def _reap(self) -> None:
+        """End the driver process (if it still runs) and wait for it, so that none is left behind."""
+        if self._proc is None:
+            return
+        if self._proc.is_alive():
+            self._proc.kill()
+        self._proc.join(5.0)
+        self._conn.close()
+        self._proc = self._conn = None
+
+    def _call(self, op: str, *args, timeout_s: float = _CALL_TIMEOUT_S):
+        with self._busy:
+            return self._call_locked(op, args, timeout_s)
+
+    def _call_locked(self, op: str, args: tuple, timeout_s: float):
+        if self._proc is None or not self._proc.is_alive():
+            text = self._exit_text() if self._proc is not None else "it is not running"
+            self._reap()
+            raise URConnectionError(f"the UR driver process for {self.host} is gone ({text}); reconnect first")
+        try:
+            self._conn.send((op, args))
+            status, value = self._reply(timeout_s)
+        except _DriverGone as e:
+            self._reap()
+            raise URConnectionError(f"the UR driver process for {self.host} is gone ({e}); "
+                                    "reconnect first") from None
+        except (BrokenPipeError, OSError) as e:
+            self._reap()
+            raise URConnectionError(f"the UR driver process for {self.host} is gone ({e}); "
+                                    "reconnect first") from None
+        if status == "error":
+            raise value
+        return value
 
     def reconnect(self) -> None:
-        """Drop every client and connect afresh (after ``CONNECTION_LOST``); re-uploads the script."""
-        with self._lock:
-            self._drop_clients()
+        """After ``CONNECTION_LOST``: the driver drops its clients and connects afresh (re-uploads the
+        control script, re-arms the watchdog); a driver process that died is replaced by a new one."""
+        if self._proc is not None and self._proc.is_alive():
+            try:
+                self._call("reconnect")
+            except URConnectionError:
+                if self._proc is not None:  # the controller refused, the driver runs on: report it
+                    raise
+            else:
+                self.lost_cause = None
+                return
+        self._reap()
         self.connect()
 
     def close(self) -> None:
-        self._closed.set()
-        if self._keepalive is not None:
-            self._keepalive.join(2.0)
-        with self._lock:
-            self._drop_clients()
+        if self._proc is None:
+            return
+        with self._busy:
+            if self._proc.is_alive():
+                try:
+                    self._conn.send(("close", ()))
+                    self._proc.join(10.0)
+                except OSError:
+                    pass
+            self._reap()
 
     # ---- the Arm protocol -------------------------------------------------------------------------
     @property
@@ -199,208 +204,140 @@ class UR5Arm:
         return self._period_s
 
     def joint_positions_rad(self) -> np.ndarray:
-        r = self._receive
-        if r is None or not r.isConnected():
-            raise URConnectionError(f"no RTDE connection to {self.host}; call reconnect()")
-        return np.asarray(r.getActualQ(), dtype=float)
+        """The joints the driver reads (waits for a running cycle to end)."""
+        return np.asarray(self._call("joints"), dtype=float)
 
     def request_stop(self) -> None:
-        self._stop.set()
+        self._stop.request()
 
     def execute(self, checked: CheckedPlan) -> ArmResult:
-        if not isinstance(checked, CheckedPlan):
+        if not isinstance(checked, CheckedPlan) or not is_approved(checked):
+            what = type(checked).__name__ if not isinstance(checked, CheckedPlan) else "one built by hand"
             return ArmResult(FailureCode.SAFETY_REJECTED, f"UR5Arm runs only plans approved by the safety "
-                             f"checker (CheckedPlan), got {type(checked).__name__}; nothing was sent")
-        if not self._lock.acquire(blocking=False):
+                             f"checker (CheckedPlan), got {what}; nothing was sent")
+        if not self._busy.acquire(blocking=False):
             return ArmResult(FailureCode.SAFETY_REJECTED,
                              "another cycle is running on this arm; nothing was sent")
-        durations: dict[str, float] = {}
-        done = 0
-        switch = sys.getswitchinterval()
+        self.last_stream_send_times_s = []
         try:
-            self._preflight(checked)
-            # Other Python threads must hand the GIL back well within a control period.
-            sys.setswitchinterval(min(switch, self._period_s / 4))
-            segments = checked.plan.segments
-            i = 0
-            while i < len(segments):
-                j = i + 1
-                if segments[i].kind is SegmentKind.STREAM:
-                    while j < len(segments) and segments[j].kind is SegmentKind.STREAM:
-                        j += 1
-                    self._stream(segments[i:j], durations)
-                else:
-                    t0 = time.monotonic()
-                    self._move(segments[i])
-                    durations[segments[i].name] = time.monotonic() - t0
-                i = done = j
-        except _Abort as a:
-            if a.code is FailureCode.PROTECTIVE_STOP and self._protective_since is None:
-                self._protective_since = time.monotonic()
-            return ArmResult(a.code, str(a), done, durations)
+            # The driver bounds every cycle itself (move budgets, one period per sample); this only
+            # catches a driver that hangs.
+            timeout_s = 3.0 * checked.plan.duration_s + _CALL_TIMEOUT_S
+            t_send = time.monotonic()
+            result, sends, cause, t_arrived = self._call_locked("execute", (checked,), timeout_s)
+        except URConnectionError as e:
+            self.lost_cause = LostCause.DRIVER_EXITED
+            return ArmResult(FailureCode.CONNECTION_LOST, f"the UR driver process stopped: {e}; the arm's "
+                             "controller stops the control script when its watchdog expires")
         finally:
-            sys.setswitchinterval(switch)
-            self._lock.release()
-        return ArmResult(None, "", done, durations)
+            self._busy.release()
+        self.last_plan_transfer_s = t_arrived - t_send
+        self.last_stream_send_times_s = sends
+        if result.failure is FailureCode.CONNECTION_LOST:
+            self.lost_cause = cause
+        return result
 
-    def _preflight(self, checked: CheckedPlan) -> None:
-        if self._stop.is_set():
-            self._stop.clear()
-            raise _Abort(FailureCode.STOPPED, "stop requested before the cycle started; nothing was sent")
-        if self._control is None:
-            raise _Abort(FailureCode.CONNECTION_LOST, f"not connected to {self.host}; call reconnect()")
-        dt = checked.plan.dt_s
-        if not math.isclose(dt, self._period_s, rel_tol=1e-9):
-            raise _Abort(FailureCode.SAFETY_REJECTED,
-                         f"the plan is sampled every {dt} s but this controller runs every "
-                         f"{self._period_s} s (plan with MotionConfig(control_period_s="
-                         "arm.control_period_s)); nothing was sent")
-        self._check_state(streaming=True)
-        try:
-            self.checker.check_start(checked, self._receive.getActualQ())
-        except ValueError as e:
-            raise _Abort(FailureCode.SAFETY_REJECTED, f"{e}; nothing was sent") from None
+    def recover_protective_stop(self, confirm: Callable[[str], bool] | None = None) -> str:
+        """The driver's guided recovery (:meth:`URDriver.recover_protective_stop`).  ``confirm`` runs
+        here: the driver first reports whether there is a stop to recover from."""
+        if confirm is not None:
+            question = self._call("recovery_question")
+            if question is None:
+                return self._call("recover")  # nothing to confirm: the driver says so
+            if not confirm(question):
+                raise RecoveryError("the operator did not confirm the recovery; the arm stays stopped")
+        return self._call("recover")
 
-    def _check_state(self, streaming: bool) -> None:
-        """Raise :class:`_Abort` for anything that must end the cycle (local reads, nothing sent)."""
-        c, r = self._control, self._receive
-        if not (r.isConnected() and c.isConnected()):
-            raise _Abort(FailureCode.CONNECTION_LOST, f"lost the RTDE connection to {self.host}")
-        bits = r.getSafetyStatusBits()
-        if bits & _EMERGENCY_STOPPED:
-            raise _Abort(FailureCode.EMERGENCY_STOP, f"emergency stop (safety status bits {bits:#x})")
-        if bits & (_PROTECTIVE_STOPPED | _SAFEGUARD_STOPPED):
-            kind = "protective stop" if bits & _PROTECTIVE_STOPPED else "safeguard stop"
-            raise _Abort(FailureCode.PROTECTIVE_STOP, f"{kind} (safety status bits {bits:#x})")
-        if not r.getRobotStatus() & _PROGRAM_RUNNING:
-            raise _Abort(FailureCode.CONNECTION_LOST, "the control script is not running on the controller "
-                         "(watchdog expired, or stopped from the pendant); call reconnect()")
-        if streaming:
-            scaling = r.getSpeedScalingCombined()
-            if scaling < 1.0 - _SCALING_TOL:
-                raise _Abort(FailureCode.SPEED_SCALING, f"speed scaling {scaling:.0%} is below 100 % (speed "
-                             "slider or reduced mode): the fling would not be the planned one")
 
-    def _take_stop(self) -> bool:
-        if self._stop.is_set():
-            self._stop.clear()
-            return True
+# ---- the driver process ---------------------------------------------------------------------------
+def ask_for_realtime(enabled: bool = True) -> str:
+    """Real-time scheduling and one core for the calling process, where the OS allows; says what it got."""
+    if not enabled:
+        return "normal scheduling (real time not requested)"
+    parts = []
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(RT_PRIORITY))
+        parts.append(f"SCHED_FIFO priority {RT_PRIORITY}")
+    except (OSError, AttributeError) as e:
+        parts.append(f"normal scheduling (SCHED_FIFO refused: {e})")
+    try:
+        cores = sorted(os.sched_getaffinity(0))
+        if len(cores) > 1:
+            os.sched_setaffinity(0, {cores[-1]})
+            parts.append(f"pinned to core {cores[-1]} of {len(cores)}")
+        else:
+            parts.append("one core available, not pinned")
+    except (OSError, AttributeError) as e:
+        parts.append(f"not pinned ({e})")
+    return ", ".join(parts)
+
+
+def _driver_main(conn, settings: URSettings, limits: SafetyLimits, stop_shared, parent_pid: int) -> None:
+    """The driver process: connect, then answer requests until ``close``, a closed pipe or the death of
+    ``parent_pid``."""
+    # Ctrl-C in a terminal reaches the whole process group: the parent decides, the driver ignores it.
+    # SIGTERM (the parent's exit, or an operator's kill) halts the arm before the driver exits.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    stop = StopFlag(stop_shared)
+    terminated = []
+
+    def on_term(_signum, _frame) -> None:
+        terminated.append(True)
+        stop.request()
+
+    signal.signal(signal.SIGTERM, on_term)
+    realtime = ask_for_realtime(settings.realtime)  # before ur_rtde starts its threads: they inherit it
+    try:
+        driver = URDriver(settings, SafetyChecker(limits), stop=stop, parent_pid=parent_pid)
+    except Exception as e:
+        _send(conn, ("error", _portable(e)))
+        return
+    _send(conn, ("ready", {"period_s": driver.control_period_s, "realtime": realtime}))
+    poll_s = min(0.25 * settings.watchdog_period_s, 0.05)
+    handlers = {
+        "joints": lambda: driver.joint_positions_rad().tolist(),
+        "reconnect": driver.reconnect,
+        "recovery_question": driver.recovery_question,
+        "recover": lambda: driver.recover_protective_stop(confirm=None),
+    }
+    try:
+        while os.getppid() == parent_pid and not terminated:
+            try:
+                if not conn.poll(poll_s):
+                    continue
+                op, args = conn.recv()
+            except (EOFError, OSError):
+                break
+            if op == "close":
+                break
+            if op == "execute":
+                (checked,) = args
+                t_arrived = time.monotonic()
+                result = driver.execute(checked)
+                reply = ("ok", (result, driver.last_stream_send_times_s, driver.lost_cause, t_arrived))
+            else:
+                try:
+                    reply = ("ok", handlers[op](*args))
+                except Exception as e:
+                    reply = ("error", _portable(e))
+            if not _send(conn, reply):
+                break
+    finally:
+        driver.close()
+
+
+def _send(conn, message) -> bool:
+    try:
+        conn.send(message)
+        return True
+    except (OSError, EOFError):
         return False
 
-    def _stream(self, segments: list[Segment], durations: dict[str, float]) -> None:
-        """One servoJ per period on a fixed schedule (sample k at t0 + k dt: waitPeriod from the loop's
-        own start would add the loop's overhead to every period and stretch the fling); after a hiccup
-        of more than a period the schedule restarts from now rather than bursting samples to catch up."""
-        c = self._control
-        dt, la, gain = self._period_s, self.lookahead_time_s, self.gain
-        step = timedelta(seconds=dt)
-        sends = self.last_stream_send_times_s = []
-        t_start = c.initPeriod()
-        for seg in segments:
-            t_seg = time.monotonic()
-            rows = seg.trajectory.q_rad.tolist()
-            for k, q in enumerate(rows):
-                if self._take_stop():
-                    c.servoStop(self.stop_decel_rad_s2)
-                    raise _Abort(FailureCode.STOPPED, f"stopped by request in {seg.name} after {k} of "
-                                 f"{len(rows)} samples")
-                try:
-                    self._check_state(streaming=True)
-                except _Abort as a:
-                    if a.code is FailureCode.SPEED_SCALING:
-                        c.servoStop(self.stop_decel_rad_s2)  # the arm still follows the stream: halt it
-                    raise _Abort(a.code, f"{a} in {seg.name} at sample {k} of {len(rows)}") from None
-                if not c.servoJ(q, 0.0, 0.0, dt, la, gain):
-                    self._check_state(streaming=True)
-                    raise _Abort(FailureCode.CONNECTION_LOST, f"the controller refused servoJ in {seg.name}")
-                sends.append(time.monotonic())
-                c.waitPeriod(t_start)
-                t_start += step
-                now = c.initPeriod()
-                if now - t_start > step:
-                    t_start = now
-            durations[seg.name] = time.monotonic() - t_seg
-        c.servoStop(self.stop_decel_rad_s2)
 
-    def _move(self, seg: Segment) -> None:
-        c, r = self._control, self._receive
-        target = seg.trajectory.end_rad.tolist()
-        self._check_state(streaming=False)
-        if not c.moveJ(target, seg.move_speed_rad_s, seg.move_accel_rad_s2, True):
-            self._check_state(streaming=False)
-            raise _Abort(FailureCode.CONNECTION_LOST, f"the controller refused moveJ for {seg.name}")
-        tol = self.checker.limits.continuity_tol_rad
-        # The plan's duration uses the same speed and acceleration (plus a jerk limit, so it is no shorter
-        # than the UR's move); allow for speed scaling, which may slow a reset.
-        budget_s = 2.0 * seg.trajectory.duration_s + 1.0
-        elapsed_s = 0.0
-        while True:
-            t_start = c.initPeriod()
-            if self._take_stop():
-                c.stopJ(self.stop_decel_rad_s2, False)
-                raise _Abort(FailureCode.STOPPED, f"stopped by request during {seg.name}")
-            self._check_state(streaming=False)
-            arrived = max(abs(a - b) for a, b in zip(r.getActualQ(), target, strict=True)) <= tol
-            if arrived and not c.getAsyncOperationProgressEx().isAsyncOperationRunning():
-                return
-            elapsed_s += self._period_s * max(r.getSpeedScalingCombined(), 0.05)
-            if elapsed_s > budget_s:
-                c.stopJ(self.stop_decel_rad_s2, False)
-                raise _Abort(FailureCode.CONNECTION_LOST, f"{seg.name}: moveJ did not arrive within "
-                             f"{budget_s:.1f} s of scaled time; stopped")
-            if self.watchdog_min_hz is not None:
-                c.kickWatchdog()
-            c.waitPeriod(t_start)
-
-    # ---- guided recovery --------------------------------------------------------------------------
-    def recover_protective_stop(self, confirm: Callable[[str], bool] | None = None) -> str:
-        """Unlock a protective stop and reload the control script, as UR prescribes.
-
-        A person must have checked the cell: ``confirm(question)`` asks them (False aborts); with
-        ``confirm=None`` the caller states that it asked already (the console's Recover button).
-        Waits until ``protective_stop_wait_s`` (>= 5 s) have passed since the stop, then dashboard
-        ``close safety popup`` + ``unlock protective stop``, then ``reuploadScript``.  Returns what it
-        did; raises :class:`RecoveryError` naming the step that failed.
-        """
-        with self._lock:
-            r, c, db = self._receive, self._control, self._dashboard
-            if r is None or not r.isConnected():
-                raise RecoveryError(f"not connected to {self.host}: reconnect() first")
-            bits = r.getSafetyStatusBits()
-            if bits & _EMERGENCY_STOPPED:
-                raise RecoveryError("the arm is emergency-stopped: release the e-stop and power the arm on "
-                                    "at the pendant; this recovery only handles protective stops")
-            if not bits & _PROTECTIVE_STOPPED:
-                self._protective_since = None
-                return "no protective stop to recover from"
-            since = self._protective_since if self._protective_since is not None else time.monotonic()
-            self._protective_since = since
-            question = ("The arm is protective-stopped. Find the cause (collision, garment caught, person "
-                        "in the cell), clear the workspace, then confirm to unlock and reload the control "
-                        "script.")
-            if confirm is not None and not confirm(question):
-                raise RecoveryError("the operator did not confirm the recovery; the arm stays stopped")
-            wait_s = since + self.protective_stop_wait_s - time.monotonic()
-            if wait_s > 0:
-                time.sleep(wait_s)
-            try:
-                db.closeSafetyPopup()
-                db.unlockProtectiveStop()
-            except RuntimeError as e:
-                raise RecoveryError(f"the dashboard refused to unlock the protective stop: {e}") from e
-            if not _wait_for(lambda: not r.isProtectiveStopped(), 3.0):
-                raise RecoveryError("the controller still reports a protective stop after the unlock")
-            if not c.reuploadScript() or not _wait_for(c.isProgramRunning, 5.0):
-                raise RecoveryError("the control script did not start again after the unlock")
-            self._arm_watchdog()
-            self._protective_since = None
-        return "protective stop unlocked and control script reloaded; the arm is ready"
-
-
-def _wait_for(condition: Callable[[], bool], timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.01)
-    return True
+def _portable(e: Exception) -> Exception:
+    """``e`` if it survives pickling, else a RuntimeError with its text."""
+    try:
+        pickle.loads(pickle.dumps(e))
+        return e
+    except Exception:
+        return RuntimeError(f"{type(e).__name__}: {e}")

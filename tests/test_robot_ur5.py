@@ -1,4 +1,6 @@
-"""UR5Arm (robot.ur5) through the real ur_rtde library against the loopback emulator.
+"""UR5Arm (robot.ur5: the driver in its own process) through the real ur_rtde library against the
+loopback emulator; the driver in the test's own process (robot.ur5_driver.URDriver, the bench's
+baseline) where a test says so.  Processes are killed with SIGKILL for real.
 
 Plans come from ``robot.primitives.plan_cycle`` and pass ``robot.safety.SafetyChecker``, as in a
 session.  Every test has its own emulator on a free loopback address.  Latency and "nothing more was
@@ -8,6 +10,13 @@ sent" are judged by counting the commands the emulator received, never by wall-c
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import os
+import pickle
+import signal
+import subprocess
+import sys
+import textwrap
 import threading
 import time
 from dataclasses import replace
@@ -17,12 +26,12 @@ import pytest
 
 from core.params import ParamSpace
 from core.protocols import FailureCode
-from robot.arm import CyclePlan, SegmentKind
+from robot.arm import CheckedPlan, CyclePlan, SegmentKind
 from robot.config import MotionConfig, SafetyLimits
 from robot.emulator.testing import EmulatorError, EmulatorProcess
 from robot.primitives import plan_cycle, reset_configurations
 from robot.safety import SafetyChecker
-from robot.ur5 import RecoveryError, UR5Arm, URConnectionError
+from robot.ur5 import LostCause, RecoveryError, UR5Arm, URConnectionError, URDriver, URSettings
 
 pytestmark = pytest.mark.timeout(90)
 
@@ -37,13 +46,15 @@ def motion(model: str) -> MotionConfig:
 
 
 @contextlib.contextmanager
-def rig(controller: str = "cb3", **arm_kw):
-    """An emulator with the arm resting at q_up, and a UR5Arm connected to it."""
+def rig(controller: str = "cb3", in_process: bool = False, **arm_kw):
+    """An emulator with the arm resting at q_up, and a UR5Arm (or, ``in_process``, a URDriver)
+    connected to it."""
     config = motion("ur5" if controller == "cb3" else "ur5e")
     checker = SafetyChecker(SafetyLimits.for_motion(config))
     q_up, _ = reset_configurations(config)
     with EmulatorProcess(controller=controller, q0_rad=tuple(q_up.tolist())) as emu:
-        arm = UR5Arm(emu.host, checker=checker, **arm_kw)
+        arm = (URDriver(URSettings(emu.host, **arm_kw), checker) if in_process
+               else UR5Arm(emu.host, checker=checker, **arm_kw))
         try:
             yield emu, arm, config
         finally:
@@ -104,9 +115,10 @@ def test_connect_takes_the_period_from_the_controller_or_the_caller(controller, 
     assert [c["min_hz"] for c in rec["commands"] if c["name"] == "set_watchdog"] == [10.0]
 
 
-@pytest.mark.parametrize("controller", ["cb3", "e-series"])
-def test_whole_cycle_reaches_the_emulator_exactly_as_planned(controller):
-    with rig(controller) as (emu, arm, config):
+@pytest.mark.parametrize(("controller", "in_process"), [("cb3", False), ("e-series", False),
+                                                        ("e-series", True)])
+def test_whole_cycle_reaches_the_emulator_exactly_as_planned(controller, in_process):
+    with rig(controller, in_process) as (emu, arm, config):
         checked = whole_cycle(arm, config)
         result = arm.execute(checked)
         assert result.ok, result.message
@@ -146,6 +158,11 @@ def test_refuses_unchecked_foreign_and_discontinuous_plans():
         moved = arm.checker.check_plan(plan_cycle(PARAMS, config, start_q_rad=elsewhere), elsewhere)
         r = arm.execute(moved)
         assert r.failure is FailureCode.SAFETY_REJECTED and "wrist1" in r.message
+        forged = CheckedPlan(plan, q, arm.checker.limits.name)  # not from the checker
+        r = arm.execute(forged)
+        assert r.failure is FailureCode.SAFETY_REJECTED and "CheckedPlan" in r.message
+        with pytest.raises(pickle.PicklingError, match="approved"):
+            pickle.dumps(forged)  # so it cannot reach the driver process by another way either
         counts = emu.counts()
         commands = [c["name"] for c in emu.received()["commands"]]
     assert counts["servo"] == 0 and commands == ["set_watchdog"]
@@ -161,10 +178,13 @@ def test_stop_request_takes_effect_within_one_control_period(controller):
         rec = emu.received()
     assert result.failure is FailureCode.STOPPED, result.message
     sent_after = [t for t in arm.last_stream_send_times_s if t > req["t"]]
-    received_after = [row for row in rec["servo"] if row[0] > req["t"]]
     assert len(sent_after) <= 1  # the loop checks for a stop before every sample
-    assert len(received_after) <= 2  # ... plus the one that was on its way
-    assert len(rec["servo"]) == len(arm.last_stream_send_times_s) < 200
+    # What arrived is what the driver says it sent, sample for sample (the emulator's arrival stamps
+    # would add its own scheduling delay on a loaded machine, which says nothing about the driver).
+    streamed = np.concatenate([s.trajectory.q_rad for s in checked.plan.segments])
+    servo = np.asarray(rec["servo"])
+    assert len(servo) == len(arm.last_stream_send_times_s) < 200
+    np.testing.assert_array_equal(servo[:, 1:7], streamed[:len(servo)])
     stops = [m for m in rec["commands"] if m["name"] == "servo_stop"]
     assert len(stops) == 1 and stops[0]["t"] > rec["servo"][-1][0]
 
@@ -232,17 +252,34 @@ def test_watchdog_expires_when_the_driver_stalls():
     with rig() as (emu, arm, config):  # watchdog at 10 Hz, fed every 25 ms while idle
         time.sleep(0.5)  # idle for 5 watchdog periods: the keep-alive feeds it
         assert emu.state()["program_running"]
-        with arm._lock:  # what a stalled cycle holds: the keep-alive stands aside
-            assert _wait(lambda: not emu.state()["program_running"], 2.0)
+        os.kill(arm.driver_pid, signal.SIGSTOP)  # a stalled driver process
+        try:
+            assert _wait(lambda: not emu.state()["program_running"], 5.0)
+        finally:
+            os.kill(arm.driver_pid, signal.SIGCONT)
         events = [e["event"] for e in emu.received()["events"]]
         assert "watchdog_expired" in events
         result = arm.execute(streams_only(arm, config))
-        assert result.failure is FailureCode.CONNECTION_LOST and "control script" in result.message
+        assert result.failure is FailureCode.CONNECTION_LOST and "watchdog expired" in result.message
+        assert arm.lost_cause is LostCause.WATCHDOG
         assert emu.counts()["servo"] == 0
         arm.reconnect()
-        assert emu.state()["program_running"]
+        assert emu.state()["program_running"] and arm.lost_cause is None
         when_servo_count(emu, 20, arm.request_stop)
         assert arm.execute(streams_only(arm, config)).failure is FailureCode.STOPPED  # streaming again
+        assert [c["min_hz"] for c in emu.received()["commands"] if c["name"] == "set_watchdog"] == [10.0, 10.0]
+
+
+def test_program_stopped_on_the_controller_is_told_from_a_watchdog_expiry():
+    with rig() as (emu, arm, config):
+        checked = streams_only(arm, config)
+        when_servo_count(emu, 30, lambda: emu.inject("stop_program"))
+        result = arm.execute(checked)
+        assert result.failure is FailureCode.CONNECTION_LOST, result.message
+        assert arm.lost_cause is LostCause.PROGRAM_STOPPED and "pendant" in result.message
+        assert "watchdog_expired" not in [e["event"] for e in emu.received()["events"]]
+        arm.reconnect()
+        assert emu.state()["program_running"]
 
 
 def test_dropped_connection_mid_stream_then_reconnect():
@@ -251,6 +288,7 @@ def test_dropped_connection_mid_stream_then_reconnect():
         when_servo_count(emu, 30, lambda: emu.inject("drop_connection", refuse_s=0.5))
         result = arm.execute(checked)
         assert result.failure is FailureCode.CONNECTION_LOST, result.message
+        assert arm.lost_cause is LostCause.NETWORK
         rec = emu.received()
         t_drop = fault_time(rec, "drop_connection")
         assert not [row for row in rec["servo"] if row[0] > t_drop]  # ur_rtde did not sneak one in
@@ -290,6 +328,105 @@ def test_bad_settings_are_refused_with_the_field_named():
             UR5Arm("127.0.0.1", connect=False, **kw)
     with pytest.raises(URConnectionError, match=r"127\.1\.255\.254"):
         UR5Arm("127.1.255.254")  # nothing listens there
+
+
+def test_the_driver_runs_in_a_spawned_process_and_leaves_none_behind():
+    with rig() as (emu, arm, config):
+        pid = arm.driver_pid
+        assert pid != os.getpid()
+        cmdline = open(f"/proc/{pid}/cmdline", "rb").read().split(b"\0")
+        assert b"from multiprocessing.spawn import spawn_main" in b" ".join(cmdline)  # not a fork
+        assert "SCHED_FIFO" in arm.realtime or "refused" in arm.realtime
+    assert not _running(pid)
+
+
+def test_driver_killed_mid_stream_gives_connection_lost_and_a_new_driver_goes_on():
+    with rig() as (emu, arm, config):
+        pid = arm.driver_pid
+        kill = when_servo_count(emu, 40, lambda: os.kill(pid, signal.SIGKILL))
+        result = arm.execute(streams_only(arm, config))
+        kill["thread"].join()
+        assert result.failure is FailureCode.CONNECTION_LOST and "SIGKILL" in result.message
+        assert arm.lost_cause is LostCause.DRIVER_EXITED
+        assert not _running(pid)  # reaped: no zombie either
+        assert _wait(lambda: not emu.state()["program_running"], 5.0)  # the controller's watchdog
+        rec = emu.received()
+        assert len([row for row in rec["servo"] if row[0] > kill["t"]]) <= 1  # one may have been on its way
+        with pytest.raises(URConnectionError, match="gone"):
+            arm.joint_positions_rad()
+        arm.reconnect()
+        assert arm.driver_pid not in (None, pid) and emu.state()["program_running"]
+        when_servo_count(emu, len(rec["servo"]) + 20, arm.request_stop)
+        # the arm stopped where the killed stream left it: plan from there, as a session would
+        assert arm.execute(whole_cycle(arm, config)).failure is FailureCode.STOPPED
+
+
+PARENT_SCRIPT = textwrap.dedent("""
+    import sys
+    from tests.test_robot_ur5 import rig_arm, whole_cycle
+    arm, config = rig_arm(sys.argv[1])
+    print(arm.driver_pid, flush=True)
+    arm.execute(whole_cycle(arm, config))
+""")
+
+
+def rig_arm(host: str):
+    """What ``rig`` connects, for a separate parent process."""
+    config = motion("ur5")
+    return UR5Arm(host, checker=SafetyChecker(SafetyLimits.for_motion(config))), config
+
+
+def test_parent_killed_mid_stream_the_driver_halts_the_arm_and_exits():
+    config = motion("ur5")
+    q_up, _ = reset_configurations(config)
+    libc = ctypes.CDLL(None, use_errno=True)
+    pr_set_child_subreaper = 36
+    with EmulatorProcess(q0_rad=tuple(q_up.tolist())) as emu:
+        # The orphaned driver is re-parented to this process, which can then collect its exit status.
+        assert libc.prctl(pr_set_child_subreaper, 1, 0, 0, 0) == 0
+        parent = subprocess.Popen([sys.executable, "-c", PARENT_SCRIPT, emu.host], stdout=subprocess.PIPE,
+                                  cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+        try:
+            driver_pid = int(parent.stdout.readline())
+            deadline = time.monotonic() + 60
+            while emu.counts()["servo"] < 40 and time.monotonic() < deadline:
+                time.sleep(0.003)
+            t_kill = time.monotonic()
+            parent.kill()
+            parent.wait(10)
+            status = _wait_child(driver_pid, 20.0)
+        finally:
+            libc.prctl(pr_set_child_subreaper, 0, 0, 0, 0)
+            if parent.poll() is None:
+                parent.kill()
+        rec = emu.received()
+    assert os.waitstatus_to_exitcode(status) == 0  # it exited on its own, cleanly
+    stops = [c for c in rec["commands"] if c["name"] == "servo_stop"]
+    assert len(stops) == 1 and stops[0]["t"] > t_kill
+    assert all(row[0] < stops[0]["t"] for row in rec["servo"])  # nothing after the stop
+    assert len([row for row in rec["servo"] if row[0] > t_kill]) <= 2  # seen within a period
+    expiries = [e["t"] for e in rec["events"] if e["event"] == "watchdog_expired"]
+    assert all(t > stops[0]["t"] for t in expiries)  # the driver halted the arm, not the watchdog
+
+
+def _wait_child(pid: int, timeout_s: float) -> int:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        done, status = os.waitpid(pid, os.WNOHANG)
+        if done:
+            return status
+        time.sleep(0.01)
+    os.kill(pid, signal.SIGKILL)
+    raise AssertionError(f"the orphaned driver process {pid} did not exit within {timeout_s} s")
+
+
+def _running(pid: int) -> bool:
+    """Whether ``pid`` exists as a process that has not exited (a zombie counts as exited)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
 
 
 def _wait(condition, timeout_s: float) -> bool:

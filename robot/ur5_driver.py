@@ -1,0 +1,556 @@
+"""The ur_rtde driver of a real UR5: control (RTDE 30004 + the uploaded control script), receive and
+dashboard (29999) clients, the servoJ stream loop, the watchdog keep-alive and stop handling.
+
+:class:`URDriver` runs in whatever process creates it.  The product runs it in a process of its own
+(``robot.ur5.UR5Arm``, so that no thread of the console can delay a servoJ); ``flinglab bench robot``
+also runs it inside the calling process, to show what that costs.  Both use this one class.
+
+How a checked fling cycle runs (paper, "Motion Primitives and Pipeline"; the paper does not say how the
+motion reaches the robot, so these are this driver's choices):
+
+- MOVE segments (the reset) go out as an asynchronous ``moveJ`` to the segment's last sample at its
+  speed/acceleration; the driver then polls once per control period, so a stop request or a fault is
+  seen within one period while the arm moves on its own.
+- Consecutive STREAM segments (shakes, fling) are one ``servoJ`` stream: one sample per control period
+  on a fixed schedule, ``servoStop`` only where the stream ends, since the fling segments
+  chain at non-zero speed.
+- Before every command the driver reads the controller's state (all local reads of the last RTDE
+  package): a protective or emergency stop ends the cycle with that failure code and nothing more is
+  sent; a lost connection or a control script that no longer runs gives ``CONNECTION_LOST`` with its
+  :class:`LostCause`; speed scaling below 100 % during a stream (speed slider, reduced mode) stops the
+  stream and gives ``SPEED_SCALING``, since the garment would not see the planned fling.
+- A stop request (:class:`StopFlag`, from any thread or process) is seen at the next control period:
+  the stream sends no further sample and calls ``servoStop`` (a move gets ``stopJ``).  A request made
+  while no cycle runs is kept, and the next cycle returns ``STOPPED`` without sending anything: a stop
+  is never lost to a race.  A driver given ``parent_pid`` treats the death of that process as a stop.
+- The RTDE watchdog (``setWatchdog``) stops the control script when the command register is not
+  updated for 1/``watchdog_min_hz`` s.  Each servoJ updates it; during moves and while idle the driver
+  kicks it (idle: a keep-alive thread), so only a stalled or dead driver trips it.  The driver keeps
+  the longest silence between its own updates since the watchdog was armed: a script that stopped after
+  a silence longer than the watchdog allows was stopped by the watchdog, otherwise by someone else
+  (the pendant, the dashboard, another program).
+- ur_rtde's control client reconnects on its own after a drop and would resend the command; the
+  receive client does not, so the driver checks both before each command and reports the drop.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import enum
+import math
+import multiprocessing
+import os
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from core.protocols import FailureCode
+from robot.arm import ArmResult, CheckedPlan, Segment, SegmentKind
+from robot.safety import SafetyChecker
+
+# safety_status_bits (UR's RTDE guide)
+_PROTECTIVE_STOPPED = 1 << 2
+_SAFEGUARD_STOPPED = 1 << 4
+_EMERGENCY_STOPPED = (1 << 5) | (1 << 6) | (1 << 7)  # system, robot, any
+# robot_status_bits
+_PROGRAM_RUNNING = 1 << 1
+PROTECTIVE_STOP_MIN_WAIT_S = 5.0  # UR refuses to unlock a protective stop earlier
+_SCALING_TOL = 1e-3
+
+
+class URConnectionError(RuntimeError):
+    """The UR controller could not be reached, or the driver is not connected."""
+
+
+class RecoveryError(RuntimeError):
+    """The guided protective-stop recovery could not be completed (the message says why)."""
+
+
+class LostCause(enum.StrEnum):
+    """Why a cycle ended with ``CONNECTION_LOST`` (what the console tells the operator)."""
+
+    WATCHDOG = "watchdog"  # the control script stopped after the driver fell silent too long
+    PROGRAM_STOPPED = "program_stopped"  # the control script stopped while the driver kept it fed
+    NETWORK = "network"  # a socket to the controller dropped, or the controller cannot be reached
+    DRIVER_EXITED = "driver_exited"  # the driver's own process died
+    UNRESPONSIVE = "unresponsive"  # the controller refused a command or a move never arrived
+
+
+@dataclass(frozen=True)
+class URSettings:
+    """How to drive one controller.  ``frequency_hz``: the control rate; None takes it from the
+    controller's PolyScope version, as ur_rtde does.  ``lookahead_time_s`` (0.03-0.2) and ``gain``
+    (100-2000) go to every servoJ.  ``watchdog_min_hz``: the RTDE watchdog (None: not armed).
+    ``realtime``: the driver process asks for real-time scheduling and a core of its own."""
+
+    host: str
+    frequency_hz: float | None = None
+    lookahead_time_s: float = 0.1
+    gain: float = 300.0
+    watchdog_min_hz: float | None = 10.0
+    protective_stop_wait_s: float = PROTECTIVE_STOP_MIN_WAIT_S
+    stop_decel_rad_s2: float = 10.0
+    realtime: bool = True
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.host, str) or not self.host:
+            raise ValueError(f"host must be the UR controller's address, got {self.host!r}")
+        if self.frequency_hz is not None and not (0 < self.frequency_hz <= 500):
+            raise ValueError(f"frequency_hz must be in (0, 500] Hz, got {self.frequency_hz!r}")
+        if not 0.03 <= self.lookahead_time_s <= 0.2:
+            raise ValueError(f"lookahead_time_s must be in [0.03, 0.2] s (ur_rtde servoJ), "
+                             f"got {self.lookahead_time_s!r}")
+        if not 100 <= self.gain <= 2000:
+            raise ValueError(f"gain must be in [100, 2000] (ur_rtde servoJ), got {self.gain!r}")
+        if self.watchdog_min_hz is not None and not self.watchdog_min_hz > 0:
+            raise ValueError(f"watchdog_min_hz must be positive or None, got {self.watchdog_min_hz!r}")
+        if not self.protective_stop_wait_s >= PROTECTIVE_STOP_MIN_WAIT_S:
+            raise ValueError(f"protective_stop_wait_s must be >= {PROTECTIVE_STOP_MIN_WAIT_S} s (UR refuses "
+                             f"an earlier unlock), got {self.protective_stop_wait_s!r}")
+        if not self.stop_decel_rad_s2 > 0:
+            raise ValueError(f"stop_decel_rad_s2 must be positive, got {self.stop_decel_rad_s2!r}")
+
+    @property
+    def watchdog_period_s(self) -> float:
+        return 1.0 / self.watchdog_min_hz if self.watchdog_min_hz is not None else math.inf
+
+
+class StopFlag:
+    """A stop request shared by threads or processes without a lock or a queue (two int64 in shared
+    memory): requesters only advance ``requested``, the driver only copies it into ``taken``; a request
+    is pending while the two differ, so none is lost to a race and requests made before the driver
+    looks count as one."""
+
+    def __init__(self, shared=None) -> None:
+        self.shared = shared if shared is not None else multiprocessing.get_context("spawn").RawArray("q", 2)
+
+    def request(self) -> None:
+        self.shared[0] += 1
+
+    def take(self) -> bool:
+        requested = self.shared[0]
+        if requested != self.shared[1]:
+            self.shared[1] = requested
+            return True
+        return False
+
+
+class _Abort(Exception):
+    """Ends a cycle with a failure code (internal to :meth:`URDriver.execute`)."""
+
+    def __init__(self, code: FailureCode, message: str, cause: LostCause | None = None) -> None:
+        super().__init__(message)
+        self.code = code
+        self.cause = cause
+
+
+class URDriver:
+    """A UR5 (CB3, 125 Hz) or UR5e (e-Series, 500 Hz) through ur_rtde, in the calling process; an
+    :class:`robot.arm.Arm`.  ``checker`` must have the limits the plans were checked with."""
+
+    def __init__(self, settings: URSettings, checker: SafetyChecker, *, stop: StopFlag | None = None,
+                 parent_pid: int | None = None, connect: bool = True) -> None:
+        self.settings = settings
+        self.host = settings.host
+        self.checker = checker
+        self._stop = stop if stop is not None else StopFlag()
+        self._parent_pid = parent_pid
+        self._control = None
+        self._receive = None
+        self._dashboard = None
+        self._period_s: float | None = None
+        self._lock = threading.Lock()  # one user of the ur_rtde clients at a time
+        self._closed = threading.Event()
+        self._keepalive: threading.Thread | None = None
+        self._protective_since: float | None = None
+        self._last_fed_s = time.monotonic()  # the driver's last update of the command register
+        self._longest_silence_s = 0.0  # ... and the longest gap between two, since the watchdog was armed
+        self._seen_stopped = False  # the driver saw the control script stopped (since it was started)
+        self.lost_cause: LostCause | None = None  # of the last CONNECTION_LOST
+        self.last_stream_send_times_s: list[float] = []  # time.monotonic() of each servoJ of the last cycle
+        if connect:
+            self.connect()
+
+    # ---- connection -------------------------------------------------------------------------------
+    def connect(self) -> None:
+        """Open the control (uploads the control script), receive and dashboard clients; arm the
+        watchdog."""
+        import dashboard_client
+        import rtde_control
+        import rtde_receive
+
+        s = self.settings
+        with self._lock:
+            freq = float(s.frequency_hz) if s.frequency_hz is not None else -1.0
+            threads_before = _thread_ids()
+            try:
+                self._control = rtde_control.RTDEControlInterface(self.host, freq)
+                self._receive = rtde_receive.RTDEReceiveInterface(self.host, freq)
+                _lift_new_threads(threads_before)
+                self._dashboard = dashboard_client.DashboardClient(self.host)
+                self._dashboard.connect()
+                self._period_s = 1.0 / s.frequency_hz if s.frequency_hz else self._controller_period_s()
+                self._arm_watchdog()
+            except RuntimeError as e:
+                self._drop_clients()
+                raise URConnectionError(f"cannot connect to the UR controller at {self.host}: {e}") from e
+        self._closed.clear()
+        if s.watchdog_min_hz is not None and (self._keepalive is None or not self._keepalive.is_alive()):
+            self._keepalive = threading.Thread(target=self._keep_alive, name=f"ur5-keepalive-{self.host}",
+                                               daemon=True)
+            self._keepalive.start()
+
+    def _controller_period_s(self) -> float:
+        """0.002 s from PolyScope 5 (e-Series) on, 0.008 s before (CB3): the rule ur_rtde applies."""
+        version = self._dashboard.polyscopeVersion().strip()
+        try:
+            major = int(version.split(".")[0])
+        except ValueError:
+            raise URConnectionError(f"unexpected PolyScope version {version!r} from {self.host}") from None
+        return 0.002 if major >= 5 else 0.008
+
+    def _arm_watchdog(self) -> None:
+        hz = self.settings.watchdog_min_hz
+        if hz is not None and not self._control.setWatchdog(float(hz)):
+            raise URConnectionError(f"the controller at {self.host} did not accept setWatchdog")
+        self._last_fed_s = time.monotonic()
+        self._longest_silence_s = 0.0
+        self._seen_stopped = False
+
+    def _fed(self, now_s: float) -> None:
+        """The command register was just updated (a servoJ, a kick, a move)."""
+        silence = now_s - self._last_fed_s
+        if silence > self._longest_silence_s:
+            self._longest_silence_s = silence
+        self._last_fed_s = now_s
+
+    def _saw_script_stopped(self) -> None:
+        """The first sight of a stopped script closes the last silence: a driver that stalled and woke
+        to find the script stopped counts the stall."""
+        if not self._seen_stopped:
+            self._seen_stopped = True
+            self._longest_silence_s = max(self._longest_silence_s, time.monotonic() - self._last_fed_s)
+
+    def _keep_alive(self) -> None:
+        """Feed the watchdog while no cycle runs; a running cycle feeds it itself (and holds the lock)."""
+        interval = 0.25 / self.settings.watchdog_min_hz
+        while not self._closed.wait(interval):
+            if not self._lock.acquire(blocking=False):
+                continue
+            try:
+                c, r = self._control, self._receive
+                if r is None or not r.isConnected() or c is None:
+                    continue
+                if r.getRobotStatus() & _PROGRAM_RUNNING:
+                    c.kickWatchdog()
+                    self._fed(time.monotonic())
+                else:
+                    self._saw_script_stopped()
+            finally:
+                self._lock.release()
+
+    def _drop_clients(self) -> None:
+        # ur_rtde's destructors disconnect; an explicit disconnect() as well would only repeat that.
+        self._control = self._receive = None
+        if self._dashboard is not None:
+            with contextlib.suppress(RuntimeError):
+                self._dashboard.disconnect()
+        self._dashboard = None
+
+    def reconnect(self) -> None:
+        """Drop every client and connect afresh (after ``CONNECTION_LOST``): re-uploads the control
+        script and re-arms the watchdog."""
+        with self._lock:
+            self._drop_clients()
+        self.connect()
+        self.lost_cause = None
+
+    def close(self) -> None:
+        self._closed.set()
+        if self._keepalive is not None:
+            self._keepalive.join(2.0)
+        with self._lock:
+            self._drop_clients()
+
+    # ---- the Arm protocol -------------------------------------------------------------------------
+    @property
+    def control_period_s(self) -> float:
+        if self._period_s is None:
+            raise URConnectionError(f"not connected to {self.host}")
+        return self._period_s
+
+    def joint_positions_rad(self) -> np.ndarray:
+        r = self._receive
+        if r is None or not r.isConnected():
+            raise URConnectionError(f"no RTDE connection to {self.host}; reconnect first")
+        return np.asarray(r.getActualQ(), dtype=float)
+
+    def request_stop(self) -> None:
+        self._stop.request()
+
+    def execute(self, checked: CheckedPlan) -> ArmResult:
+        if not isinstance(checked, CheckedPlan):
+            return ArmResult(FailureCode.SAFETY_REJECTED, f"the UR5 driver runs only plans approved by the "
+                             f"safety checker (CheckedPlan), got {type(checked).__name__}; nothing was sent")
+        if not self._lock.acquire(blocking=False):
+            return ArmResult(FailureCode.SAFETY_REJECTED,
+                             "another cycle is running on this arm; nothing was sent")
+        durations: dict[str, float] = {}
+        done = 0
+        switch = sys.getswitchinterval()
+        self.last_stream_send_times_s = []
+        try:
+            self._preflight(checked)
+            # Other Python threads must hand the GIL back well within a control period.
+            sys.setswitchinterval(min(switch, self._period_s / 4))
+            segments = checked.plan.segments
+            i = 0
+            while i < len(segments):
+                j = i + 1
+                if segments[i].kind is SegmentKind.STREAM:
+                    while j < len(segments) and segments[j].kind is SegmentKind.STREAM:
+                        j += 1
+                    self._stream(segments[i:j], durations)
+                else:
+                    t0 = time.monotonic()
+                    self._move(segments[i])
+                    durations[segments[i].name] = time.monotonic() - t0
+                i = done = j
+        except _Abort as a:
+            if a.code is FailureCode.PROTECTIVE_STOP and self._protective_since is None:
+                self._protective_since = time.monotonic()
+            if a.code is FailureCode.CONNECTION_LOST:
+                self.lost_cause = a.cause or LostCause.UNRESPONSIVE
+            return ArmResult(a.code, str(a), done, durations)
+        finally:
+            sys.setswitchinterval(switch)
+            self._lock.release()
+        return ArmResult(None, "", done, durations)
+
+    def _preflight(self, checked: CheckedPlan) -> None:
+        if self._take_stop():
+            raise _Abort(FailureCode.STOPPED, "stop requested before the cycle started; nothing was sent")
+        if self._control is None:
+            raise _Abort(FailureCode.CONNECTION_LOST, f"not connected to the controller at {self.host} "
+                         "(the last connection attempt failed); reconnect first; nothing was sent",
+                         self.lost_cause or LostCause.NETWORK)
+        dt = checked.plan.dt_s
+        if not math.isclose(dt, self._period_s, rel_tol=1e-9):
+            raise _Abort(FailureCode.SAFETY_REJECTED,
+                         f"the plan is sampled every {dt} s but this controller runs every "
+                         f"{self._period_s} s (plan with MotionConfig(control_period_s="
+                         "arm.control_period_s)); nothing was sent")
+        self._check_state(streaming=True)
+        try:
+            self.checker.check_start(checked, self._receive.getActualQ())
+        except ValueError as e:
+            raise _Abort(FailureCode.SAFETY_REJECTED, f"{e}; nothing was sent") from None
+
+    def _check_state(self, streaming: bool) -> None:
+        """Raise :class:`_Abort` for anything that must end the cycle (local reads, nothing sent)."""
+        c, r = self._control, self._receive
+        if not (r.isConnected() and c.isConnected()):
+            raise _Abort(FailureCode.CONNECTION_LOST, f"the network connection to the controller at "
+                         f"{self.host} dropped", LostCause.NETWORK)
+        bits = r.getSafetyStatusBits()
+        if bits & _EMERGENCY_STOPPED:
+            raise _Abort(FailureCode.EMERGENCY_STOP, f"emergency stop (safety status bits {bits:#x})")
+        if bits & (_PROTECTIVE_STOPPED | _SAFEGUARD_STOPPED):
+            kind = "protective stop" if bits & _PROTECTIVE_STOPPED else "safeguard stop"
+            raise _Abort(FailureCode.PROTECTIVE_STOP, f"{kind} (safety status bits {bits:#x})")
+        if not r.getRobotStatus() & _PROGRAM_RUNNING:
+            raise self._script_stopped()
+        if streaming:
+            scaling = r.getSpeedScalingCombined()
+            if scaling < 1.0 - _SCALING_TOL:
+                raise _Abort(FailureCode.SPEED_SCALING, f"speed scaling {scaling:.0%} is below 100 % (speed "
+                             "slider or reduced mode): the fling would not be the planned one")
+
+    def _script_stopped(self) -> _Abort:
+        self._saw_script_stopped()
+        silence_ms, limit_ms = self._longest_silence_s * 1e3, self.settings.watchdog_period_s * 1e3
+        if self._longest_silence_s > self.settings.watchdog_period_s:
+            return _Abort(FailureCode.CONNECTION_LOST, f"the control script stopped on the controller: its "
+                          f"watchdog expired (the driver went {silence_ms:.0f} ms without an update, the "
+                          f"watchdog allows {limit_ms:.0f} ms)", LostCause.WATCHDOG)
+        return _Abort(FailureCode.CONNECTION_LOST, "the control script was stopped on the controller "
+                      "(from the pendant, the dashboard or another program; the driver kept its watchdog "
+                      f"fed, longest silence {silence_ms:.0f} ms)", LostCause.PROGRAM_STOPPED)
+
+    def _take_stop(self) -> bool:
+        """A stop request, or the death of the process that drives this one (``parent_pid``)."""
+        return self._stop.take() or (self._parent_pid is not None and os.getppid() != self._parent_pid)
+
+    def _stream(self, segments: list[Segment], durations: dict[str, float]) -> None:
+        """One servoJ per period on a fixed schedule (:class:`_Ticks`)."""
+        c = self._control
+        s = self.settings
+        dt, la, gain = self._period_s, s.lookahead_time_s, s.gain
+        sends = self.last_stream_send_times_s
+        tick = _Ticks(dt)
+        for seg in segments:
+            t_seg = time.monotonic()
+            rows = seg.trajectory.q_rad.tolist()
+            for k, q in enumerate(rows):
+                if self._take_stop():
+                    c.servoStop(s.stop_decel_rad_s2)
+                    raise _Abort(FailureCode.STOPPED, f"stopped by request in {seg.name} after {k} of "
+                                 f"{len(rows)} samples")
+                try:
+                    self._check_state(streaming=True)
+                except _Abort as a:
+                    if a.code is FailureCode.SPEED_SCALING:
+                        c.servoStop(s.stop_decel_rad_s2)  # the arm still follows the stream: halt it
+                    raise _Abort(a.code, f"{a} in {seg.name} at sample {k} of {len(rows)}", a.cause) from None
+                if not c.servoJ(q, 0.0, 0.0, dt, la, gain):
+                    self._check_state(streaming=True)
+                    raise _Abort(FailureCode.CONNECTION_LOST, f"the controller refused servoJ in {seg.name}",
+                                 LostCause.UNRESPONSIVE)
+                now = time.monotonic()
+                sends.append(now)
+                self._fed(now)
+                tick.wait()
+            durations[seg.name] = time.monotonic() - t_seg
+        c.servoStop(s.stop_decel_rad_s2)
+
+    def _move(self, seg: Segment) -> None:
+        c, r = self._control, self._receive
+        decel = self.settings.stop_decel_rad_s2
+        target = seg.trajectory.end_rad.tolist()
+        self._check_state(streaming=False)
+        if not c.moveJ(target, seg.move_speed_rad_s, seg.move_accel_rad_s2, True):
+            self._check_state(streaming=False)
+            raise _Abort(FailureCode.CONNECTION_LOST, f"the controller refused moveJ for {seg.name}",
+                         LostCause.UNRESPONSIVE)
+        self._fed(time.monotonic())
+        tol = self.checker.limits.continuity_tol_rad
+        # The plan's duration uses the same speed and acceleration (plus a jerk limit, so it is no shorter
+        # than the UR's move); allow for speed scaling, which may slow a reset.
+        budget_s = 2.0 * seg.trajectory.duration_s + 1.0
+        elapsed_s = 0.0
+        tick = _Ticks(self._period_s)
+        while True:
+            if self._take_stop():
+                c.stopJ(decel, False)
+                raise _Abort(FailureCode.STOPPED, f"stopped by request during {seg.name}")
+            self._check_state(streaming=False)
+            arrived = max(abs(a - b) for a, b in zip(r.getActualQ(), target, strict=True)) <= tol
+            if arrived and not c.getAsyncOperationProgressEx().isAsyncOperationRunning():
+                return
+            elapsed_s += self._period_s * max(r.getSpeedScalingCombined(), 0.05)
+            if elapsed_s > budget_s:
+                c.stopJ(decel, False)
+                raise _Abort(FailureCode.CONNECTION_LOST, f"{seg.name}: moveJ did not arrive within "
+                             f"{budget_s:.1f} s of scaled time; stopped", LostCause.UNRESPONSIVE)
+            if self.settings.watchdog_min_hz is not None:
+                c.kickWatchdog()
+                self._fed(time.monotonic())
+            tick.wait()
+
+    # ---- guided recovery --------------------------------------------------------------------------
+    def recovery_question(self) -> str | None:
+        """What to ask the operator before :meth:`recover_protective_stop`; None where there is no
+        protective stop.  Raises :class:`RecoveryError` where this recovery cannot help."""
+        r = self._receive
+        if r is None or not r.isConnected():
+            raise RecoveryError(f"not connected to {self.host}: reconnect first")
+        bits = r.getSafetyStatusBits()
+        if bits & _EMERGENCY_STOPPED:
+            raise RecoveryError("the arm is emergency-stopped: release the e-stop and power the arm on "
+                                "at the pendant; this recovery only handles protective stops")
+        if not bits & _PROTECTIVE_STOPPED:
+            self._protective_since = None
+            return None
+        if self._protective_since is None:  # first seen now: UR's wait counts from here
+            self._protective_since = time.monotonic()
+        return ("The arm is protective-stopped. Find the cause (collision, garment caught, person in the "
+                "cell), clear the workspace, then confirm to unlock and reload the control script.")
+
+    def recover_protective_stop(self, confirm: Callable[[str], bool] | None = None) -> str:
+        """Unlock a protective stop and reload the control script, as UR prescribes.
+
+        A person must have checked the cell: ``confirm(question)`` asks them (False aborts); with
+        ``confirm=None`` the caller states that it asked already (the console's Recover button).
+        Waits until ``protective_stop_wait_s`` (>= 5 s) have passed since the stop, then dashboard
+        ``close safety popup`` + ``unlock protective stop``, then ``reuploadScript``.  Returns what it
+        did; raises :class:`RecoveryError` naming the step that failed.
+        """
+        with self._lock:
+            c, r, db = self._control, self._receive, self._dashboard
+            question = self.recovery_question()
+            if question is None:
+                return "no protective stop to recover from"
+            if confirm is not None and not confirm(question):
+                raise RecoveryError("the operator did not confirm the recovery; the arm stays stopped")
+            since = self._protective_since
+            wait_s = since + self.settings.protective_stop_wait_s - time.monotonic()
+            if wait_s > 0:
+                time.sleep(wait_s)
+            try:
+                db.closeSafetyPopup()
+                db.unlockProtectiveStop()
+            except RuntimeError as e:
+                raise RecoveryError(f"the dashboard refused to unlock the protective stop: {e}") from e
+            if not _wait_for(lambda: not r.isProtectiveStopped(), 3.0):
+                raise RecoveryError("the controller still reports a protective stop after the unlock")
+            if not c.reuploadScript() or not _wait_for(c.isProgramRunning, 5.0):
+                raise RecoveryError("the control script did not start again after the unlock")
+            self._arm_watchdog()
+            self._protective_since = None
+        return "protective stop unlocked and control script reloaded; the arm is ready"
+
+
+class _Ticks:
+    """A fixed schedule, one tick every ``period_s`` from now (tick k at t0 + k dt: waiting a period
+    from each loop's start would add the loop's own time to every period and stretch the fling).  After
+    a hiccup of more than a period the schedule restarts from now rather than bursting to catch up.
+    It sleeps to the tick instead of spinning as ur_rtde's ``waitPeriod`` does for its last
+    millisecond: under real-time scheduling the timer wakes the thread on time, and a spinning
+    real-time thread would starve everything else on its core (and hold the GIL in-process)."""
+
+    def __init__(self, period_s: float) -> None:
+        self.period_s = period_s
+        self.due_s = time.monotonic() + period_s
+
+    def wait(self) -> None:
+        delay = self.due_s - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        elif -delay > self.period_s:
+            self.due_s = time.monotonic()
+        self.due_s += self.period_s
+
+
+def _thread_ids() -> set[str]:
+    try:
+        return set(os.listdir("/proc/self/task"))
+    except OSError:
+        return set()
+
+
+def _lift_new_threads(before: set[str]) -> None:
+    """Under SCHED_FIFO, put ur_rtde's receive threads (started since ``before``) one priority above
+    the calling thread.  ur_rtde waits for the control script's answer by polling what its receive
+    thread stores; at equal real-time priority on one core the poller would never let it run."""
+    try:
+        if os.sched_getscheduler(0) != os.SCHED_FIFO:
+            return
+        param = os.sched_param(os.sched_getparam(0).sched_priority + 1)
+        for tid in _thread_ids() - before:
+            with contextlib.suppress(OSError):  # a thread that ended meanwhile
+                os.sched_setscheduler(int(tid), os.SCHED_FIFO, param)
+    except (OSError, AttributeError):
+        pass  # no real-time scheduling here: nothing to lift
+
+
+def _wait_for(condition: Callable[[], bool], timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
