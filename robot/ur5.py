@@ -7,8 +7,8 @@ The process boundary (this module's choices; the paper does not say how motion r
 - :class:`UR5Arm` starts the driver process with the ``spawn`` start method (a fresh interpreter: the
   console holds threads, ur_rtde clients and numba state that must never be forked) and keeps the
   ``Arm`` interface.  Requests go down one pipe and are answered in order: ``execute`` sends the whole
-  ``CheckedPlan`` pickled (its sample arrays as one pickle: ``flinglab bench robot`` measured it
-  against shared memory, and both cost well under a millisecond next to a cycle of seconds), and the
+  ``CheckedPlan`` pickled (``flinglab bench robot`` measured one pickled array of the samples against
+  shared memory: the pickle was quicker, and both are milliseconds next to a cycle of seconds), and the
   reply carries the ``ArmResult`` with its durations, the send time of every servoJ and, after
   ``CONNECTION_LOST``, its :class:`~robot.ur5_driver.LostCause`.
 - The safety check stays in the caller; only approved plans can be pickled (``robot.safety``), and the
@@ -224,7 +224,10 @@ class UR5Arm:
             # catches a driver that hangs.
             timeout_s = 3.0 * checked.plan.duration_s + _CALL_TIMEOUT_S
             t_send = time.monotonic()
-            result, sends, cause, t_arrived = self._call_locked("execute", (checked,), timeout_s)
+            # pickled here (protocol 5: the sample arrays as flat buffers), so that the pipe's own pickler
+            # only copies bytes; it takes ~20x longer over the plan's objects.
+            blob = pickle.dumps(checked, protocol=5)
+            result, sends, cause, t_arrived = self._call_locked("execute", (blob,), timeout_s)
         except URConnectionError as e:
             self.lost_cause = LostCause.DRIVER_EXITED
             return ArmResult(FailureCode.CONNECTION_LOST, f"the UR driver process stopped: {e}; the arm's "
@@ -311,7 +314,7 @@ def _driver_main(conn, settings: URSettings, limits: SafetyLimits, stop_shared, 
             if op == "close":
                 break
             if op == "execute":
-                (checked,) = args
+                checked = pickle.loads(args[0])  # arrives approved (robot.safety), checked again at start
                 t_arrived = time.monotonic()
                 result = driver.execute(checked)
                 reply = ("ok", (result, driver.last_stream_send_times_s, driver.lost_cause, t_arrived))

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import contextlib
 import enum
+import gc
 import math
 import multiprocessing
 import os
@@ -251,6 +252,9 @@ class URDriver:
                 else:
                     self._saw_script_stopped()
             finally:
+                # No reference may outlive the lock: the last one destroys a client, and ur_rtde's
+                # destructor sleeps 0.5 s; here that would starve the watchdog after a reconnect.
+                c = r = None
                 self._lock.release()
 
     def _drop_clients(self) -> None:
@@ -260,6 +264,9 @@ class URDriver:
             with contextlib.suppress(RuntimeError):
                 self._dashboard.disconnect()
         self._dashboard = None
+        # A client can outlive its last name in a reference cycle (an aborted cycle's traceback holds
+        # the stream's frame); destroyed later, its disconnect would stop the script a reconnect started.
+        gc.collect()
 
     def reconnect(self) -> None:
         """Drop every client and connect afresh (after ``CONNECTION_LOST``): re-uploads the control
@@ -302,11 +309,15 @@ class URDriver:
         durations: dict[str, float] = {}
         done = 0
         switch = sys.getswitchinterval()
+        gc_was_enabled = gc.isenabled()
         self.last_stream_send_times_s = []
         try:
             self._preflight(checked)
-            # Other Python threads must hand the GIL back well within a control period.
+            # Other Python threads must hand the GIL back well within a control period, and no
+            # collection of the whole heap may stop the loop for milliseconds (the cycle allocates
+            # little; what it leaves is collected afterwards).
             sys.setswitchinterval(min(switch, self._period_s / 4))
+            gc.disable()
             segments = checked.plan.segments
             i = 0
             while i < len(segments):
@@ -327,6 +338,8 @@ class URDriver:
                 self.lost_cause = a.cause or LostCause.UNRESPONSIVE
             return ArmResult(a.code, str(a), done, durations)
         finally:
+            if gc_was_enabled:
+                gc.enable()
             sys.setswitchinterval(switch)
             self._lock.release()
         return ArmResult(None, "", done, durations)

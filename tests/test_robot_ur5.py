@@ -266,7 +266,8 @@ def test_watchdog_expires_when_the_driver_stalls():
         arm.reconnect()
         assert emu.state()["program_running"] and arm.lost_cause is None
         when_servo_count(emu, 20, arm.request_stop)
-        assert arm.execute(streams_only(arm, config)).failure is FailureCode.STOPPED  # streaming again
+        result = arm.execute(streams_only(arm, config))
+        assert result.failure is FailureCode.STOPPED, result.message  # streaming again
         assert [c["min_hz"] for c in emu.received()["commands"] if c["name"] == "set_watchdog"] == [10.0, 10.0]
 
 

@@ -27,6 +27,7 @@ from robot.emulator.controller import Controller, ControllerModel, Record
 RTDE_PORT = 30004
 DASHBOARD_PORT = 29999
 SCRIPT_PORT = 30003
+EMULATOR_RT_PRIORITY = 10  # below the UR5 driver's (robot.ur5.RT_PRIORITY)
 _MAX_PENDING_OUT = 4 * 1024 * 1024  # a client that stops reading this long is dropped
 
 
@@ -428,7 +429,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--host", required=True)
     parser.add_argument("--controller", default="cb3")
     parser.add_argument("--options", default="{}", help="JSON keyword arguments of EmulatorServer")
+    parser.add_argument("--realtime", action="store_true", help="ask for SCHED_FIFO (ignored where refused)")
     args = parser.parse_args(argv)
+    if args.realtime:
+        with contextlib.suppress(OSError, AttributeError):
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(EMULATOR_RT_PRIORITY))
     channel = JsonLineChannel(sys.stdin.fileno(), sys.stdout.fileno())
     try:
         server = EmulatorServer(args.host, args.controller, control=channel, **json.loads(args.options))

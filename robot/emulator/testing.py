@@ -34,11 +34,13 @@ class EmulatorProcess:
     """Context manager around one emulator process on ``host`` (a 127.0.0.0/8 address)."""
 
     def __init__(self, host: str | None = None, controller: str = "cb3", *, unlock_delay_s: float = 5.0,
-                 q0_rad: tuple[float, ...] | None = None, start_timeout_s: float = 15.0) -> None:
+                 q0_rad: tuple[float, ...] | None = None, start_timeout_s: float = 15.0,
+                 realtime: bool = False) -> None:
         self.host = check_loopback(host) if host is not None else _free_loopback_host()
         if controller not in ("cb3", "e-series"):
             raise ValueError(f"controller must be 'cb3' or 'e-series', got {controller!r}")
         self.controller = controller
+        self.realtime = realtime  # SCHED_FIFO (where allowed), below the UR5 driver's: a controller's own CPU
         self._options = {"unlock_delay_s": unlock_delay_s, "q0_rad": q0_rad}
         self._start_timeout_s = start_timeout_s
         self._proc = None
@@ -56,7 +58,8 @@ class EmulatorProcess:
         options = {k: v for k, v in self._options.items() if v is not None}
         self._proc = subprocess.Popen(
             [sys.executable, "-m", "robot.emulator.server", "--host", self.host,
-             "--controller", self.controller, "--options", json.dumps(options)],
+             "--controller", self.controller, "--options", json.dumps(options),
+             *(["--realtime"] if self.realtime else [])],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, cwd=_repo_root(), bufsize=0)
         self._buf = bytearray()
         try:
