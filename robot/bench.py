@@ -77,17 +77,17 @@ def _transfer_peer(conn) -> None:
         if kind == "shm":
             name, shape = payload
             shm = shared_memory.SharedMemory(name=name)
-            samples = np.ndarray(shape, dtype=float, buffer=shm.buf).copy()  # the driver keeps its own copy
+            np.ndarray(shape, dtype=float, buffer=shm.buf).copy()  # the driver keeps its own copy
             shm.close()
         else:
-            samples = pickle.loads(payload)
+            pickle.loads(payload)
         conn.send(time.monotonic())
 
 
 def transfer_figures(repeat: int) -> dict:
     from robot.ur5 import _CTX
 
-    controller, config = _stream_config(500)
+    _, config = _stream_config(500)
     checker = SafetyChecker(SafetyLimits.for_motion(config))
     q_up, _ = reset_configurations(config)
     checked = checker.check_plan(plan_cycle(ParamSpace().centre(), config), q_up)
@@ -121,11 +121,13 @@ def transfer_figures(repeat: int) -> dict:
 
     try:
         out = {"samples_shape": list(samples.shape), "bytes": int(samples.nbytes)}
-        for name, fn in (("pickled_array", pickled), ("shared_memory", shm), ("whole_checked_plan", whole_plan)):
+        for name, fn in (("pickled_array", pickled), ("shared_memory", shm),
+                         ("whole_checked_plan", whole_plan)):
             for _ in range(3):
                 fn()
             out[name] = summarise_s([fn() for _ in range(repeat)])
-        out["shared_memory_vs_pickled_median"] = out["shared_memory"]["median_us"] / out["pickled_array"]["median_us"]
+        out["shared_memory_vs_pickled_median"] = (out["shared_memory"]["median_us"]
+                                                  / out["pickled_array"]["median_us"])
     finally:
         here.send(None)
         peer.join(5)
@@ -323,5 +325,6 @@ def run(args: argparse.Namespace) -> dict:
                                                                     / own["sent_interval"]["max_us"])
         n = int(getattr(args, "stop_requests", 100))
         if n > 0:
-            figures["stop_latency"] = [stop_latency_figures(rate, n, in_process) for in_process in (False, True)]
+            figures["stop_latency"] = [stop_latency_figures(rate, n, in_process)
+                                       for in_process in (False, True)]
     return figures

@@ -42,8 +42,15 @@ from core.protocols import FailureCode
 from robot.arm import ArmResult, CheckedPlan
 from robot.config import SafetyLimits
 from robot.safety import SafetyChecker, is_approved
-from robot.ur5_driver import (PROTECTIVE_STOP_MIN_WAIT_S, LostCause, RecoveryError, StopFlag, URConnectionError,
-                              URDriver, URSettings)
+from robot.ur5_driver import (
+    PROTECTIVE_STOP_MIN_WAIT_S,
+    LostCause,
+    RecoveryError,
+    StopFlag,
+    URConnectionError,
+    URDriver,
+    URSettings,
+)
 
 __all__ = ["PROTECTIVE_STOP_MIN_WAIT_S", "LostCause", "RecoveryError", "UR5Arm", "URConnectionError",
            "URDriver", "URSettings"]
@@ -95,7 +102,8 @@ class UR5Arm:
             return
         parent_conn, child_conn = _CTX.Pipe()
         proc = _CTX.Process(target=_driver_main, name=f"ur5-driver-{self.host}", daemon=True,
-                            args=(child_conn, self.settings, self.checker.limits, self._stop.shared, os.getpid()))
+                            args=(child_conn, self.settings, self.checker.limits, self._stop.shared,
+                                  os.getpid()))
         proc.start()
         child_conn.close()  # so that the driver's death closes the pipe here
         self._proc, self._conn = proc, parent_conn
@@ -153,7 +161,8 @@ class UR5Arm:
         if self._proc is None or not self._proc.is_alive():
             text = self._exit_text() if self._proc is not None else "it is not running"
             self._reap()
-            raise URConnectionError(f"the UR driver process for {self.host} is gone ({text}); reconnect first")
+            raise URConnectionError(f"the UR driver process for {self.host} is gone ({text}); "
+                                    "reconnect first")
         try:
             self._conn.send((op, args))
             status, value = self._reply(timeout_s)
@@ -323,7 +332,9 @@ def _driver_main(conn, settings: URSettings, limits: SafetyLimits, stop_shared, 
                     reply = ("ok", handlers[op](*args))
                 except Exception as e:
                     reply = ("error", _portable(e))
-            if not _send(conn, reply):
+            sent = _send(conn, reply)
+            reply = None  # (an exception's traceback must not keep a client alive: robot.ur5_driver)
+            if not sent:
                 break
     finally:
         driver.close()
@@ -338,9 +349,10 @@ def _send(conn, message) -> bool:
 
 
 def _portable(e: Exception) -> Exception:
-    """``e`` if it survives pickling, else a RuntimeError with its text."""
+    """``e`` without its traceback if it survives pickling, else a RuntimeError with its text."""
     try:
         pickle.loads(pickle.dumps(e))
-        return e
     except Exception:
         return RuntimeError(f"{type(e).__name__}: {e}")
+    e.__context__ = e.__cause__ = None
+    return e.with_traceback(None)

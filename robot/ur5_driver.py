@@ -291,10 +291,11 @@ class URDriver:
         return self._period_s
 
     def joint_positions_rad(self) -> np.ndarray:
-        r = self._receive
-        if r is None or not r.isConnected():
+        # No client in a local of a frame that raises: a caller keeping the traceback would keep the
+        # client, and its destructor (0.5 s, holding the GIL) would run whenever the caller lets go.
+        if self._receive is None or not self._receive.isConnected():
             raise URConnectionError(f"no RTDE connection to {self.host}; reconnect first")
-        return np.asarray(r.getActualQ(), dtype=float)
+        return np.asarray(self._receive.getActualQ(), dtype=float)
 
     def request_stop(self) -> None:
         self._stop.request()
@@ -468,10 +469,9 @@ class URDriver:
     def recovery_question(self) -> str | None:
         """What to ask the operator before :meth:`recover_protective_stop`; None where there is no
         protective stop.  Raises :class:`RecoveryError` where this recovery cannot help."""
-        r = self._receive
-        if r is None or not r.isConnected():
+        if self._receive is None or not self._receive.isConnected():  # (no client in a local: see above)
             raise RecoveryError(f"not connected to {self.host}: reconnect first")
-        bits = r.getSafetyStatusBits()
+        bits = self._receive.getSafetyStatusBits()
         if bits & _EMERGENCY_STOPPED:
             raise RecoveryError("the arm is emergency-stopped: release the e-stop and power the arm on "
                                 "at the pendant; this recovery only handles protective stops")

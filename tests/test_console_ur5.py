@@ -52,11 +52,10 @@ async def test_protective_stop_modal_recovers_through_the_driver(tmp_path):
     camera = replay_folder(tmp_path / "camera")
     q_up, _ = reset_configurations(MotionConfig())
     with EmulatorProcess(q0_rad=tuple(q_up.tolist())) as emu:
-        # A 2 Hz watchdog (the driver's default is 10 Hz): on a loaded 2-core CI machine the emulator
-        # process itself can be descheduled for over 100 ms and then reports the watchdog expired.
+        # The product's 10 Hz watchdog: the driver runs in its own process, out of reach of the
+        # console's rendering, vision and SQLite.
         app = create_app(robot="ur5", host=emu.host, camera=str(camera), db=str(tmp_path / "ur5.sqlite"),
-                         config_overrides={"stop": {"max_trials": 5, "ei_threshold": 0.01}},
-                         ur5_overrides={"watchdog_min_hz": 2.0})
+                         config_overrides={"stop": {"max_trials": 5, "ei_threshold": 0.01}})
         async with app.run_test(size=(100, 30)) as pilot:
             await pilot.press("n")
             screen = app.screen

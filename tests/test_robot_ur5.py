@@ -268,7 +268,8 @@ def test_watchdog_expires_when_the_driver_stalls():
         when_servo_count(emu, 20, arm.request_stop)
         result = arm.execute(streams_only(arm, config))
         assert result.failure is FailureCode.STOPPED, result.message  # streaming again
-        assert [c["min_hz"] for c in emu.received()["commands"] if c["name"] == "set_watchdog"] == [10.0, 10.0]
+        watchdogs = [c["min_hz"] for c in emu.received()["commands"] if c["name"] == "set_watchdog"]
+        assert watchdogs == [10.0, 10.0]
 
 
 def test_program_stopped_on_the_controller_is_told_from_a_watchdog_expiry():
@@ -332,10 +333,11 @@ def test_bad_settings_are_refused_with_the_field_named():
 
 
 def test_the_driver_runs_in_a_spawned_process_and_leaves_none_behind():
-    with rig() as (emu, arm, config):
+    with rig() as (_emu, arm, _config):
         pid = arm.driver_pid
         assert pid != os.getpid()
-        cmdline = open(f"/proc/{pid}/cmdline", "rb").read().split(b"\0")
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            cmdline = f.read().split(b"\0")
         assert b"from multiprocessing.spawn import spawn_main" in b" ".join(cmdline)  # not a fork
         assert "SCHED_FIFO" in arm.realtime or "refused" in arm.realtime
     assert not _running(pid)
