@@ -55,7 +55,8 @@ async def test_protective_stop_modal_recovers_through_the_driver(tmp_path):
         # The product's 10 Hz watchdog: the driver runs in its own process, out of reach of the
         # console's rendering, vision and SQLite.
         app = create_app(robot="ur5", host=emu.host, camera=str(camera), db=str(tmp_path / "ur5.sqlite"),
-                         config_overrides={"stop": {"max_trials": 5, "ei_threshold": 0.01}})
+                         config_overrides={"stop": {"max_trials": 5, "ei_threshold": 0.01}},
+                         gripper="none")
         async with app.run_test(size=(100, 30)) as pilot:
             await pilot.press("n")
             screen = app.screen
