@@ -407,7 +407,9 @@ def test_parent_killed_mid_stream_the_driver_halts_the_arm_and_exits():
     stops = [c for c in rec["commands"] if c["name"] == "servo_stop"]
     assert len(stops) == 1 and stops[0]["t"] > t_kill
     assert all(row[0] < stops[0]["t"] for row in rec["servo"])  # nothing after the stop
-    assert len([row for row in rec["servo"] if row[0] > t_kill]) <= 2  # seen within a period
+    # Seen within one watchdog period (the driver's 10 Hz): the kernel reparents the driver only once
+    # the killed parent has finished exiting, so the bound is the watchdog's, not a control period.
+    assert stops[0]["t"] - t_kill < 0.1
     expiries = [e["t"] for e in rec["events"] if e["event"] == "watchdog_expired"]
     assert all(t > stops[0]["t"] for t in expiries)  # the driver halted the arm, not the watchdog
 
