@@ -188,7 +188,7 @@ def run_study(module: Any, ctx: StudyContext, store: Store, dispatcher, out_dir:
                 import_run(store, name, spec_dict["key"], spec_dict, result["rows"])
                 ran += 1
                 trials += result["trials"]
-                where[spec_dict["key"]] = {k: result[k] for k in ("host", "pid", "trials", "wall_s")}
+                where[spec_dict["key"]] = {k: result[k] for k in ("host", "pid", "trials", "wall_s", "cpu_s")}
                 progress.adjust_total(result["trials"] - expected[spec_dict["key"]])
 
             dispatcher.run([s.to_dict() for s in pending], progress.trials, on_run)
@@ -199,6 +199,7 @@ def run_study(module: Any, ctx: StudyContext, store: Store, dispatcher, out_dir:
     (out_dir / name / "run.json").write_text(json.dumps({
         "study": name, "preset": ctx.preset.name, "seeds": ctx.seeds, "wall_s": round(wall, 1),
         "runs_run": ran, "runs_skipped": skipped, "trials_run": trials, "dispatcher": dispatcher.label,
+        "runs_cpu_s": round(sum(w["cpu_s"] for w in where.values()), 1),
         "load_average": list(os.getloadavg()), "flinglab_commit": _commit(), "database": str(store.path),
         "runs": where,
     }, indent=2) + "\n")

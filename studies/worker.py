@@ -32,7 +32,8 @@ class TrialCounter(Protocol):
 
 def execute_run(spec_dict: dict, progress: TrialCounter | None = None) -> dict:
     """Run the :class:`studies.spec.RunSpec` ``spec_dict``; ``progress.put(1)`` after every trial.
-    Returns ``{"key", "rows", "trials", "wall_s", "host", "pid"}``."""
+    Returns ``{"key", "rows", "trials", "wall_s", "cpu_s", "host", "pid"}`` (``cpu_s``: this process's
+    CPU time for the run, the load-independent measure of its cost)."""
     from core.runner import SessionConfig, SessionRunner
     from sessions.store import Store
     from sessions.study_runs import session_rows
@@ -41,7 +42,7 @@ def execute_run(spec_dict: dict, progress: TrialCounter | None = None) -> dict:
 
     spec = RunSpec.from_dict(spec_dict)
     config = SessionConfig.from_dict(spec.config)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     from robot.sim.garments import get_garment
 
     garment = get_garment(spec.garment)
@@ -62,7 +63,8 @@ def execute_run(spec_dict: dict, progress: TrialCounter | None = None) -> dict:
         finally:
             stack.close()
     return {"key": spec.key, "rows": rows, "trials": len(rows["trials"]),
-            "wall_s": time.perf_counter() - t0, "host": os.uname().nodename, "pid": os.getpid()}
+            "wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
+            "host": os.uname().nodename, "pid": os.getpid()}
 
 
 def _run_to_end(runner, spec, progress: TrialCounter | None = None) -> str:
