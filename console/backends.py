@@ -84,9 +84,12 @@ def _sensor_factory(source) -> Callable[[Any, Any], CoverageSensor]:
     return lambda calibration, region: CameraCoverageSensor(source, calibration, region)
 
 
-def _motion_stack(arm_factory: Callable[[Any, Any], Any]) -> tuple[Any, FlingExecutor, str]:
+def _motion_stack(arm_factory: Callable[[Any, Any], Any],
+                  executor_factory: Callable[[Any, Any, Any], FlingExecutor] | None = None,
+                  ) -> tuple[Any, FlingExecutor, str]:
     """(arm, executor, limits text): one MotionConfig and the SafetyLimits made for it, shared by the
-    arm and the executor's checker (one place for each limit)."""
+    arm and the executor's checker (one place for each limit).  ``executor_factory(arm, config,
+    checker)`` defaults to ``robot.executor.ArmFlingExecutor``."""
     from robot.config import MotionConfig, SafetyLimits
     from robot.executor import ArmFlingExecutor
     from robot.safety import SafetyChecker
@@ -94,7 +97,8 @@ def _motion_stack(arm_factory: Callable[[Any, Any], Any]) -> tuple[Any, FlingExe
     config = MotionConfig()
     checker = SafetyChecker(SafetyLimits.for_motion(config))
     arm = arm_factory(config, checker)
-    return arm, ArmFlingExecutor(arm, config, checker), describe_limits(checker.limits)
+    executor = (executor_factory or ArmFlingExecutor)(arm, config, checker)
+    return arm, executor, describe_limits(checker.limits)
 
 
 def describe_limits(limits: Any) -> str:
@@ -128,7 +132,7 @@ def build_twin(options: BackendOptions, garment: str, seed: int) -> Backend:
 
     from robot.sim.camera import OverheadCamera
     from robot.sim.garments import get_garment
-    from robot.sim.world import TwinConfig, TwinWorld
+    from robot.sim.world import TwinConfig, TwinFlingExecutor, TwinWorld
     from vision.camera import CallableSource
     from vision.table import TableRegion
 
@@ -144,12 +148,16 @@ def build_twin(options: BackendOptions, garment: str, seed: int) -> Backend:
         worlds.append(TwinWorld(spec, seed, config, sim_config, limits=checker.limits))
         return worlds[0].arm  # the SimArm: the same Arm interface as the UR5 driver
 
-    _, executor, limits_text = _motion_stack(make_arm)
+    # The twin's executor takes the runner's trial seeds (core.protocols.SeededExecutor): each cycle's
+    # garment state and frame noise come from its seed, so a resumed session redoes the same trials.
+    _, executor, limits_text = _motion_stack(
+        make_arm, lambda arm, config, checker: TwinFlingExecutor(worlds[0], checker))
     world = worlds[0]
     camera = OverheadCamera()
-    rng = np.random.default_rng(seed + 1)
+    rng = np.random.default_rng(seed + 1)  # the calibration frames'
     if options.camera in (None, "twin"):
-        source = CallableSource(lambda: camera.render(world.scene(), rng), name="twin overhead camera")
+        source = CallableSource(lambda: camera.render(world.scene(), world.frame_rng),
+                                name="twin overhead camera")
     else:
         source = open_camera(options.camera)
 

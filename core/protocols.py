@@ -85,6 +85,18 @@ class FlingExecutor(Protocol):
 
 
 @runtime_checkable
+class SeededExecutor(Protocol):
+    """A ``FlingExecutor`` whose cycles draw physical randomness (the digital twin: how the garment
+    hangs when the reset begins).  The runner hands it each trial's seed (``core.runner.trial_seed``)
+    just before ``execute``, so that a trial's outcome depends on its action and its place in the
+    session only, and a resumed session redoes exactly what the uninterrupted one did.  A real arm
+    has no such method: its randomness is the world's."""
+
+    def begin_trial(self, seed: int) -> None:
+        ...
+
+
+@runtime_checkable
 class CoverageSensor(Protocol):
     def measure(self) -> CoverageReading:
         """Grab a frame and measure coverage; raises :class:`CameraError` when no usable frame came."""

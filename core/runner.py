@@ -23,6 +23,11 @@ Choices the paper leaves open, made here:
   finish without an execution phase.
 - A failed trial pauses the session: a protective stop, a dropped garment or a lost camera needs a
   person before the next fling.
+- Trial seeds (for an executor with physical randomness, ``core.protocols.SeededExecutor``): a trial's
+  seed comes from the session seed, the trial's position among the counted trials and how many earlier
+  attempts at that position ran to an end (failed or later marked invalid).  An interrupted trial never
+  ran to an end, so its redo after a resume gets the seed the uninterrupted session used there; a
+  trial that failed (a dropped garment) is redone from a fresh draw instead of failing the same way.
 """
 
 from __future__ import annotations
@@ -44,6 +49,7 @@ from core.protocols import (
     FailureCode,
     FlingExecutor,
     Phase,
+    SeededExecutor,
     TrialLog,
     TrialRecord,
     TrialStatus,
@@ -52,6 +58,28 @@ from core.repeat import Repeated, restore_learner
 from core.stopping import StopRule, make_rule
 
 ALGORITHMS = ("mab+cem", "mab", "cem", "bo", "random")
+
+
+def trial_seed(session_seed: int, position: int, attempt: int = 0) -> int:
+    """The seed of a trial at ``position`` among the counted trials (0-based), ``attempt`` earlier
+    finished tries at that position (see the module docstring); a 63-bit integer."""
+    if position < 0 or attempt < 0:
+        raise ValueError(f"trial position and attempt must be >= 0, got {position}, {attempt}")
+    entropy = [int(session_seed) % 2**64, int(position), int(attempt), 0x7269616C]  # "rial": this use
+    return int(np.random.SeedSequence(entropy).generate_state(1, np.uint64)[0] >> np.uint64(1))
+
+
+def trial_position(records: list[TrialRecord]) -> tuple[int, int]:
+    """(position, attempt) of the next trial after ``records`` (in idx order): the counted trials so
+    far, and the finished but uncounted tries since the last counted one (interrupted ones excluded)."""
+    position = sum(1 for r in records if r.counts)
+    attempt = 0
+    for r in reversed(records):
+        if r.counts:
+            break
+        if r.status is not TrialStatus.INTERRUPTED:
+            attempt += 1
+    return position, attempt
 
 
 @dataclass(frozen=True)
@@ -479,6 +507,8 @@ class SessionRunner:
             self._next_idx += 1
             self.log.begin(record)
             self._emit(TrialStarted(record))
+            if isinstance(self.executor, SeededExecutor):
+                self.executor.begin_trial(trial_seed(self.config.seed, *trial_position(self.records)))
             outcome = self.executor.execute(params)
             record.durations_s = dict(outcome.durations_s)
             reading = None

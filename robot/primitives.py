@@ -40,6 +40,7 @@ from robot.kinematics import (
 )
 from robot.trajectory import JointState, Limits, fixed_waypoints, peak_tcp_speed_m_s, plan_fling, plan_segment
 
+RESET_DOWN = "reset_down"  # the reset's lowering to q_down: where a cycle's garment state begins (twin)
 SPACE_7D = ParamSpace.paper(7)
 SPACE_9D = ParamSpace.paper(9)
 _NINE_D_KEYS = frozenset(("a23_max", "a34_max"))
@@ -148,7 +149,7 @@ def _fixed_part(config: MotionConfig, include_start: bool) -> _FixedPart:
     """Reset and shakes from q_up back to q_up: the same for every cycle of a config (cached; the
     sample arrays are read-only because plans share them)."""
     q_up, q_down = reset_configurations(config)
-    segs = [_move("reset_down", q_up, q_down, config, include_start),
+    segs = [_move(RESET_DOWN, q_up, q_down, config, include_start),
             _move("reset_up", q_down, q_up, config, False)]
     periods = {}
     for name, (qa, qb) in shake_extremes(config).items():

@@ -23,6 +23,8 @@ from core.runner import (
     SessionPaused,
     SessionRunner,
     TrialFinished,
+    trial_position,
+    trial_seed,
 )
 
 SPACE = ParamSpace.paper()
@@ -278,3 +280,59 @@ def test_view_reports_posteriors_ei_and_progress():
     assert view.best_arm == int(np.argmax(view.arm_mean))
     assert sum(view.arm_pulls) == 5 and len(view.history) == 5
     assert view.trial_cap == 25 and view.last_coverage == runner.records[-1].coverage
+
+
+class SeededLandscape(SyntheticLandscape):
+    """A ``core.protocols.SeededExecutor``: its noise comes from the trial seed the runner hands it
+    (as the twin's garment state does), not from how many cycles ran."""
+
+    def __init__(self, **kw) -> None:
+        super().__init__(**kw)
+        self.seeds: list[int] = []
+
+    def begin_trial(self, seed: int) -> None:
+        self.seeds.append(seed)
+
+    def execute(self, params):
+        outcome = super().execute(params)
+        if outcome.ok:
+            u = SPACE.to_unit(params)
+            value = 0.8 - 0.3 * float(np.sum((u[:4] - np.array([0.2, 0.7, 0.3, 0.6])) ** 2))
+            self._last = value + np.random.default_rng(self.seeds[-1]).normal(0, 0.03)
+        return outcome
+
+
+def test_trial_seeds_follow_the_counted_position_and_finished_attempts():
+    world = SeededLandscape(fail_at={3})
+    runner = make_runner(small_config(), world)
+    runner.run(max_trials=5)  # trials 0-2 count, 3 fails, then paused
+    assert runner.paused and len(world.seeds) == 4
+    runner.unpause()
+    runner.run(max_trials=2)  # the redo of position 3 (attempt 1), then position 4
+    runner.mark_last_invalid("caught on the gripper")
+    runner.run(max_trials=1)  # position 4 again, attempt 1
+    s = small_config().seed
+    expected = [trial_seed(s, 0), trial_seed(s, 1), trial_seed(s, 2), trial_seed(s, 3),
+                trial_seed(s, 3, 1), trial_seed(s, 4), trial_seed(s, 4, 1)]
+    assert world.seeds == expected
+    assert len(set(expected)) == len(expected)
+    assert trial_position(runner.records) == (5, 0)
+    assert trial_seed(s, 0) != trial_seed(s + 1, 0) and 0 <= trial_seed(-5, 2) < 2**63
+    with pytest.raises(ValueError, match="position"):
+        trial_seed(s, -1)
+
+
+def test_a_redo_after_a_death_gets_the_seed_the_uninterrupted_run_used():
+    reference = make_runner(small_config(), SeededLandscape())
+    reference.run()
+    log = MemoryTrialLog()
+    world = SeededLandscape(crash_at=6)
+    with pytest.raises(SimulatedCrash):
+        make_runner(small_config(), world, log).run()
+    world.crash_at = None
+    resumed = make_runner(small_config(), world, log)
+    resumed.unpause()
+    resumed.run()
+    done = [r for r in resumed.records if r.status is TrialStatus.DONE]
+    assert _param_sequence(done) == _param_sequence(reference.records)
+    assert [r.coverage for r in done] == [r.coverage for r in reference.records]

@@ -164,24 +164,28 @@ def test_sliding_sheet_stops_within_coulomb_distance():
     assert travelled == pytest.approx(1.0 / (2 * cfg.friction_mu * cfg.gravity_m_s2), rel=0.1)
 
 
-def test_self_collision_keeps_two_stacked_sheets_apart():
+def test_contact_keeps_two_stacked_sheets_apart():
     rest, tris = _sheet(0.2, 0.2, 0.04)
     two = np.concatenate([rest, rest])
     both = np.concatenate([tris, tris + len(rest)])
     layer = np.repeat([0, 1], len(rest))
-    cfg = ClothConfig(self_collision=True)
-    cloth = Cloth(two, both, TOWEL, cfg, layer=layer)
+    cfg = ClothConfig()
+    assert cfg.contact == "layers"
+    cloth = Cloth(two, both, TOWEL, cfg, layer=layer, triangle_layer=np.repeat([0, 1], len(tris)))
     x = two.copy()
     x[:, 2] = cfg.contact_offset_m
     x[len(rest):, 2] += 0.03  # the upper sheet starts 3 cm above the lower one
     cloth.set_state(x)
     cloth.hold(600)
-    gap = cloth.x_m[len(rest):, 2].mean() - cloth.x_m[: len(rest), 2].mean()
-    assert gap >= 0.8 * cfg.self_collision_radius_m
-    off = Cloth(two, both, TOWEL, ClothConfig(), layer=layer)
+    thickness = 2 * cfg.contact_offset_m
+    gap = cloth.x_m[len(rest):, 2] - cloth.x_m[: len(rest), 2]
+    inner = (np.abs(rest[:, 0]) < np.abs(rest[:, 0]).max() - 1e-9) & (rest[:, 1] > 0) & (
+        rest[:, 1] < rest[:, 1].max())  # a rim vertex may slide off the sheet below
+    assert gap[inner].min() >= 0.9 * thickness
+    off = Cloth(two, both, TOWEL, ClothConfig(contact="off"), layer=layer)
     off.set_state(x)
     off.hold(600)
-    assert off.x_m[len(rest):, 2].mean() - off.x_m[: len(rest), 2].mean() < 0.5 * cfg.self_collision_radius_m
+    assert np.mean(off.x_m[len(rest):, 2] - off.x_m[: len(rest), 2]) < 0.2 * thickness
 
 
 def test_sweeps_keep_up_with_the_stretch_wave_on_finer_meshes():

@@ -15,9 +15,10 @@ SIDE_M = 0.3
 N_SIDE = 13
 
 
-def _grid_cloth(sweeps: int) -> Cloth:
+def _grid_cloth(sweeps: int, contact: bool = False) -> Cloth:
     """The real garments run one sweep per step; a narrower wave margin gives this mesh one sweep, the
-    default two (the multi-sweep path, with its accumulated multipliers)."""
+    default two (the multi-sweep path, with its accumulated multipliers).  ``contact``: cloth-cloth
+    contact on (the lay-down folds the cloth onto itself)."""
     u = np.linspace(0.0, SIDE_M, N_SIDE)
     uu, vv = np.meshgrid(u, u, indexing="ij")
     rest = np.stack([uu.ravel(), vv.ravel(), np.zeros(uu.size)], axis=1)
@@ -28,7 +29,7 @@ def _grid_cloth(sweeps: int) -> Cloth:
             tris += [(a, b, c), (a, c, d)] if (i + j) % 2 else [(a, b, d), (b, c, d)]
     material = ClothMaterial(mass_per_area_kg_m2=0.25, stretch_rigidity_n_m=100.0, bend_rigidity_n_m=2e-5)
     corners = [0, (N_SIDE - 1) * N_SIDE]  # the two corners of the v = 0 side
-    config = ClothConfig(dt_s=0.001, wave_margin=1.0 if sweeps == 1 else 1.5)
+    config = ClothConfig(dt_s=0.001, wave_margin=1.0 if sweeps == 1 else 1.5, contact="all" if contact else "off")
     cloth = Cloth.held_at_vertices(rest, np.array(tris), material, corners, config)
     assert cloth.sweeps_per_step == sweeps
     return cloth
@@ -53,8 +54,8 @@ def _episode_targets(cloth: Cloth) -> np.ndarray:
     return jaws[None, :, :] + np.stack([np.zeros_like(t), y, z], axis=1)[:, None, :]
 
 
-def _run_episode(sweeps: int) -> Cloth:
-    cloth = _grid_cloth(sweeps)
+def _run_episode(sweeps: int, contact: bool = False) -> Cloth:
+    cloth = _grid_cloth(sweeps, contact)
     # Hang the flat pattern straight down from the held side.
     x = cloth.rest_m.copy()
     x[:, 2] = 0.6 - cloth.rest_m[:, 1]
@@ -66,7 +67,9 @@ def _run_episode(sweeps: int) -> Cloth:
 
 
 REFERENCE_EVERY = 4
-REFERENCE_M = {1: [
+# (sweeps, cloth-cloth contact) -> positions; the records without contact predate it (the contact
+# code added no term to a cloth without it), the one with contact was recorded when it was added.
+REFERENCE_M = {(1, False): [
         [0.0, 0.4, 0.01],
         [4.925773519805224e-05, 0.457951421906431, 0.0015],
         [-0.0003720477050635253, 0.5581517710603854, 0.0015],
@@ -110,7 +113,7 @@ REFERENCE_M = {1: [
         [0.299935126951355, 0.4590392837154223, 0.0015],
         [0.2996638722049345, 0.559264484935742, 0.0015],
         [0.2994914007150629, 0.559061868198382, 0.0015],
-    ], 2: [
+    ], (2, False): [
         [0.0, 0.4, 0.01],
         [-0.002217976248188592, 0.4318651323431616, 0.0015],
         [-0.01097695437535367, 0.5316500085363013, 0.0015],
@@ -154,6 +157,50 @@ REFERENCE_M = {1: [
         [0.29641798406174674, 0.45787733512146966, 0.0018385932232768277],
         [0.2879540050433088, 0.557397097187643, 0.0015],
         [0.29225811002842683, 0.5076522092167193, 0.0015],
+    ], (1, True): [
+        [0.0, 0.4, 0.01],
+        [0.031724868990270834, 0.36243098596155193, 0.004455877674107161],
+        [-0.000550665041825439, 0.4498442715331309, 0.007102712075323476],
+        [0.02450400001978377, 0.4036572616135331, 0.01056568483047973],
+        [0.06563753586996943, 0.35315809670659004, 0.006008056041068085],
+        [0.02825410207587378, 0.43297453994465757, 0.01666291914709573],
+        [0.030419626678517803, 0.4353977260784822, 0.022639957482355408],
+        [0.07449810697502278, 0.3866629116496432, 0.0015],
+        [0.057540504317564016, 0.4162464672464502, 0.024963150907607472],
+        [0.046828270741074, 0.46474736746654305, 0.01853927671861193],
+        [0.08173309118714557, 0.42219760278809854, 0.0051254813497610425],
+        [0.08341799883965752, 0.4194036904429163, 0.001978318949887801],
+        [0.06716846308683241, 0.4863146327952504, 0.0015],
+        [0.0944011086373037, 0.4550715312888271, 0.004572427022794037],
+        [0.11340740691734975, 0.4151125108497519, 0.015575002380631055],
+        [0.09688483784390639, 0.4679093649738798, 0.003573406361536164],
+        [0.10513260696467887, 0.42816495683911093, 0.03564277135690883],
+        [0.1342162696850387, 0.4109868456576649, 0.04089806076434066],
+        [0.12583881415909956, 0.450246637888161, 0.013335410737042286],
+        [0.12485160086346826, 0.4545440048237349, 0.022482032746025404],
+        [0.15516764301936115, 0.4280905906557494, 0.02096386524746215],
+        [0.15518044155760305, 0.43257442798324086, 0.02316727801529695],
+        [0.1441468470431167, 0.4820446363424352, 0.012329382524706573],
+        [0.1777353158787935, 0.44273366629217203, 0.0015],
+        [0.1767582688224315, 0.44454475828656875, 0.006728477410855496],
+        [0.1622784221819299, 0.5093437129547176, 0.0015],
+        [0.20134883468271625, 0.45114769576269653, 0.023327547056592374],
+        [0.19976525037530599, 0.4182862839165136, 0.012330853902051079],
+        [0.19212119072366232, 0.4925647232641011, 0.005397605893564851],
+        [0.203392662665603, 0.44972306338809814, 0.030889026738342422],
+        [0.2233520789850219, 0.39589478507975545, 0.02542051900967669],
+        [0.2216527300679137, 0.47632164329365817, 0.013550006339652918],
+        [0.22212076252605828, 0.47671570223592025, 0.01669598940029272],
+        [0.24919987573321917, 0.4185256984897975, 0.018288501478924038],
+        [0.2509831550021957, 0.45865895637998866, 0.017375471103206516],
+        [0.24055799026263866, 0.5046443436363027, 0.00601697159468041],
+        [0.2767066143419232, 0.42983768649274656, 0.0015],
+        [0.2757184233079334, 0.4380357364765262, 0.006879812463880285],
+        [0.2594779187404686, 0.5336475679846272, 0.0015],
+        [0.3, 0.4, 0.01],
+        [0.29904702582602677, 0.4161707771566494, 0.020969508430654253],
+        [0.28941573776373186, 0.5145507392873526, 0.0015],
+        [0.2990908585029105, 0.4663772955770978, 0.00543242303849135],
     ]}
 
 
@@ -166,8 +213,8 @@ def test_episode_exercises_every_part_of_the_kernel(sweeps):
     assert cloth.max_strain() > 1e-4  # stretch and bending did work
 
 
-@pytest.mark.parametrize("sweeps", [1, 2])
-def test_kernel_matches_the_recorded_reference_to_a_micron(sweeps):
-    cloth = _run_episode(sweeps)
-    diff = np.abs(cloth.x_m[::REFERENCE_EVERY] - np.array(REFERENCE_M[sweeps]))
+@pytest.mark.parametrize("sweeps, contact", list(REFERENCE_M))
+def test_kernel_matches_the_recorded_reference_to_a_micron(sweeps, contact):
+    cloth = _run_episode(sweeps, contact)
+    diff = np.abs(cloth.x_m[::REFERENCE_EVERY] - np.array(REFERENCE_M[sweeps, contact]))
     assert diff.max() <= 1e-6, f"max position difference {diff.max():.3e} m vs the recorded kernel"

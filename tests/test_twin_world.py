@@ -16,7 +16,7 @@ from robot.kinematics import fk
 from robot.primitives import plan_cycle, reset_configurations
 from robot.safety import SafetyChecker
 from robot.sim.camera import ground_truth_coverage
-from robot.sim.world import BASE_TO_WORLD_M, TwinConfig, TwinWorld
+from robot.sim.world import BASE_TO_WORLD_M, TwinConfig, TwinFlingExecutor, TwinWorld
 from robot.trajectory import JointState, Limits, fixed_waypoints, plan_segment
 
 CONFIG = MotionConfig()
@@ -156,9 +156,15 @@ def test_request_stop_halts_at_the_next_control_period():
 
 def test_diverged_garment_is_reported_dropped_and_rehung():
     world = TwinWorld("towel-test", 0, CONFIG, SMALL)
-    x = world.cloth.x_m.copy()
-    x[0] = np.nan
-    world.cloth.set_state(x)
+    start_cycle = world.start_cycle
+
+    def diverge_at_reset():  # the reset re-draws the garment: the blow-up must come after it
+        start_cycle()
+        x = world.cloth.x_m.copy()
+        x[0] = np.nan
+        world.cloth.set_state(x)
+
+    world.start_cycle = diverge_at_reset
     outcome = _executor(world).execute(ARMS[0].centre)
     assert outcome.failure is FailureCode.GARMENT_DROPPED, outcome.message
     assert "diverged" in outcome.message
@@ -174,3 +180,34 @@ def test_garment_laid_flat_covers_its_flat_area(name):
     assert ground_truth_coverage(world.scene(), 0.002) == pytest.approx(1.0, abs=0.03)
     world.cloth.hold(200)  # and it stays flat where the jaws do not reach
     assert ground_truth_coverage(world.scene(), 0.002) > 0.8
+
+
+def test_each_cycle_starts_from_its_seed_not_from_the_previous_cycle():
+    """The reset re-draws the garment from the trial seed: a cycle deep into a session (the arm back
+    from P4, the cloth wherever the last fling left it) ends exactly where the same trial on a fresh
+    world ends, and another seed ends elsewhere."""
+    used = TwinWorld("towel-test", 0, CONFIG, SMALL)
+    executor = TwinFlingExecutor(used)
+    executor.begin_trial(11)
+    assert executor.execute(ARMS[9].centre).ok
+    executor.begin_trial(12)
+    assert executor.execute(ARMS[1].centre).ok
+    fresh = TwinWorld("towel-test", 99, CONFIG, SMALL)
+    again = TwinFlingExecutor(fresh)
+    again.begin_trial(12)
+    assert again.execute(ARMS[1].centre).ok
+    np.testing.assert_array_equal(used.cloth.x_m, fresh.cloth.x_m)
+    assert used.frame_rng.integers(2**62) == fresh.frame_rng.integers(2**62)  # the same frame noise
+    again.begin_trial(13)
+    assert again.execute(ARMS[1].centre).ok
+    assert np.abs(fresh.cloth.x_m - used.cloth.x_m).max() > 1e-2
+
+
+def test_unseeded_cycles_still_randomize():
+    world = TwinWorld("towel-test", 3, CONFIG, SMALL)
+    executor = _executor(world)
+    coverages = []
+    for _ in range(2):
+        assert executor.execute(ARMS[1].centre).ok
+        coverages.append(ground_truth_coverage(world.scene(), 0.003))
+    assert coverages[0] != coverages[1]

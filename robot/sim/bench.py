@@ -87,17 +87,16 @@ def trial(
     dt_s: float | None = None,
     refine: float = 1.0,
 ) -> float:
-    """Coverage of one fling cycle of bandit arm ``arm`` on a fresh world seeded ``seed`` (NaN: failed)."""
-    from robot.config import MotionConfig, SafetyLimits
-    from robot.executor import ArmFlingExecutor
-    from robot.safety import SafetyChecker
+    """Coverage of one fling cycle of bandit arm ``arm`` whose trial seed is ``seed`` (NaN: failed).
+    The cycle's garment state is drawn from the seed at its reset, as in a session
+    (``robot.sim.world``), so a fresh world here is the same trial as one deep into a session."""
     from robot.sim.camera import ground_truth_coverage
-    from robot.sim.world import TwinConfig, TwinWorld
+    from robot.sim.world import TwinConfig, TwinFlingExecutor, TwinWorld
 
     cloth = ClothConfig() if dt_s is None else ClothConfig(dt_s=dt_s)
-    config = MotionConfig()
-    world = TwinWorld(garment, seed, config, TwinConfig(cloth=cloth, refine=refine))
-    executor = ArmFlingExecutor(world.arm, config, SafetyChecker(SafetyLimits.for_motion(config)))
+    world = TwinWorld(garment, seed, sim_config=TwinConfig(cloth=cloth, refine=refine))
+    executor = TwinFlingExecutor(world)
+    executor.begin_trial(seed)
     outcome = executor.execute(ParamSpace.paper().arms()[arm].centre)
     if not outcome.ok:
         return float("nan")
@@ -308,6 +307,13 @@ def numpy_step(cloth: Cloth, targets: np.ndarray) -> None:
     wk = (w[hinges] * t.hinge_k**2).sum(1)
     h_den = np.where(wk > 0, 1.0 / ((1 + gamma_b) * wk + h_alpha), 0.0)
     free = w > 0
+    partner = cloth._contact[0]
+    paired = partner >= 0
+    if c.contact == "all":
+        raise ValueError("the numpy reference has the 'layers' contact only")
+    thickness = 2.0 * c.contact_offset_m
+    reach = thickness + c.contact_margin_m
+    batches: list[np.ndarray] = []
     for s in range(len(targets)):
         a, b, cc = x[tris[:, 0]], x[tris[:, 1]], x[tris[:, 2]]
         n = np.cross(b - a, cc - a)
@@ -317,8 +323,13 @@ def numpy_step(cloth: Cloth, targets: np.ndarray) -> None:
         vn = np.sum(vel * n, axis=1)
         tang = vel - vn[:, None] * n
         vt = np.linalg.norm(tang, axis=1)
-        an = 0.5 * c.air_density_kg_m3 * 0.5 * twice * c.drag_normal_cd * np.abs(vn)
-        at = 0.5 * c.air_density_kg_m3 * 0.5 * twice * c.drag_tangential_cd * vt
+        share = np.ones(len(tris))
+        centroid = (a + b + cc) / 3.0
+        apart = np.linalg.norm(centroid[paired] - centroid[partner[paired]], axis=1)
+        blend = np.clip((apart - c.layer_together_m) / (c.layer_apart_m - c.layer_together_m), 0.0, 1.0)
+        share[paired] = np.where(apart < c.layer_apart_m, c.layer_shield + (1 - c.layer_shield) * blend, 1.0)
+        an = share * 0.5 * c.air_density_kg_m3 * 0.5 * twice * c.drag_normal_cd * np.abs(vn)
+        at = share * 0.5 * c.air_density_kg_m3 * 0.5 * twice * c.drag_tangential_cd * vt
         f = -(an[:, None] * vn[:, None] * n + at[:, None] * tang) / 3.0
         k_max = w[tris].sum(1) * h * (an + at) / 3.0
         f *= np.where(k_max <= 1.0, 1.0, 1.0 / np.maximum(k_max, 1e-300))[:, None]
@@ -327,6 +338,8 @@ def numpy_step(cloth: Cloth, targets: np.ndarray) -> None:
             np.add.at(dv, tris[:, k], h * w[tris[:, k], None] * f)
         v[free] += dv[free]
         v[free, 2] -= h * c.gravity_m_s2
+        if c.contact == "layers" and s % c.contact_every == 0:
+            batches = _numpy_layer_candidates(cloth, x, reach)
         p = x + h * v
         _numpy_attach(p, targets[s], cloth)
         lam_e = np.zeros(len(edges))
@@ -350,6 +363,8 @@ def numpy_step(cloth: Cloth, targets: np.ndarray) -> None:
                 lam_h[sl] += dl
                 for k in range(4):
                     p[idx[:, k]] += (w[idx[:, k]] * kk[:, k])[:, None] * dl
+        for pairs in batches:
+            _numpy_contact(p, x, w, cloth, pairs, thickness, reach)
         low = free & (p[:, 2] < c.contact_offset_m)
         depth = c.contact_offset_m - p[low, 2]
         p[low, 2] = c.contact_offset_m
@@ -361,6 +376,66 @@ def numpy_step(cloth: Cloth, targets: np.ndarray) -> None:
         _numpy_attach(p, targets[s], cloth)
         v[:] = (p - x) / h
         x[:] = p
+
+
+def _point_triangle(q: np.ndarray, tri_x: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Signed distances (K,), barycentric weights (K, 3) and unit normals (K, 3) of points q (K, 3)
+    against triangles (K, 3, 3), as the kernel's ``_point_triangle``."""
+    e1, e2 = tri_x[:, 1] - tri_x[:, 0], tri_x[:, 2] - tri_x[:, 0]
+    n = np.cross(e1, e2)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    r = q - tri_x[:, 0]
+    dist = np.sum(r * n, axis=1)
+    d00, d01, d11 = np.sum(e1 * e1, 1), np.sum(e1 * e2, 1), np.sum(e2 * e2, 1)
+    d20, d21 = np.sum(r * e1, 1), np.sum(r * e2, 1)
+    den = d00 * d11 - d01 * d01
+    wb = (d11 * d20 - d01 * d21) / den
+    wc = (d00 * d21 - d01 * d20) / den
+    return dist, np.stack([1.0 - wb - wc, wb, wc], axis=1), n
+
+
+def _numpy_layer_candidates(cloth: Cloth, x: np.ndarray, reach: float) -> list[np.ndarray]:
+    """The kernel's "layers" candidates (vertex, triangle) in its order, split into runs that share no
+    vertex (a run's vectorised projection then equals the sequential one)."""
+    near_start, near_tris = cloth._contact[7], cloth._contact[8]
+    k_max = cloth._contact[9].shape[1]
+    tris = cloth.topology.drag_triangles
+    verts = np.repeat(np.arange(cloth.n_vertices), np.diff(near_start))
+    dist, bary, _ = _point_triangle(x[verts], x[tris[near_tris]])
+    keep = (np.abs(dist) <= reach) & (bary.min(axis=1) >= -0.25) & (cloth.inv_mass[verts] > 0)
+    verts, cand = verts[keep], near_tris[keep]
+    first = np.r_[0, np.flatnonzero(np.diff(verts)) + 1]
+    rank = np.arange(len(verts)) - np.repeat(first, np.diff(np.r_[first, len(verts)]))
+    pairs = np.stack([verts, cand], axis=1)[rank < k_max]
+    out, start, used = [], 0, set()
+    for k, (vi, t) in enumerate(pairs.tolist()):
+        row = (vi, *tris[t].tolist())
+        if used.intersection(row):
+            out.append(pairs[start:k])
+            start, used = k, set()
+        used.update(row)
+    out.append(pairs[start:])
+    return [b for b in out if len(b)]
+
+
+def _numpy_contact(p: np.ndarray, x: np.ndarray, w: np.ndarray, cloth: Cloth, pairs: np.ndarray,
+                   thickness: float, reach: float) -> None:
+    """The kernel's ``_cloth_contact`` on one run of candidates that share no vertex."""
+    tris = cloth.topology.drag_triangles
+    vi, tv = pairs[:, 0], tris[pairs[:, 1]]
+    dist, bary, n = _point_triangle(p[vi], p[tv])
+    before = np.sum((x[vi] - x[tv[:, 0]]) * n, axis=1)
+    other = cloth._contact[1][pairs[:, 1]] != cloth.layer[vi]
+    side = np.where((before < 0) | ((before == 0) & other), -1.0, 1.0)
+    gap = side * dist
+    act = (np.abs(dist) < reach) & (gap < thickness) & (gap >= -reach) & (bary.min(axis=1) >= -0.02)
+    wk = bary * w[tv]
+    den = w[vi] + np.sum(bary * wk, axis=1)
+    act &= den > 0
+    lam = np.where(act, (thickness - gap) / np.where(den > 0, den, 1.0) * side, 0.0)[:, None] * n
+    p[vi] += w[vi][:, None] * lam
+    for k in range(3):
+        p[tv[:, k]] -= wk[:, k][:, None] * lam
 
 
 def _numpy_attach(p: np.ndarray, targets: np.ndarray, cloth: Cloth) -> None:
@@ -398,10 +473,9 @@ def _cold_start_s() -> float:
 
 def speed(args: argparse.Namespace) -> dict:
     from robot.config import MotionConfig, SafetyLimits
-    from robot.executor import ArmFlingExecutor
     from robot.primitives import plan_cycle
     from robot.safety import SafetyChecker
-    from robot.sim.world import TwinConfig, TwinWorld
+    from robot.sim.world import TwinConfig, TwinFlingExecutor, TwinWorld
 
     config = MotionConfig()
     dt_s = _step_s(args)
@@ -417,7 +491,7 @@ def speed(args: argparse.Namespace) -> dict:
     }
     worlds = {cat: TwinWorld(f"{cat}-test", 0, config, twin) for cat in CATEGORIES}
     checker = SafetyChecker(SafetyLimits.for_motion(config))
-    executors = {cat: ArmFlingExecutor(w.arm, config, checker) for cat, w in worlds.items()}
+    executors = {cat: TwinFlingExecutor(w, checker) for cat, w in worlds.items()}
     walls: dict[str, list[float]] = {cat: [] for cat in CATEGORIES}
     sims: dict[str, list[float]] = {cat: [] for cat in CATEGORIES}
     # Round robin over the categories, so that a slow spell of the shared machine is spread over all

@@ -25,9 +25,19 @@ Model (one Gauss–Seidel pass per step by default, "small steps" XPBD, Macklin 
   put them on targets given per step by the caller (the TCP pose applied to their jaw-frame offsets)
   before the sweep and again at the end of each step, solved together in one mass-weighted projection
   (least squares where a layout is a few microns off rigid), so the jaws never slip.
-- **Self-collision** (optional, off by default): vertex–vertex repulsion to a minimum distance on a
-  spatial hash.  Without it the two layers of a garment may pass through each other; coverage is a
-  top-down projection, which that barely changes, and it costs ~40 % of a step.
+- **Cloth–cloth contact** (on by default): a vertex keeps one fabric thickness (twice the contact
+  offset) from every triangle it is not part of, on the side it came from — between the two layers of a
+  garment and between far-apart parts of one layer (a sleeve on the body, a folded-over flap).  The
+  candidates (vertex, triangle: the vertex's projection near the triangle and within the thickness plus
+  a margin) come from a spatial hash of triangle centroids every ``contact_every`` steps; each step
+  projects every candidate (Gauss–Seidel, one pass, mass-weighted by the barycentric weights).  Pairs
+  of one layer that are neighbours in the pattern are left to stretch and bending, and pairs near a
+  seam to the seam.
+- **Layers that shield each other from the air**: where the two layers of a garment lie together they
+  are one plate in the wind, with the pressure and skin drag of one plate on both layers' mass; each
+  layer's triangle gets ``layer_shield`` of its own drag when its partner (the same pattern triangle in
+  the other layer) is within ``layer_together_m``, blending linearly to its full drag at
+  ``layer_apart_m`` (FlingBot's and SoftGym's cloth get one drag per particle for the same reason).
 
 Everything is deterministic: no random numbers are drawn here (the world's reset does that with a
 ``numpy.random.Generator``), and the Gauss–Seidel order is the constraint order.
@@ -42,6 +52,8 @@ import numba
 import numpy as np
 
 # -- parameters ---------------------------------------------------------------------------------------
+
+CONTACT_MODES = ("off", "layers", "all")
 
 
 @dataclass(frozen=True)
@@ -90,12 +102,22 @@ class ClothConfig:
     bend_damping_tau_s: float = 0.02
     friction_mu: float = 0.3  # cotton on a laminate table top, ~0.2–0.4
     contact_offset_m: float = 0.0015  # half the fabric thickness
-    self_collision: bool = False
-    self_collision_radius_m: float = 0.006
+    # Cloth-cloth contact (module docstring): "layers" between the two layers of a garment (candidates
+    # from the pattern: the other layer's triangles near a vertex's own place), "all" also between
+    # far-apart parts of any layer (candidates from a spatial grid: ~3x a step's cost on a two-layer
+    # garment, bench twin measures it), "off".
+    contact: str = "layers"
+    contact_margin_m: float = 0.015  # candidates are found this far beyond one fabric thickness
+    contact_every: int = 12  # steps between candidate searches (16 mm of relative motion at 1 m/s)
+    # Two layers of one plate within 1 cm share its drag (half each: they are one plate face-on and
+    # show one outer face each), separate plates from 3 cm apart (about a triangle's size).
+    layer_shield: float = 0.5
+    layer_together_m: float = 0.01
+    layer_apart_m: float = 0.03
 
     def __post_init__(self) -> None:
-        for name in ("dt_s", "air_density_kg_m3", "contact_offset_m", "self_collision_radius_m",
-                     "wave_margin"):
+        for name in ("dt_s", "air_density_kg_m3", "contact_offset_m", "contact_margin_m", "wave_margin",
+                     "layer_shield", "layer_apart_m"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"ClothConfig.{name} must be finite and > 0, got {value!r}")
@@ -104,8 +126,15 @@ class ClothConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"ClothConfig.{name} must be finite and >= 0, got {value!r}")
-        if not isinstance(self.iterations, int) or self.iterations < 1:
-            raise ValueError(f"ClothConfig.iterations must be a whole number >= 1, got {self.iterations!r}")
+        if self.contact not in CONTACT_MODES:
+            raise ValueError(f"ClothConfig.contact must be one of {', '.join(CONTACT_MODES)}, got "
+                             f"{self.contact!r}")
+        for name in ("iterations", "contact_every"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"ClothConfig.{name} must be a whole number >= 1, got {value!r}")
+        if not (self.layer_shield <= 1.0 and 0.0 <= self.layer_together_m < self.layer_apart_m):
+            raise ValueError("ClothConfig: need layer_shield <= 1 and 0 <= layer_together_m < layer_apart_m")
 
 
 # -- mesh topology ------------------------------------------------------------------------------------
@@ -122,6 +151,7 @@ class ClothTopology:
     hinge_k: np.ndarray  # (H, 4) Bergou weights
     hinge_compliance: np.ndarray  # (H,)
     drag_triangles: np.ndarray  # (M, 3) the triangles in colour order, for the drag sweep
+    drag_order: np.ndarray  # (M,) drag_triangles = triangles[drag_order]
     tri_rest_area_m2: np.ndarray  # (M,)
     vertex_mass_kg: np.ndarray  # (N,)
 
@@ -201,11 +231,11 @@ def build_topology(rest_m: np.ndarray, triangles: np.ndarray, material: ClothMat
     hinge_k = np.stack([c03 + c04, c01 + c02, -c01 - c03, -c02 - c04], axis=1)
     k_hinge = 3.0 * material.bend_rigidity_n_m / a_sum
     hinges = np.stack([e0, e1, o2, o3], axis=1).astype(np.int64)
-    oe, oh = colour_order(edges), colour_order(hinges)
+    oe, oh, ot = colour_order(edges), colour_order(hinges), colour_order(tris)
     return ClothTopology(
         edges=edges[oe].astype(np.int64), edge_rest_m=rest_len[oe], edge_compliance=1.0 / k_edge[oe],
         hinges=hinges[oh], hinge_k=hinge_k[oh], hinge_compliance=1.0 / k_hinge[oh],
-        drag_triangles=tris[colour_order(tris)], tri_rest_area_m2=area, vertex_mass_kg=mass,
+        drag_triangles=tris[ot], drag_order=ot, tri_rest_area_m2=area, vertex_mass_kg=mass,
     )
 
 
@@ -213,10 +243,19 @@ def build_topology(rest_m: np.ndarray, triangles: np.ndarray, material: ClothMat
 
 
 @numba.njit(cache=True, fastmath=True, error_model="numpy")
-def _drag(x, v, tris, tri_inv_mass, half_rho_cd_n, half_rho_cd_t, h, force):
+def _drag(x, v, tris, tri_inv_mass, partner, shield, together, apart, half_rho_cd_n, half_rho_cd_t, h,
+          centroid, force):
     """Add each triangle's drag force, a third to each of its vertices, to ``force`` (zeroed by the
-    caller).  ``tri_inv_mass`` is the sum of the triangle's inverse vertex masses (for the limit)."""
-    for t in range(tris.shape[0]):
+    caller).  ``tri_inv_mass`` is the sum of the triangle's inverse vertex masses (for the limit);
+    ``partner[t]`` the same pattern triangle in the other layer (-1: none), whose nearness shields it
+    (module docstring); ``centroid`` (3, M) is scratch."""
+    n_tri = tris.shape[0]
+    for t in range(n_tri):
+        a, b, c = tris[t, 0], tris[t, 1], tris[t, 2]
+        for d in range(3):
+            centroid[d, t] = (x[d, a] + x[d, b] + x[d, c]) * (1.0 / 3.0)
+    ramp = 1.0 / (apart - together)
+    for t in range(n_tri):
         a, b, c = tris[t, 0], tris[t, 1], tris[t, 2]
         ux = x[0, b] - x[0, a]
         uy = x[1, b] - x[1, a]
@@ -241,8 +280,18 @@ def _drag(x, v, tris, tri_inv_mass, half_rho_cd_n, half_rho_cd_t, h, force):
         ty = vy - vn_twice * ny / twice2
         tz = vz - vn_twice * nz / twice2
         vt = math.sqrt(tx * tx + ty * ty + tz * tz)
-        an = half_rho_cd_n * 0.5 * twice * abs(vn)  # force per unit normal velocity, N s/m
-        at = half_rho_cd_t * 0.5 * twice * vt
+        share = 1.0
+        q = partner[t]
+        if q >= 0:
+            dx = centroid[0, t] - centroid[0, q]
+            dy = centroid[1, t] - centroid[1, q]
+            dz = centroid[2, t] - centroid[2, q]
+            apart_by = math.sqrt(dx * dx + dy * dy + dz * dz)
+            if apart_by < apart:
+                blend = max(0.0, (apart_by - together) * ramp)
+                share = shield + (1.0 - shield) * blend
+        an = share * half_rho_cd_n * 0.5 * twice * abs(vn)  # force per unit normal velocity, N s/m
+        at = share * half_rho_cd_t * 0.5 * twice * vt
         # Limit: a step's drag may at most stop the triangle relative to the air, never reverse it.
         k_max = tri_inv_mass[t] * h * (an + at) * (1.0 / 3.0)
         scale = (1.0 / 3.0) if k_max <= 1.0 else (1.0 / 3.0) / k_max
@@ -258,69 +307,238 @@ def _drag(x, v, tris, tri_inv_mass, half_rho_cd_n, half_rho_cd_t, h, force):
 
 
 @numba.njit(cache=True, fastmath=True, error_model="numpy")
-def _self_collide(p, layer, rest, radius, cell_start, cell_items, cell_of, order_tmp):
-    """Push apart vertex pairs closer than ``radius`` (spatial hash, 27 neighbouring cells).
+def _point_triangle(px, py, pz, x, a, b, c):
+    """(signed distance along the unit normal, barycentric wa, wb, wc of the projection, nx, ny, nz) of
+    point p against triangle (a, b, c) of positions ``x`` (3, N); distance NaN if degenerate."""
+    e1x = x[0, b] - x[0, a]
+    e1y = x[1, b] - x[1, a]
+    e1z = x[2, b] - x[2, a]
+    e2x = x[0, c] - x[0, a]
+    e2y = x[1, c] - x[1, a]
+    e2z = x[2, c] - x[2, a]
+    nx = e1y * e2z - e1z * e2y
+    ny = e1z * e2x - e1x * e2z
+    nz = e1x * e2y - e1y * e2x
+    nn = nx * nx + ny * ny + nz * nz
+    if nn < 1e-24:
+        return math.nan, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    inv = 1.0 / math.sqrt(nn)
+    nx *= inv
+    ny *= inv
+    nz *= inv
+    rx = px - x[0, a]
+    ry = py - x[1, a]
+    rz = pz - x[2, a]
+    dist = rx * nx + ry * ny + rz * nz
+    # barycentric weights of the projection: areas of the sub-triangles over the whole (times |n|)
+    d00 = e1x * e1x + e1y * e1y + e1z * e1z
+    d01 = e1x * e2x + e1y * e2y + e1z * e2z
+    d11 = e2x * e2x + e2y * e2y + e2z * e2z
+    d20 = rx * e1x + ry * e1y + rz * e1z
+    d21 = rx * e2x + ry * e2y + rz * e2z
+    den = d00 * d11 - d01 * d01
+    wb = (d11 * d20 - d01 * d21) / den
+    wc = (d00 * d21 - d01 * d20) / den
+    return dist, 1.0 - wb - wc, wb, wc, nx, ny, nz
 
-    Pairs of the same layer that are within ``2 * radius`` in the rest pattern are skipped: their
-    distance is the stretch constraints' business.
-    """
+
+@numba.njit(cache=True, fastmath=True, error_model="numpy")
+def _contact_candidates(x, inv_mass, tris, tri_layer, tri_seam, tri_rest_centroid, layer, seam, rest, skip2,
+                        cell_m, reach, slack, cand, n_cand, grid, cell_items):
+    """For every free vertex the triangles (at most ``cand.shape[1]``, lowest index first) it might
+    touch: not its own, not a pattern neighbour of the same layer (rest distance^2 < ``skip2``) nor one
+    by a seam, its projection inside the triangle grown by ``slack`` (barycentric) and within ``reach``
+    of its plane.  Each triangle's box grown by ``reach`` goes into the cells of a dense grid over the
+    cloth's box that it overlaps (cells of at least ``cell_m``); a vertex then looks in its own cell.
+    Returns 0, or the storage the cells need when ``grid`` / ``cell_items`` are too small."""
+    n = x.shape[1]
+    n_tri = tris.shape[0]
+    k_max = cand.shape[1]
+    lo = np.empty(3)
+    hi = np.empty(3)
+    for d in range(3):
+        lo[d] = x[d, 0]
+        hi[d] = x[d, 0]
+    for i in range(n):
+        for d in range(3):
+            lo[d] = min(lo[d], x[d, i])
+            hi[d] = max(hi[d], x[d, i])
+    size = cell_m
+    while True:  # cells no finer than the grid's storage allows
+        dims_x = int((hi[0] - lo[0] + 2 * reach) / size) + 1
+        dims_y = int((hi[1] - lo[1] + 2 * reach) / size) + 1
+        dims_z = int((hi[2] - lo[2] + 2 * reach) / size) + 1
+        if dims_x * dims_y * dims_z + 1 <= grid.shape[0]:
+            break
+        size *= 1.5
+    inv = 1.0 / size
+    ox = lo[0] - reach
+    oy = lo[1] - reach
+    oz = lo[2] - reach
+    n_cells = dims_x * dims_y * dims_z
+    near = size + reach  # a triangle's centroid is within ~0.6 of an edge of any point on it
+    near2 = near * near
+    for i in range(n_cells + 1):
+        grid[i] = 0
+    for sweep in range(2):  # count, then fill (grid then holds each cell's start)
+        for t in range(n_tri):
+            a, b, c = tris[t, 0], tris[t, 1], tris[t, 2]
+            lo_x = int((min(x[0, a], min(x[0, b], x[0, c])) - reach - ox) * inv)
+            lo_y = int((min(x[1, a], min(x[1, b], x[1, c])) - reach - oy) * inv)
+            lo_z = int((min(x[2, a], min(x[2, b], x[2, c])) - reach - oz) * inv)
+            hi_x = min(int((max(x[0, a], max(x[0, b], x[0, c])) + reach - ox) * inv), dims_x - 1)
+            hi_y = min(int((max(x[1, a], max(x[1, b], x[1, c])) + reach - oy) * inv), dims_y - 1)
+            hi_z = min(int((max(x[2, a], max(x[2, b], x[2, c])) + reach - oz) * inv), dims_z - 1)
+            for cz in range(lo_z, hi_z + 1):
+                for cy in range(lo_y, hi_y + 1):
+                    base = (cz * dims_y + cy) * dims_x
+                    for cx in range(lo_x, hi_x + 1):
+                        if sweep == 0:
+                            grid[base + cx + 1] += 1
+                        else:
+                            cell_items[grid[base + cx]] = t
+                            grid[base + cx] += 1
+        if sweep == 0:
+            for i in range(n_cells):
+                grid[i + 1] += grid[i]
+            if grid[n_cells] > cell_items.shape[0]:
+                return grid[n_cells]
+    # after the fill, grid[k] is where cell k ends (and where cell k + 1 starts)
+    for v in range(n):
+        n_cand[v] = 0
+        if inv_mass[v] == 0.0:
+            continue
+        px, py, pz = x[0, v], x[1, v], x[2, v]
+        cell = (int((pz - oz) * inv) * dims_y + int((py - oy) * inv)) * dims_x + int((px - ox) * inv)
+        first = grid[cell - 1] if cell > 0 else 0
+        vu = np.uint64(v)
+        for slot in range(first, grid[cell]):
+            t = cell_items[slot]
+            a, b, c = tris[t, 0], tris[t, 1], tris[t, 2]
+            if a == vu or b == vu or c == vu:
+                continue
+            ex = px - (x[0, a] + x[0, b] + x[0, c]) * (1.0 / 3.0)
+            ey = py - (x[1, a] + x[1, b] + x[1, c]) * (1.0 / 3.0)
+            ez = pz - (x[2, a] + x[2, b] + x[2, c]) * (1.0 / 3.0)
+            if ex * ex + ey * ey + ez * ez > near2:
+                continue
+            ru = rest[v, 0] - tri_rest_centroid[t, 0]
+            rv = rest[v, 1] - tri_rest_centroid[t, 1]
+            if ru * ru + rv * rv < skip2 and (tri_layer[t] == layer[v] or seam[v] != 0 or tri_seam[t] != 0):
+                continue
+            dist, wa, wb, wc, _, _, _ = _point_triangle(px, py, pz, x, a, b, c)
+            if not (abs(dist) <= reach) or wa < -slack or wb < -slack or wc < -slack:
+                continue
+            m = n_cand[v]  # keep the list sorted by triangle index (the order of the projections)
+            if m == k_max and t > cand[v, m - 1]:
+                continue
+            if m < k_max:
+                n_cand[v] = m + 1
+            else:
+                m -= 1
+            while m > 0 and cand[v, m - 1] > t:
+                cand[v, m] = cand[v, m - 1]
+                m -= 1
+            cand[v, m] = t
+    return 0
+
+
+@numba.njit(cache=True, fastmath=True, error_model="numpy")
+def _layer_candidates(x, inv_mass, tris, near_start, near_tris, reach, slack, cand, n_cand):
+    """``_contact_candidates`` for the two layers only: each vertex's candidates come from its
+    pattern list (``near_tris[near_start[v]:near_start[v + 1]]``, the other layer's triangles near its
+    own place), kept where the vertex is within ``reach`` of the triangle's plane and projects inside
+    it grown by ``slack``; first ``cand.shape[1]`` by triangle index."""
+    n = x.shape[1]
+    k_max = cand.shape[1]
+    for v in range(n):
+        n_cand[v] = 0
+        if inv_mass[v] == 0.0:
+            continue
+        px, py, pz = x[0, v], x[1, v], x[2, v]
+        for slot in range(near_start[v], near_start[v + 1]):
+            t = near_tris[slot]
+            dist, wa, wb, wc, _, _, _ = _point_triangle(px, py, pz, x, tris[t, 0], tris[t, 1], tris[t, 2])
+            if not (abs(dist) <= reach) or wa < -slack or wb < -slack or wc < -slack:
+                continue
+            cand[v, n_cand[v]] = t
+            n_cand[v] += 1
+            if n_cand[v] == k_max:
+                break
+
+
+@numba.njit(cache=True, fastmath=True, error_model="numpy")
+def _cloth_contact(p, x, inv_mass, tris, tri_layer, layer, cand, n_cand, thickness, reach):
+    """Project every candidate (vertex, triangle) to one fabric thickness apart, on the side of the
+    triangle the vertex was on at the start of the step (the other layer's side, for a pair that
+    starts exactly in one plane: each layer's normals face out of the garment)."""
     n = p.shape[1]
-    table = cell_start.shape[0] - 1
-    inv = 1.0 / radius
-    for i in range(table + 1):
-        cell_start[i] = 0
-    for i in range(n):
-        cx = math.floor(p[0, i] * inv)
-        cy = math.floor(p[1, i] * inv)
-        cz = math.floor(p[2, i] * inv)
-        hsh = ((cx * 92837111) ^ (cy * 689287499) ^ (cz * 283923481)) % table
-        if hsh < 0:
-            hsh += table
-        cell_of[i] = hsh
-        cell_start[hsh + 1] += 1
-    for i in range(table):
-        cell_start[i + 1] += cell_start[i]
-    for i in range(table):
-        order_tmp[i] = cell_start[i]
-    for i in range(n):
-        c = cell_of[i]
-        cell_items[order_tmp[c]] = i
-        order_tmp[c] += 1
-    r2 = radius * radius
-    skip2 = 4.0 * r2
-    for i in range(n):
-        cx = math.floor(p[0, i] * inv)
-        cy = math.floor(p[1, i] * inv)
-        cz = math.floor(p[2, i] * inv)
-        for dx in (-1, 0, 1):
-            for dy in (-1, 0, 1):
-                for dz in (-1, 0, 1):
-                    hsh = (((cx + dx) * 92837111) ^ ((cy + dy) * 689287499) ^ ((cz + dz) * 283923481)) % table
-                    if hsh < 0:
-                        hsh += table
-                    for s in range(cell_start[hsh], cell_start[hsh + 1]):
-                        j = cell_items[s]
-                        if j <= i:
-                            continue
-                        ex = p[0, i] - p[0, j]
-                        ey = p[1, i] - p[1, j]
-                        ez = p[2, i] - p[2, j]
-                        d2 = ex * ex + ey * ey + ez * ez
-                        if d2 >= r2 or d2 < 1e-18:
-                            continue
-                        if layer[i] == layer[j]:
-                            rx = rest[i, 0] - rest[j, 0]
-                            ry = rest[i, 1] - rest[j, 1]
-                            if rx * rx + ry * ry < skip2:
-                                continue
-                        d = math.sqrt(d2)
-                        corr = 0.5 * (radius - d) / d
-                        p[0, i] += corr * ex
-                        p[1, i] += corr * ey
-                        p[2, i] += corr * ez
-                        p[0, j] -= corr * ex
-                        p[1, j] -= corr * ey
-                        p[2, j] -= corr * ez
+    for v in range(n):
+        for k in range(n_cand[v]):
+            t = cand[v, k]
+            a, b, c = tris[t, 0], tris[t, 1], tris[t, 2]
+            e1x = p[0, b] - p[0, a]
+            e1y = p[1, b] - p[1, a]
+            e1z = p[2, b] - p[2, a]
+            e2x = p[0, c] - p[0, a]
+            e2y = p[1, c] - p[1, a]
+            e2z = p[2, c] - p[2, a]
+            nx = e1y * e2z - e1z * e2y
+            ny = e1z * e2x - e1x * e2z
+            nz = e1x * e2y - e1y * e2x
+            nn = nx * nx + ny * ny + nz * nz
+            if nn < 1e-24:
+                continue
+            inv = 1.0 / math.sqrt(nn)
+            nx *= inv
+            ny *= inv
+            nz *= inv
+            rx = p[0, v] - p[0, a]
+            ry = p[1, v] - p[1, a]
+            rz = p[2, v] - p[2, a]
+            dist = rx * nx + ry * ny + rz * nz
+            before = (x[0, v] - x[0, a]) * nx + (x[1, v] - x[1, a]) * ny + (x[2, v] - x[2, a]) * nz
+            side = 1.0
+            if before < 0.0 or (before == 0.0 and tri_layer[t] != layer[v]):
+                side = -1.0
+            gap = side * dist
+            if gap >= thickness or gap < -reach:  # apart, or through by more than a step could carry
+                continue
+            # barycentric weights of the projection (a point on an edge may round to just outside)
+            d00 = e1x * e1x + e1y * e1y + e1z * e1z
+            d01 = e1x * e2x + e1y * e2y + e1z * e2z
+            d11 = e2x * e2x + e2y * e2y + e2z * e2z
+            d20 = rx * e1x + ry * e1y + rz * e1z
+            d21 = rx * e2x + ry * e2y + rz * e2z
+            den_b = d00 * d11 - d01 * d01
+            wb = (d11 * d20 - d01 * d21) / den_b
+            wc = (d00 * d21 - d01 * d20) / den_b
+            wa = 1.0 - wb - wc
+            if wa < -0.02 or wb < -0.02 or wc < -0.02:
+                continue
+            w_v = inv_mass[v]
+            w_a = wa * inv_mass[a]
+            w_b = wb * inv_mass[b]
+            w_c = wc * inv_mass[c]
+            den = w_v + wa * w_a + wb * w_b + wc * w_c
+            if den <= 0.0:
+                continue
+            lam = (thickness - gap) / den * side
+            lx = lam * nx
+            ly = lam * ny
+            lz = lam * nz
+            p[0, v] += w_v * lx
+            p[1, v] += w_v * ly
+            p[2, v] += w_v * lz
+            p[0, a] -= w_a * lx
+            p[1, a] -= w_a * ly
+            p[2, a] -= w_a * lz
+            p[0, b] -= w_b * lx
+            p[1, b] -= w_b * ly
+            p[2, b] -= w_b * lz
+            p[0, c] -= w_c * lx
+            p[1, c] -= w_c * ly
+            p[2, c] -= w_c * lz
 
 
 @numba.njit(cache=True, fastmath=True, error_model="numpy")
@@ -356,7 +574,9 @@ def _transpose(src, dst):
 @numba.njit(cache=True, fastmath=True, error_model="numpy", nogil=True)
 def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k, hinge_compl, tris,
              held, attach_map, attach_gain, grasp_targets, h, iterations, gravity, rho, cd_n, cd_t, tau,
-             tau_b, mu, offset, self_collision, sc_radius, layer, rest, stop_flag, check_every):
+             tau_b, mu, offset, partner, shield, together, apart, contact, contact_every, margin,
+             cell_m, tri_layer, tri_seam, tri_rest_centroid, layer, seam, rest, skip2, near_start, near_tris,
+             cand, n_cand, stop_flag, check_every):
     """Advance ``x_m``, ``v_m_s`` (in place) by ``grasp_targets.shape[0]`` steps of ``h`` seconds.
 
     ``grasp_targets[s, a]`` is where the jaws hold attachment point ``a`` (the material point
@@ -416,11 +636,13 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
             hinge_kw[b, 4 + k] = inv_mass[hinges[b, k]] * hinge_k[b, k]
         hinge_dc[b] = (1.0 + gamma_b) * hinge_den[b]
         hinge_dx[b] = gamma_b * hinge_den[b]
-    table = 2 * n + 1
-    cell_start = np.zeros(table + 1, dtype=np.int64)
-    cell_items = np.zeros(n, dtype=np.int64)
-    cell_of = np.zeros(n, dtype=np.int64)
-    order_tmp = np.zeros(table, dtype=np.int64)
+    n_tri = tris.shape[0]
+    grid = np.zeros(64 * n_tri + 1, dtype=np.int64)
+    cell_items = np.zeros(16 * n_tri, dtype=np.int64)
+    centroid = np.empty((3, n_tri))
+    thickness = 2.0 * offset  # one fabric: two half-thicknesses
+    reach = thickness + margin
+    slack = 0.25  # candidates may project this far outside a triangle (barycentric)
     residual = np.empty((attach_map.shape[0], 3))
     n_steps = grasp_targets.shape[0]
     for s in range(n_steps):
@@ -429,7 +651,18 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
             _transpose(v, v_m_s)
             return s
         force[:, :] = 0.0
-        _drag(x, v, tris, tri_inv_mass, 0.5 * rho * cd_n, 0.5 * rho * cd_t, h, force)
+        _drag(x, v, tris, tri_inv_mass, partner, shield, together, apart, 0.5 * rho * cd_n, 0.5 * rho * cd_t,
+              h, centroid, force)
+        if contact == 1 and s % contact_every == 0:
+            _layer_candidates(x, inv_mass, tris, near_start, near_tris, reach, slack, cand, n_cand)
+        elif contact == 2 and s % contact_every == 0:
+            while True:
+                need = _contact_candidates(x, inv_mass, tris, tri_layer, tri_seam, tri_rest_centroid, layer,
+                                           seam, rest, skip2, cell_m, reach, slack, cand, n_cand, grid,
+                                           cell_items)
+                if need == 0:
+                    break
+                cell_items = np.zeros(2 * need, dtype=np.int64)
         for i in range(n):
             if inv_mass[i] > 0.0:
                 s_i = h * inv_mass[i]
@@ -510,8 +743,8 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
                     p[0, vi] += s_k * lx
                     p[1, vi] += s_k * ly
                     p[2, vi] += s_k * lz
-        if self_collision:
-            _self_collide(p, layer, rest, sc_radius, cell_start, cell_items, cell_of, order_tmp)
+        if contact != 0:
+            _cloth_contact(p, x, inv_mass, tris, tri_layer, layer, cand, n_cand, thickness, reach)
         # Table contact with Coulomb friction (position level, Macklin et al. 2014).
         for i in range(n):
             if inv_mass[i] == 0.0 or p[2, i] >= offset:
@@ -551,7 +784,9 @@ class Cloth:
     """A cloth mesh with its state (positions ``x_m``, velocities ``v_m_s``) and the jaws' hold.
 
     ``rest_m`` is the flat pattern (z = 0 for every vertex; two layers of a garment share positions
-    there), ``layer`` the layer index of each vertex (for self-collision).  The jaws hold
+    there), ``layer`` the layer index of each vertex (0 front or the only layer, 1 back; a seam vertex,
+    shared by both, 0), ``triangle_layer`` each triangle's and ``triangle_partner`` the same pattern
+    triangle in the other layer (-1: none), for contact and the layers' drag.  The jaws hold
     *attachment points*: material points ``sum_k attach_w[a, k] * x[attach_idx[a, k]]`` (barycentric
     in a rest triangle, so a grasp does not depend on where the mesh happens to have vertices);
     ``step(targets)`` runs ``len(targets)`` steps of ``config.dt_s`` with the points on the targets.
@@ -559,7 +794,9 @@ class Cloth:
 
     def __init__(self, rest_m: np.ndarray, triangles: np.ndarray, material: ClothMaterial,
                  config: ClothConfig | None = None, attach_idx: np.ndarray | None = None,
-                 attach_w: np.ndarray | None = None, layer: np.ndarray | None = None) -> None:
+                 attach_w: np.ndarray | None = None, layer: np.ndarray | None = None,
+                 triangle_layer: np.ndarray | None = None,
+                 triangle_partner: np.ndarray | None = None) -> None:
         self.config = config or ClothConfig()
         self.material = material
         self.rest_m = np.ascontiguousarray(rest_m, dtype=np.float64)
@@ -579,6 +816,7 @@ class Cloth:
         self.sweeps_per_step = self._sweeps_per_step()
         self.x_m = self.rest_m.copy()
         self.v_m_s = np.zeros_like(self.x_m)
+        self._contact = self._contact_arrays(triangle_layer, triangle_partner)
         self._no_stop = np.zeros(1, dtype=np.int8)
         self.held_vertices = np.unique(self.attach_idx[self.attach_w > 0])  # what the jaws move
         self.attach_map, self.attach_gain = self._attach_projection()
@@ -595,6 +833,47 @@ class Cloth:
         w = np.zeros(idx.shape)
         w[:, 0] = 1.0
         return cls(rest_m, triangles, material, config, idx, w, layer)
+
+    def _contact_arrays(self, triangle_layer, triangle_partner) -> tuple:
+        """Per triangle in the kernel's (colour) order: partner, layer, seam flag; the hash's cell size
+        (the mean edge); rest centroids; per vertex the seam flag; the pattern-neighbour radius^2;
+        candidate storage."""
+        t = self.topology
+        m = len(self.triangles)
+        layer_t = (np.zeros(m, dtype=np.int64) if triangle_layer is None
+                   else np.asarray(triangle_layer, dtype=np.int64))
+        partner = (-np.ones(m, dtype=np.int64) if triangle_partner is None
+                   else np.asarray(triangle_partner, dtype=np.int64))
+        if layer_t.shape != (m,) or partner.shape != (m,) or partner.max(initial=-1) >= m:
+            raise ValueError(f"triangle_layer and triangle_partner need one entry per triangle ({m})")
+        order = t.drag_order
+        position = np.empty(m, dtype=np.int64)
+        position[order] = np.arange(m)
+        partner_k = np.where(partner[order] >= 0, position[np.maximum(partner[order], 0)], -1)
+        seam = np.zeros(self.n_vertices, dtype=np.int64)
+        for lay in (0, 1):
+            used = np.zeros(self.n_vertices, dtype=bool)
+            used[self.triangles[layer_t == lay].ravel()] = True
+            seam += used
+        seam = (seam > 1).astype(np.int64)  # a vertex of triangles of both layers
+        tris = t.drag_triangles
+        rest_c = self.rest_m[tris].mean(axis=1)
+        edge = float(np.mean(t.edge_rest_m))
+        skip = 1.5 * edge  # pattern neighbours: the vertex's ring and the next
+        cand = np.zeros((self.n_vertices, 8), dtype=np.int64)
+        tri_seam = seam[tris].max(axis=1)
+        layer_k = layer_t[order]
+        # "layers" mode: per vertex, the other layer's triangles whose rest centroid is within 1.2
+        # edges of it (the layers may slide that far before the pattern loses track), none by a seam.
+        d2 = np.sum((self.rest_m[:, None, :2] - rest_c[None, :, :2]) ** 2, axis=2)
+        near = (d2 < (1.2 * edge) ** 2) & (layer_k[None, :] != self.layer[:, None]) & (
+            tri_seam[None, :] == 0) & (seam[:, None] == 0)
+        near_start = np.concatenate([[0], np.cumsum(near.sum(axis=1))]).astype(np.int64)
+        near_tris = np.nonzero(near)[1].astype(np.int64)  # row-major: by vertex, then triangle index
+        return (np.ascontiguousarray(partner_k), np.ascontiguousarray(layer_k),
+                np.ascontiguousarray(tri_seam), edge,
+                np.ascontiguousarray(rest_c[:, :2]), seam, skip * skip, near_start, near_tris, cand,
+                np.zeros(self.n_vertices, dtype=np.int64))
 
     def _attach_projection(self) -> tuple[np.ndarray, np.ndarray]:
         """``(attach_map, gain)``: the points as combinations of the held vertices (A, H), and the
@@ -658,14 +937,18 @@ class Cloth:
         flag = self._no_stop if stop_flag is None else stop_flag
         c, t = self.config, self.topology
         edges, hinges, tris, held = self._kernel_index
+        (partner, tri_layer, tri_seam, cell_m, rest_c, seam, skip2, near_start, near_tris, cand,
+         n_cand) = self._contact
         return int(simulate(self.x_m, self.v_m_s, self.inv_mass, edges, t.edge_rest_m,
                             t.edge_compliance, hinges, t.hinge_k, t.hinge_compliance, tris,
                             held, self.attach_map, self.attach_gain, targets,
                             c.dt_s, self.sweeps_per_step, c.gravity_m_s2, c.air_density_kg_m3,
                             c.drag_normal_cd, c.drag_tangential_cd, c.damping_tau_s, c.bend_damping_tau_s,
-                            c.friction_mu, c.contact_offset_m,
-                            c.self_collision, c.self_collision_radius_m, self.layer, self.rest_m, flag,
-                            max(1, int(check_every))))
+                            c.friction_mu, c.contact_offset_m, partner, c.layer_shield, c.layer_together_m,
+                            c.layer_apart_m, CONTACT_MODES.index(c.contact), c.contact_every,
+                            c.contact_margin_m, cell_m, tri_layer, tri_seam, rest_c, self.layer, seam,
+                            self.rest_m, skip2, near_start, near_tris, cand, n_cand,
+                            flag, max(1, int(check_every))))
 
     def hold(self, n_steps: int) -> None:
         """Run ``n_steps`` with the jaws where they are."""

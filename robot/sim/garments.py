@@ -13,9 +13,9 @@ Construction (the paper leaves all of it open):
   its centroid lies inside the outline (the outline is resolved to the lattice spacing).
 - Towels are one layer.  Every other garment is a front and a back layer cut from the same outline and
   **sewn at the outline except its openings** (neck, hem, cuffs, waistband, leg hems): a boundary vertex
-  on a seam is one shared vertex, a boundary vertex on an opening is two.  The layers are not kept
-  apart unless the cloth's optional self-collision is on (coverage is a top-down projection, which
-  inter-penetrating layers hardly change).
+  on a seam is one shared vertex, a boundary vertex on an opening is two.  The cloth keeps the layers
+  apart (its cloth-cloth contact) and lets a layer shield its partner triangle from the air where the
+  two lie together (``triangle_partner``).
 - The flat area (``flat_area_m2``) is the area of one layer of the mesh, i.e. the garment laid flat.
 - Grasps: the jaws hold a 3 x 2 grid of material points (4 cm across the pads, 1.5 cm deep, from the
   grasp point into the garment) in the layer(s) named by the grasp point, each as barycentric weights
@@ -88,6 +88,8 @@ class GarmentMesh:
     rest_m: np.ndarray  # (N, 3): pattern (u, v, 0); both layers at the same place
     triangles: np.ndarray  # (M, 3)
     layer: np.ndarray  # (N,) 0 front (or the only layer), 1 back; shared seam vertices count as 0
+    triangle_layer: np.ndarray  # (M,) 0 front (or the only layer), 1 back
+    triangle_partner: np.ndarray  # (M,) the same pattern triangle in the other layer; -1 on one layer
     flat_area_m2: float
     grasps: dict[str, JawPoints]  # grasp name -> what the jaws hold
 
@@ -210,12 +212,17 @@ def _mesh(outline_m: tuple, openings: tuple, two_layers: bool, spacing_m: float,
         layer = np.concatenate([np.zeros(n, dtype=np.int64), np.ones(int(keep_back.sum()), dtype=np.int64)])
         back_tris = back_index[tris][:, ::-1]  # reversed: the back layer's normals face outwards
         all_tris = np.concatenate([tris, back_tris])
+        m = len(tris)
+        tri_layer = np.repeat(np.array([0, 1], dtype=np.int64), m)
+        partner = np.concatenate([np.arange(m, 2 * m), np.arange(m)])
     else:
         rest_uv, layer, all_tris, back_index = uv, np.zeros(n, dtype=np.int64), tris, np.arange(n)
+        tri_layer, partner = np.zeros(len(tris), dtype=np.int64), -np.ones(len(tris), dtype=np.int64)
     rest = np.c_[rest_uv, np.zeros(len(rest_uv))]
     layer_tris = {0: tris, 1: back_index[tris]}
     grasp = {gname: _jaw_points(rest_uv, layer_tris, gp, two_layers) for gname, gp in grasp_points}
-    return GarmentMesh(rest_m=rest, triangles=all_tris, layer=layer, flat_area_m2=flat_area, grasps=grasp)
+    return GarmentMesh(rest_m=rest, triangles=all_tris, layer=layer, triangle_layer=tri_layer,
+                       triangle_partner=partner, flat_area_m2=flat_area, grasps=grasp)
 
 
 def _jaw_points(uv: np.ndarray, layer_tris: dict[int, np.ndarray], gp: GraspPoint, two_layers: bool,

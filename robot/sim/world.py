@@ -4,14 +4,25 @@
 (``robot.sim.garments``) and a :class:`SimArm` that implements ``robot.arm.Arm`` exactly as the UR5
 driver does: it accepts only a ``CheckedPlan``, re-checks the start with ``robot.safety``'s
 ``check_start`` (a moved arm refuses the plan), and consumes the plan's sampled joint trajectories.
-``robot.executor.ArmFlingExecutor(world.arm, config, checker)`` is then the twin's ``FlingExecutor``;
-coverage comes from the camera (``robot.sim.camera``) rendering :meth:`TwinWorld.scene` — nothing here
+``TwinFlingExecutor(world)`` (``robot.executor.ArmFlingExecutor`` on that arm) is the twin's
+``FlingExecutor``; coverage comes from the camera (``robot.sim.camera``) rendering :meth:`TwinWorld.scene` — nothing here
 computes coverage from the fling parameters.
 
 Physics of one cycle (paper, "Motion Primitives and Pipeline"): the joint samples are interpolated
 linearly to the physics step (what servoJ does between set points), the jaw vertices follow the tool
 pose from ``robot.kinematics.arm_points_m``, the gripper never opens, and after the last segment the
 arm holds still while the garment settles on the table (until it is at rest or ``settle_max_s``).
+
+Resets that randomize (paper, "Reset Procedure": the reset exists "to randomize the garment's initial
+state").  When the arm reaches ``q_up`` to start the reset, the garment's state is drawn afresh from the
+cycle's seed — a hanging pose (twist, fold, swing; :meth:`TwinWorld.hang`) — and from there the plan's
+reset is simulated: lowered to ``q_down``, where it crumples on the table, and lifted back to ``q_up``;
+then the shakes and the fling.  So a cycle's outcome depends on its action and its seed only, never on
+the previous cycle (whose end state a real reset largely, and the twin wholly, forgets): the seed comes
+from the session (``begin_trial``, ``core.protocols.SeededExecutor``) or, without one, from the world's
+own generator.  A segment before the reset (the move back to ``q_up`` after a fling) moves the arm
+only: the garment's state there is about to be replaced.  The camera's sensor noise of the cycle's
+frames is drawn from the same seed (``frame_rng``).
 
 Frames: the kinematics work in the UR's base frame (table at z = -0.25 m); the cloth lives in the
 world frame of CONTRACTS.md (table at z = 0, base at (0, 0, 0.25)), one translation apart.
@@ -33,8 +44,10 @@ import numpy as np
 from core.protocols import FailureCode
 from robot.arm import ArmResult, CheckedPlan
 from robot.config import TABLE_Z_M, MotionConfig, SafetyLimits
+from robot.executor import ArmFlingExecutor
 from robot.kinematics import arm_points_m, dh_params
-from robot.primitives import reset_configurations
+from robot.primitives import RESET_DOWN, reset_configurations
+from robot.safety import SafetyChecker
 from robot.sim.cloth import Cloth, ClothConfig
 from robot.sim.garments import GarmentSpec, get_garment
 from robot.sim.scene import Capsule, TwinScene
@@ -54,8 +67,9 @@ class TwinConfig:
     settle_min_s: float = 0.3
     settle_speed_m_s: float = 0.03  # "at rest": no vertex faster than this
     reset_fall_s: float = 1.0  # reset_garment: free hang after the random initial pose
-    max_twist_deg: float = 120.0  # reset_garment: twist of the hanging garment's far end
-    max_fold_deg: float = 150.0  # reset_garment: fold about a random line
+    max_twist_deg: float = 120.0  # hang: twist of the hanging garment's far end
+    max_fold_deg: float = 150.0  # hang: fold about a random line
+    max_swing_rad_s: float = 1.0  # hang: swing about a random horizontal axis through the jaws
     drop_factor: float = 2.5  # a vertex farther than this x the garment's rest extent from the jaws: dropped
 
     def __post_init__(self) -> None:
@@ -63,6 +77,10 @@ class TwinConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"TwinConfig.{name} must be finite and > 0, got {value!r}")
+        for name in ("max_twist_deg", "max_fold_deg", "max_swing_rad_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"TwinConfig.{name} must be finite and >= 0, got {value!r}")
         if not 0 <= self.settle_min_s <= self.settle_max_s:
             raise ValueError("TwinConfig.settle_min_s must lie in [0, settle_max_s]")
 
@@ -128,8 +146,18 @@ class SimArm:
         self._stop_flag[0] = 0
         world = self._world
         durations: dict[str, float] = {}
+        names = [seg.name for seg in checked.plan.segments]
+        reset_at = names.index(RESET_DOWN) if RESET_DOWN in names else None
         for k, seg in enumerate(checked.plan.segments):
             t0 = time.perf_counter()
+            if reset_at is not None and k < reset_at:  # the garment is re-drawn at the reset: arm only
+                if self._stopped():
+                    return ArmResult(FailureCode.STOPPED, "stop requested; the arm halted", k, durations)
+                self.move_to(seg.trajectory.q_rad[-1])
+                durations[seg.name] = seg.trajectory.duration_s
+                continue
+            if k == reset_at:
+                world.start_cycle()
             failure = world._run_joint_samples(seg.trajectory.q_rad, seg.trajectory.dt_s, self)
             durations[seg.name] = seg.trajectory.duration_s
             durations[f"{seg.name}_wall"] = time.perf_counter() - t0
@@ -166,13 +194,17 @@ class TwinWorld:
         self.grasp_name = grasp
         self.jaw = self.mesh.grasps[grasp]
         self.cloth = Cloth(self.mesh.rest_m, self.mesh.triangles, self.garment.material, self.config.cloth,
-                           attach_idx=self.jaw.idx, attach_w=self.jaw.weights, layer=self.mesh.layer)
+                           attach_idx=self.jaw.idx, attach_w=self.jaw.weights, layer=self.mesh.layer,
+                           triangle_layer=self.mesh.triangle_layer,
+                           triangle_partner=self.mesh.triangle_partner)
         gp = self.garment.grasp_points[grasp]
         self._grasp_uv = np.array([gp.u_m, gp.v_m])
         self._jaw_local = self._jaw_frame_coordinates(self.jaw.uv_m, self.jaw.layer)
         self._extent_m = float(np.max(np.linalg.norm(self.mesh.rest_m[:, :2] - self._grasp_uv, axis=1)))
         self.arm = SimArm(self, self.motion_config, limits or SafetyLimits.for_motion(self.motion_config))
-        self.rng = np.random.default_rng(seed)
+        self.rng = np.random.default_rng(seed)  # the initial hang, re-hangs after a drop, unseeded cycles
+        self._cycle_seed: int | None = None  # begin_trial's seed for the next cycle
+        self.frame_rng = np.random.default_rng(seed)  # the sensor noise of the camera's frames
         self.reset_garment(self.rng)
 
     # -- jaws ---------------------------------------------------------------------------------------
@@ -190,13 +222,33 @@ class TwinWorld:
         return tcp[:, None, :] + np.einsum("sij,pj->spi", frames, self._jaw_local)
 
     # -- the garment's state ------------------------------------------------------------------------
+    def begin_trial(self, seed: int) -> None:
+        """Seed the next cycle: its hanging state at the reset and its camera frames' noise."""
+        self._cycle_seed = int(seed)
+
+    def start_cycle(self) -> None:
+        """The reset begins (the arm at ``q_up``): the garment hangs as the cycle's seed draws it, and
+        the camera's noise of this cycle's frames comes from the same seed."""
+        seed = self._cycle_seed if self._cycle_seed is not None else int(self.rng.integers(2**63))
+        self._cycle_seed = None
+        hang_seq, frame_seq = np.random.SeedSequence(seed).spawn(2)
+        self.frame_rng = np.random.default_rng(frame_seq)
+        self.hang(np.random.default_rng(hang_seq))
+
     def reset_garment(self, rng: np.random.Generator) -> None:
-        """A random hanging state at ``q_up``, as the real reset leaves one (paper, "Reset Procedure").
+        """A random hanging state at ``q_up`` (:meth:`hang`), left to fall freely for
+        ``reset_fall_s`` with the jaws still: the world's first state and the re-hang after a drop."""
+        self.hang(rng)
+        self.cloth.hold(max(1, round(self.config.reset_fall_s / self.config.cloth.dt_s)))
+
+    def hang(self, rng: np.random.Generator) -> None:
+        """A random hanging state at ``q_up``, the garment's state when a reset begins (paper, "Reset
+        Procedure": the folds "can assume different shapes and directions").
 
         The flat pattern is hung from the jaws, twisted about the vertical by an angle growing with
         depth and folded about a random line through the hanging garment (both isometries away from
-        the fold line and nearly so for the twist), then falls freely for ``reset_fall_s`` with the
-        jaws still.  The plan's own reset segments (down to ``q_down``, crumple, back up) follow.
+        the fold line and nearly so for the twist), and swings about a random horizontal axis through
+        the jaws.  The arm is put exactly on ``q_up``, where the plan's reset starts.
         """
         c = self.config
         q = q_up_rad(self.motion_config)
@@ -223,8 +275,12 @@ class TwinWorld:
         local[beyond] = (local[beyond] - pivot) @ rot.T + pivot
         x = tcp[0] + local @ frame.T
         x[:, 2] = np.maximum(x[:, 2], self.config.cloth.contact_offset_m)
-        self.cloth.set_state(x)
-        self.cloth.hold(max(1, round(c.reset_fall_s / self.config.cloth.dt_s)))
+        swing_dir = rng.uniform(0.0, 2.0 * math.pi)
+        omega = rng.uniform(0.0, c.max_swing_rad_s) * np.array([math.cos(swing_dir), math.sin(swing_dir), 0.0])
+        v = np.cross(omega, x - tcp[0])
+        v[x[:, 2] <= self.config.cloth.contact_offset_m] = 0.0  # what lies on the table stays there
+        v[self.cloth.held_vertices] = 0.0
+        self.cloth.set_state(x, v)
 
     def flat_state(self, centre_xy_m=(-0.11, 0.75)) -> np.ndarray:
         """Vertex positions of the garment laid perfectly flat on the table (tests, calibration)."""
@@ -311,6 +367,20 @@ class TwinWorld:
         return TwinScene(vertices_m=self.cloth.x_m.copy(), triangles=self.mesh.triangles,
                          rgb=np.asarray(self.garment.rgb), flat_area_m2=self.mesh.flat_area_m2,
                          occluders=occluders)
+
+
+class TwinFlingExecutor(ArmFlingExecutor):
+    """The twin's ``FlingExecutor``: ``ArmFlingExecutor`` on the world's SimArm (the same plan, checks
+    and arm interface as the UR5), and a ``core.protocols.SeededExecutor``: the runner's trial seed
+    goes to the world."""
+
+    def __init__(self, world: TwinWorld, checker: SafetyChecker | None = None) -> None:
+        checker = checker or SafetyChecker(SafetyLimits.for_motion(world.motion_config))
+        super().__init__(world.arm, world.motion_config, checker)
+        self.world = world
+
+    def begin_trial(self, seed: int) -> None:
+        self.world.begin_trial(seed)
 
 
 def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
