@@ -29,7 +29,8 @@ def _grid_cloth(sweeps: int, contact: bool = False) -> Cloth:
             tris += [(a, b, c), (a, c, d)] if (i + j) % 2 else [(a, b, d), (b, c, d)]
     material = ClothMaterial(mass_per_area_kg_m2=0.25, stretch_rigidity_n_m=100.0, bend_rigidity_n_m=2e-5)
     corners = [0, (N_SIDE - 1) * N_SIDE]  # the two corners of the v = 0 side
-    config = ClothConfig(dt_s=0.001, wave_margin=1.0 if sweeps == 1 else 1.5, contact="all" if contact else "off")
+    config = ClothConfig(dt_s=0.001, wave_margin=1.0 if sweeps == 1 else 1.5,
+                         contact="all" if contact else "off")
     cloth = Cloth.held_at_vertices(rest, np.array(tris), material, corners, config)
     assert cloth.sweeps_per_step == sweeps
     return cloth

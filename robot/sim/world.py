@@ -5,8 +5,8 @@
 driver does: it accepts only a ``CheckedPlan``, re-checks the start with ``robot.safety``'s
 ``check_start`` (a moved arm refuses the plan), and consumes the plan's sampled joint trajectories.
 ``TwinFlingExecutor(world)`` (``robot.executor.ArmFlingExecutor`` on that arm) is the twin's
-``FlingExecutor``; coverage comes from the camera (``robot.sim.camera``) rendering :meth:`TwinWorld.scene` — nothing here
-computes coverage from the fling parameters.
+``FlingExecutor``; coverage comes from the camera (``robot.sim.camera``) rendering
+:meth:`TwinWorld.scene` — nothing here computes coverage from the fling parameters.
 
 Physics of one cycle (paper, "Motion Primitives and Pipeline"): the joint samples are interpolated
 linearly to the physics step (what servoJ does between set points), the jaw vertices follow the tool
@@ -276,7 +276,8 @@ class TwinWorld:
         x = tcp[0] + local @ frame.T
         x[:, 2] = np.maximum(x[:, 2], self.config.cloth.contact_offset_m)
         swing_dir = rng.uniform(0.0, 2.0 * math.pi)
-        omega = rng.uniform(0.0, c.max_swing_rad_s) * np.array([math.cos(swing_dir), math.sin(swing_dir), 0.0])
+        omega = rng.uniform(0.0, c.max_swing_rad_s) * np.array([math.cos(swing_dir), math.sin(swing_dir),
+                                                                 0.0])
         v = np.cross(omega, x - tcp[0])
         v[x[:, 2] <= self.config.cloth.contact_offset_m] = 0.0  # what lies on the table stays there
         v[self.cloth.held_vertices] = 0.0
