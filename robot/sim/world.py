@@ -10,8 +10,11 @@ driver does: it accepts only a ``CheckedPlan``, re-checks the start with ``robot
 
 Physics of one cycle (paper, "Motion Primitives and Pipeline"): the joint samples are interpolated
 linearly to the physics step (what servoJ does between set points), the jaw vertices follow the tool
-pose from ``robot.kinematics.arm_points_m``, the gripper never opens, and after the last segment the
-arm holds still while the garment settles on the table (until it is at rest or ``settle_max_s``).
+pose from ``robot.kinematics.arm_points_m``, and after the last segment the arm holds still while the
+garment settles on the table (until it is at rest or ``settle_max_s``).  The gripper stays closed
+through a cycle (paper); between cycles ``TwinGripper`` (``robot.sim.gripper``) opens it — the cloth
+is then held nowhere and falls — and closes it, which holds the garment again only where its grasp
+point lies between the jaws (``place_garment``: the operator hangs it there).
 
 Resets that randomize (paper, "Reset Procedure": the reset exists "to randomize the garment's initial
 state").  When the arm reaches ``q_up`` to start the reset, the garment's state is drawn afresh from the
@@ -54,6 +57,7 @@ from robot.sim.scene import Capsule, TwinScene
 
 BASE_TO_WORLD_M = np.array([0.0, 0.0, -TABLE_Z_M])
 JAW_GAP_M = 0.003  # the two layers of a pinch sit this far apart between the fingers
+JAW_CAPTURE_M = 0.005  # closing jaws hold the garment when each grasp point lies this close to its pad
 
 
 @dataclass(frozen=True)
@@ -147,7 +151,8 @@ class SimArm:
         world = self._world
         durations: dict[str, float] = {}
         names = [seg.name for seg in checked.plan.segments]
-        reset_at = names.index(RESET_DOWN) if RESET_DOWN in names else None
+        # (with open jaws, or a garment not between them, there is no hanging garment to re-draw)
+        reset_at = names.index(RESET_DOWN) if RESET_DOWN in names and world.holding else None
         for k, seg in enumerate(checked.plan.segments):
             t0 = time.perf_counter()
             if reset_at is not None and k < reset_at:  # the garment is re-drawn at the reset: arm only
@@ -202,6 +207,7 @@ class TwinWorld:
         self._jaw_local = self._jaw_frame_coordinates(self.jaw.uv_m, self.jaw.layer)
         self._extent_m = float(np.max(np.linalg.norm(self.mesh.rest_m[:, :2] - self._grasp_uv, axis=1)))
         self.arm = SimArm(self, self.motion_config, limits or SafetyLimits.for_motion(self.motion_config))
+        self.jaws_closed = True
         self.rng = np.random.default_rng(seed)  # the initial hang, re-hangs after a drop, unseeded cycles
         self._cycle_seed: int | None = None  # begin_trial's seed for the next cycle
         self.frame_rng = np.random.default_rng(seed)  # the sensor noise of the camera's frames
@@ -220,6 +226,40 @@ class TwinWorld:
         """World positions (S, A, 3) of the held material points for joint samples (S, 6)."""
         tcp, frames = jaw_frames(np.atleast_2d(q_rad), self.motion_config)
         return tcp[:, None, :] + np.einsum("sij,pj->spi", frames, self._jaw_local)
+
+    # -- the gripper (between cycles) ----------------------------------------------------------------
+    @property
+    def holding(self) -> bool:
+        """Whether the closed jaws hold the garment."""
+        return self.jaws_closed and not self.cloth.released
+
+    def open_jaws(self) -> None:
+        """The fingers open: nothing holds the garment, and it falls for ``reset_fall_s``."""
+        if not self.jaws_closed:
+            return
+        self.jaws_closed = False
+        self.cloth.released = True
+        self.cloth.hold(max(1, round(self.config.reset_fall_s / self.config.cloth.dt_s)))
+
+    def close_jaws(self) -> bool:
+        """The fingers close; they hold the garment if every grasp point lies between them (within
+        ``JAW_CAPTURE_M`` of its pad).  Returns whether they hold it."""
+        self.jaws_closed = True
+        pads = self.jaw_targets(self.arm.joint_positions_rad())[0]
+        gap_m = np.linalg.norm(self.cloth.attached_points_m() - pads, axis=1)
+        self.cloth.released = bool(gap_m.max() > JAW_CAPTURE_M)
+        return not self.cloth.released
+
+    def place_garment(self) -> None:
+        """The operator hangs the garment by its grasp point between the open jaws (a fresh random
+        hanging state, as :meth:`reset_garment` makes, held by hand until the jaws close)."""
+        if self.jaws_closed:
+            raise ValueError("open the jaws first: the grasp point goes between open jaws")
+        self.cloth.released = False  # the operator's hand holds it at the jaws while it hangs
+        try:
+            self.reset_garment(self.rng)
+        finally:
+            self.cloth.released = True
 
     # -- the garment's state ------------------------------------------------------------------------
     def begin_trial(self, seed: int) -> None:
@@ -375,9 +415,9 @@ class TwinFlingExecutor(ArmFlingExecutor):
     and arm interface as the UR5), and a ``core.protocols.SeededExecutor``: the runner's trial seed
     goes to the world."""
 
-    def __init__(self, world: TwinWorld, checker: SafetyChecker | None = None) -> None:
+    def __init__(self, world: TwinWorld, checker: SafetyChecker | None = None, gripper=None) -> None:
         checker = checker or SafetyChecker(SafetyLimits.for_motion(world.motion_config))
-        super().__init__(world.arm, world.motion_config, checker)
+        super().__init__(world.arm, world.motion_config, checker, gripper)
         self.world = world
 
     def begin_trial(self, seed: int) -> None:
