@@ -1,14 +1,20 @@
 """The FlingLab operator console: a Textual app over one :class:`console.controller.Controller`.
 
-Structure (harlequin/posting style): screens per step of the flow in ``console/screens``, widgets and
-modals in ``console/components``, typed messages in ``console/messages``, styles in ``styles/app.tcss``,
-and this app factory shared by the CLI and the tests.  The robot loop is a thread worker owned by the
-App (group "robot"), so neither a slow trial nor navigating between screens blocks or kills it; the
-worker talks to the UI only through ``post_message``.
+Structure (harlequin/posting style): screens per step of the flow in ``console/screens`` (registered
+here: the four views as ``MODES``, the setup steps in ``SETUP_STEPS``), widgets and modals in
+``console/components``, typed messages in ``console/messages``, styles in ``styles/app.tcss``, and this
+app factory shared by the CLI and the tests.
+
+State flows one way: the App holds the session's state and publishes it in two reactives,
+``dashboard`` (a ``console.viewmodel.Dashboard``) and ``events`` (the event log); screens watch them.
+Screens ask for changes by posting the commands of ``console.messages``.  The robot loop is a thread
+worker owned by the App (group "robot"), so neither a slow trial nor navigating between screens blocks
+or kills it; like every worker it reaches the UI only by posting messages.
 """
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import os
 import threading
@@ -18,18 +24,37 @@ from typing import Any, ClassVar
 from textual import on, work
 from textual.app import App, UnknownModeError
 from textual.binding import Binding, BindingType
+from textual.reactive import var
+from textual.screen import Screen
 from textual.worker import get_current_worker
 
 from console.backends import Backend, BackendError, BackendOptions, build_backend
 from console.components.modals import ConfirmModal, ErrorModal, ProtectiveStopModal
 from console.controller import Controller
-from console.messages import LoopEnded, LoopFailed, RunnerEvent
+from console.events import describe_event
+from console.messages import (
+    AbortSession,
+    CorrectLastCoverage,
+    LoopEnded,
+    LoopFailed,
+    MarkLastInvalid,
+    OpenSessionById,
+    RunnerEvent,
+    ShowSetupStep,
+    StartSession,
+    TogglePause,
+)
+from console.screens.camera import CameraScreen
 from console.screens.execution import ExecutionScreen
+from console.screens.garment import GarmentScreen
 from console.screens.learning import LearningScreen
 from console.screens.review import ReviewScreen
+from console.screens.safety import SafetyScreen
 from console.screens.sessions import SessionsScreen
-from console.viewmodel import Dashboard, build_dashboard
-from core.protocols import CameraError, FailureCode, Phase
+from console.viewmodel import Dashboard, EventLog, SessionState, build_dashboard
+from core.protocols import CameraError, FailureCode, Phase, TrialRecord
+from core.runner import PhaseChanged, SessionFinished, SessionPaused, TrialFinished
+from sessions.lock import SessionLocked
 
 STOP_KEY = "ctrl+x"
 SHUTDOWN_WAIT_S = 15.0  # on exit, how long the arm may take to halt and its trial to commit
@@ -46,20 +71,29 @@ class FlingLabApp(App[int]):
         "execution": ExecutionScreen,
         "review": ReviewScreen,
     }
+    # The new-session setup, pushed over Sessions one step after the other.  Not Textual's SCREENS:
+    # those instances live as long as the App, and each new session needs a fresh form and an
+    # unticked Safety check.
+    SETUP_STEPS: ClassVar[dict[str, Callable[[], Screen]]] = {
+        "garment": GarmentScreen,
+        "camera": CameraScreen,
+        "safety": SafetyScreen,
+    }
     BINDINGS: ClassVar[list[BindingType]] = [
         # Always shown, and priority: no focused widget (an Input, a table) can swallow it.
         Binding(STOP_KEY, "stop_motion", "STOP", priority=True, key_display="^X", id="app.stop"),
         Binding("ctrl+q", "quit", "Quit", priority=True, key_display="^Q", id="app.quit"),
     ]
 
+    dashboard: var[Dashboard] = var(Dashboard)
+    events: var[EventLog] = var(EventLog)
+
     def __init__(self, controller: Controller) -> None:
         super().__init__()
-        self.ctl = controller
-        self.dashboard = Dashboard()
-        self.records: list = []
-        self.event_lines: list[str] = []
+        self.controller = controller
+        self.records: list[TrialRecord] = []
+        self.state = SessionState.IDLE
         self._view = None
-        self._state = "idle"
         self._message = ""
         self._loop_idle = threading.Event()
         self._loop_idle.set()
@@ -71,42 +105,54 @@ class FlingLabApp(App[int]):
         self.switch_mode("sessions")
 
     async def action_quit(self) -> None:
-        self.ctl.stop()
+        """Halt the arm and wait, the screen live, for the trial in motion to commit."""
+        self.controller.stop()
+        if not self._loop_idle.is_set():
+            self.notify("Stopping the arm; the trial in motion is committed before FlingLab closes",
+                        severity="warning")
+            await asyncio.to_thread(self._loop_idle.wait, SHUTDOWN_WAIT_S)
         self.exit(0)
 
-    def on_unmount(self) -> None:
-        # Workers are already cancelled here, but a thread worker's trial runs on: halt the arm, let the
-        # trial commit (the session is left paused, resumable), then release the lock and connections.
-        self.ctl.stop()
-        if self._loop_idle.wait(SHUTDOWN_WAIT_S):
-            self.ctl.close()
-        # else: the arm did not report back; leave the store open rather than pull it from under the
-        # committing thread (the process is exiting; the OS releases the lock)
+    async def on_unmount(self) -> None:
+        # Workers are cancelled by now, but a thread worker's trial runs on: halt the arm, let the trial
+        # commit (the session is left paused, resumable), then release the lock and connections.  The
+        # wait runs in a thread, so the event loop goes on.  If the arm never reports back, the store
+        # stays open rather than being pulled from under the committing thread (the process exits; the
+        # OS releases the lock).
+        self.controller.stop()
+        if await asyncio.to_thread(self._loop_idle.wait, SHUTDOWN_WAIT_S):
+            self.controller.close()
 
     @property
     def robot_busy(self) -> bool:
         return any(w.group == ROBOT_GROUP and w.is_running for w in self.workers)
 
     # -- the flow ---------------------------------------------------------------------------------
-    def start_setup(self) -> None:
-        from console.screens.garment import GarmentScreen
+    @on(ShowSetupStep)
+    def _show_setup_step(self, message: ShowSetupStep) -> None:
+        self.push_screen(self.SETUP_STEPS[message.step]())
 
-        self.push_screen(GarmentScreen())
-
-    def start_new_session(self) -> None:
+    @on(StartSession)
+    def _start_session(self) -> None:
         """From the Safety screen: store the session, then go to Learning and start the robot loop."""
-        self.ctl.start_new()
+        try:
+            self.controller.start_new()
+        except Exception as exc:  # store or backend refused: say why; nothing moved
+            self.push_screen(ErrorModal("Cannot start the session", str(exc)))
+            return
         self._enter_session()
         self._start_loop()
 
-    def open_session(self, session_id: int, take_over: bool = False) -> None:
-        from sessions.lock import SessionLocked
+    @on(OpenSessionById)
+    def _open_session_by_id(self, message: OpenSessionById) -> None:
+        self.open_session(message.session_id, take_over=message.take_over)
 
+    def open_session(self, session_id: int, take_over: bool = False) -> None:
         if self.robot_busy:
             self.push_screen(ErrorModal("A session is running", "Stop it (^X) before opening another."))
             return
         try:
-            self.ctl.open_session(session_id, take_over=take_over)
+            session = self.controller.open_session(session_id, take_over=take_over)
         except SessionLocked as exc:
             if not exc.stale:
                 self.push_screen(ErrorModal(f"Session {session_id} is in use", str(exc)))
@@ -125,58 +171,43 @@ class FlingLabApp(App[int]):
             self.push_screen(ErrorModal(f"Cannot open session {session_id}", str(exc)))
             return
         self._enter_session()
-        if self.ctl.read_only:
-            self.show_review()
+        if session.read_only:
+            self._go("review")
             return
-        self._note("[b]opened[/b]: " + (self.ctl.runner.paused_reason or "ready")
-                   + " · press p to continue")
-        self._state = "paused" if self.ctl.runner.paused else "idle"
+        self._note("[b]opened[/b]: " + (session.runner.paused_reason or "ready") + " · press p to continue")
+        self.state = SessionState.PAUSED if session.runner.paused else SessionState.IDLE
         self._refresh()
-        self.show_learning()
+        self._go("learning")
 
     def _enter_session(self) -> None:
-        self._view = self.ctl.runner.view()
-        self.records = list(self.ctl.runner.records)
-        self.event_lines = []
-        if self.ctl.read_only:  # finished or aborted: say which, as the database records it
-            self._state = self.ctl.store.get_session(self.ctl.session_id).status
+        session = self.controller.session
+        self._view = session.runner.view()
+        self.records = list(session.runner.records)
+        self.events = self.events.cleared()
+        if session.read_only:  # finished or aborted: say which, as the database records it
+            self.state = SessionState(session.final_status)
         else:
-            self._state = "finished" if self._view.finished else "idle"
+            self.state = SessionState.FINISHED if self._view.finished else SessionState.IDLE
         self._message = ""
         self._refresh()
-        for screen in self._panels():
-            if isinstance(screen, LearningScreen):
-                screen.clear_log()
         # back to the Sessions base screen, then the session's own screen
         while len(self.screen_stack) > 1:
             self.pop_screen()
-        if not self.ctl.read_only:
-            self.show_learning()
+        if not session.read_only:
+            self._go("learning")
 
-    # -- navigation -------------------------------------------------------------------------------
     def _go(self, mode: str) -> None:
         if not self.is_running:  # shutting down while the robot worker still reports: stay put
             return
         with contextlib.suppress(UnknownModeError):
             self.switch_mode(mode)
 
-    def show_sessions(self) -> None:
-        self._go("sessions")
-
-    def show_learning(self) -> None:
-        self._go("learning")
-
-    def show_execution(self) -> None:
-        self._go("execution")
-
-    def show_review(self) -> None:
-        self._go("review")
-
     # -- the robot loop (worker thread) -----------------------------------------------------------
     def _start_loop(self) -> None:
-        if self.ctl.runner is None or self.ctl.read_only or self.robot_busy:
+        session = self.controller.session
+        if session is None or session.read_only or self.robot_busy:
             return
-        self._state = "running"
+        self.state = SessionState.RUNNING
         self._refresh()
         self._loop_idle.clear()
         self._robot_loop()
@@ -190,9 +221,10 @@ class FlingLabApp(App[int]):
 
     def _run_trials(self) -> None:
         worker = get_current_worker()
+        session = self.controller.session
         try:
             while not worker.is_cancelled:
-                if self.ctl.step() is None:
+                if session.step() is None:
                     break
         except CameraError as exc:
             self.post_message(LoopFailed("camera", exc))
@@ -203,7 +235,7 @@ class FlingLabApp(App[int]):
         except Exception as exc:  # a bug or a store error: show it; the session stays resumable
             self.post_message(LoopFailed(_failure_kind(exc), exc))
             return
-        self.post_message(LoopEnded("finished" if self.ctl.runner.finished else "paused"))
+        self.post_message(LoopEnded("finished" if session.runner.finished else "paused"))
 
     def _from_worker(self, event: Any) -> None:
         """Runner events arrive on whatever thread ran the runner; only post them on."""
@@ -211,39 +243,28 @@ class FlingLabApp(App[int]):
 
     @on(RunnerEvent)
     def _runner_event(self, message: RunnerEvent) -> None:
-        from core.runner import PhaseChanged, SessionFinished, SessionPaused, TrialFinished, TrialStarted
-
         ev = message.event
-        if isinstance(ev, TrialStarted):
-            self._note(f"trial {ev.record.idx} ({ev.record.phase.value}"
-                       + (f", arm {ev.record.arm}" if ev.record.arm is not None else "") + ") started")
-        elif isinstance(ev, TrialFinished):
+        line = describe_event(ev)
+        if line is not None:
+            self._note(line)
+        if isinstance(ev, TrialFinished):
             self._view = ev.view
             self.records = [r for r in self.records if r.idx != ev.record.idx] + [ev.record]
-            r = ev.record
-            if r.coverage is not None:
-                self._note(f"trial {r.idx}: coverage [b]{r.coverage * 100:.1f}%[/b]"
-                           + (f"  ⚠ {'; '.join(r.warnings)}" if r.warnings else ""))
-            else:
-                code = r.failure.value if r.failure else "?"
-                self._note(f"[red]trial {r.idx} failed: {code}: {r.message}[/red]")
-                self._on_failure(r)
+            if ev.record.coverage is None:
+                self._on_failure(ev.record)
         elif isinstance(ev, PhaseChanged):
-            self._note(f"[b]phase → {ev.phase.value}[/b]: {ev.reason}")
             if ev.phase is Phase.EXECUTION:
-                self.show_execution()
+                self._go("execution")
         elif isinstance(ev, SessionPaused):
-            if self._state not in ("aborted", "finished"):  # a late event of a session already closed
-                self._state = "paused" if not self.robot_busy else "stopping"
+            if self.state not in (SessionState.ABORTED, SessionState.FINISHED):  # a late event
+                self.state = SessionState.STOPPING if self.robot_busy else SessionState.PAUSED
             self._message = f"paused: {ev.reason}"
-            self._note(f"[yellow]paused: {ev.reason}[/yellow]")
         elif isinstance(ev, SessionFinished):
-            self._state = "finished"
-            self._note(f"[b green]finished[/b green]: {ev.view.finish_reason}")
-            self.show_review()
+            self.state = SessionState.FINISHED
+            self._go("review")
         self._refresh()
 
-    def _on_failure(self, record) -> None:
+    def _on_failure(self, record: TrialRecord) -> None:
         if record.failure is FailureCode.PROTECTIVE_STOP:
             self._open_protective_stop(record.message)
         elif record.failure is FailureCode.CAMERA_FAILED:
@@ -263,23 +284,23 @@ class FlingLabApp(App[int]):
             if resume:
                 self._resume()
 
-        recover: Callable[[], str] = self.ctl.recover
-        self.push_screen(ProtectiveStopModal(message, recover), answered)
+        self.push_screen(ProtectiveStopModal(message, self.controller.recover), answered)
 
     @on(LoopEnded)
     def _loop_ended(self, message: LoopEnded) -> None:
-        if self.ctl.runner is None:
+        session = self.controller.session
+        if session is None:
             return
         if self._abort_pending:
             self._finish_abort()
             return
-        self._view = self.ctl.runner.view()
-        self._state = "finished" if self.ctl.runner.finished else "paused"
+        self._view = session.runner.view()
+        self.state = SessionState.FINISHED if session.runner.finished else SessionState.PAUSED
         self._refresh()
 
     @on(LoopFailed)
     def _loop_failed(self, message: LoopFailed) -> None:
-        self._state = "failed"
+        self.state = SessionState.FAILED
         titles = {"camera": "Camera lost", "robot": "Robot lost", "store": "Database error"}
         what = titles.get(message.kind, "Session stopped")
         self._message = f"{what}: {message.error}"
@@ -288,111 +309,103 @@ class FlingLabApp(App[int]):
         self.push_screen(ErrorModal(what, f"{message.error}\n\nThe session stopped between trials and is "
                                     "resumable: every committed trial is kept. Fix the cause, then open the "
                                     "session again from Sessions."))
-        self.ctl.close_session()  # release the lock so the session can be reopened (here or elsewhere)
+        self.controller.close_session()  # release the lock so the session can be reopened
 
     # -- operator commands ------------------------------------------------------------------------
     def action_stop_motion(self) -> None:
         """The stop key: halt the arm now.  The session is paused, resumable."""
-        self.ctl.stop()
+        self.controller.stop()
         self._note("[b red]STOP[/b red] sent to the arm")
         self.notify("STOP sent: the arm halts; the session is paused", severity="warning")
 
-    def toggle_pause(self) -> None:
-        runner = self.ctl.runner
-        if runner is None or self.ctl.read_only or runner.finished:
+    @on(TogglePause)
+    def _toggle_pause(self) -> None:
+        session = self.controller.session
+        if session is None or session.read_only or session.runner.finished:
             return
         if self.robot_busy:
-            runner.pause()
+            session.pause()
             self._note("pause requested: the current trial finishes first")
         else:  # paused, or opened and not started yet: go on
             self._resume()
 
     def _resume(self) -> None:
-        if self.ctl.runner is None:
+        session = self.controller.session
+        if session is None:
             return
-        self.ctl.resume_running()
+        session.resume()
         self._message = ""
         self._note("resumed")
         self._start_loop()
 
-    def abort_session(self) -> None:
+    @on(AbortSession)
+    def _abort_session(self) -> None:
         """Stop the arm; once the loop has ended (the trial in motion is committed), close the session
         as aborted and show it for review."""
         self._abort_pending = True
-        self.ctl.stop()
+        self.controller.stop()
         self._note("[red]aborting: the arm halts, then the session is closed[/red]")
         if not self.robot_busy:
             self._finish_abort()
 
     def _finish_abort(self) -> None:
         self._abort_pending = False
-        self.ctl.abort()
-        self._view = self.ctl.runner.view()
-        self.records = list(self.ctl.runner.records)
-        self._state, self._message = "aborted", "aborted by the operator"
+        session = self.controller.abort()
+        self._view = session.runner.view()
+        self.records = list(session.runner.records)
+        self.state, self._message = SessionState.ABORTED, "aborted by the operator"
         self._refresh()
-        self.show_review()
+        self._go("review")
 
-    def _require_between_trials(self) -> bool:
+    def _session_between_trials(self):
         if self.robot_busy:
             self.notify("Pause first (p): a trial can be amended only between trials", severity="warning")
-            return False
-        return self.ctl.runner is not None and not self.ctl.read_only
+            return None
+        session = self.controller.session
+        return session if session is not None and not session.read_only else None
 
-    def mark_last_invalid(self, reason: str) -> None:
-        if not self._require_between_trials():
+    @on(MarkLastInvalid)
+    def _mark_last_invalid(self, message: MarkLastInvalid) -> None:
+        session = self._session_between_trials()
+        if session is None:
             return
         try:
-            rec = self.ctl.runner.mark_last_invalid(reason)
+            record = session.mark_last_invalid(message.reason)
         except (ValueError, RuntimeError) as exc:
             self.notify(str(exc), severity="error")
             return
-        self._amended(rec, f"trial {rec.idx} marked invalid: {reason}")
+        self._amended(record, f"trial {record.idx} marked invalid: {message.reason}")
 
-    def correct_last(self, coverage: float, note: str) -> None:
-        if not self._require_between_trials():
+    @on(CorrectLastCoverage)
+    def _correct_last(self, message: CorrectLastCoverage) -> None:
+        session = self._session_between_trials()
+        if session is None:
             return
         try:
-            rec = self.ctl.runner.correct_last(coverage, note)
+            record = session.correct_last(message.coverage, message.note)
         except (ValueError, RuntimeError) as exc:
             self.notify(str(exc), severity="error")
             return
-        self._amended(rec, f"trial {rec.idx} coverage corrected to {coverage * 100:.1f}%: {note}")
+        self._amended(record, f"trial {record.idx} coverage corrected to {message.coverage * 100:.1f}%: "
+                              f"{message.note}")
 
-    def _amended(self, record, line: str) -> None:
-        from core.protocols import TrialRecord
-
-        copy = TrialRecord.from_dict(record.to_dict())
-        self.records = [copy if r.idx == copy.idx else r for r in self.records]
-        self._view = self.ctl.runner.view()
+    def _amended(self, record: TrialRecord, line: str) -> None:
+        self.records = [record if r.idx == record.idx else r for r in self.records]
+        self._view = self.controller.session.runner.view()
         self._note(line)
         self._refresh()
 
-    # -- screens ----------------------------------------------------------------------------------
+    # -- what the screens watch -------------------------------------------------------------------
     def _note(self, line: str) -> None:
-        self.event_lines.append(line)
-        del self.event_lines[:-200]
-        for screen in self._panels():
-            if isinstance(screen, LearningScreen):
-                screen.log_line(line)
-
-    def _panels(self) -> list:
-        out = []
-        for mode in ("learning", "execution", "review"):
-            stack = self._screen_stacks.get(mode, [])  # a mode not visited yet has no screens
-            out.extend(s for s in stack if hasattr(s, "update_dashboard"))
-        return out
+        self.events = self.events.add(line)
 
     def _refresh(self) -> None:
-        space = self.ctl.runner.config.space if self.ctl.runner is not None else None
-        if space is None:
-            self.dashboard = Dashboard(state=self._state)
+        session = self.controller.session
+        if session is None:
+            self.dashboard = Dashboard(state=self.state)
         else:
-            self.dashboard = build_dashboard(self._view, self.records, space, title=self.ctl.session_title,
-                                             state=self._state, message=self._message)
-        for screen in self._panels():
-            if screen.is_mounted:  # a screen mounted later reads app.dashboard in its on_mount
-                screen.update_dashboard(self.dashboard)
+            self.dashboard = build_dashboard(self._view, self.records, session.runner.config.space,
+                                             title=session.title, state=self.state, message=self._message)
 
 
 def _failure_kind(exc: BaseException) -> str:

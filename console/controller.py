@@ -1,73 +1,25 @@
-"""The console's session logic without any UI: the setup (garment, calibration, settings), creating and
-resuming sessions in the store, building the runner on the chosen backend, and the operator's commands.
+"""The console's session lifecycle without any UI: the setup (garment, settings, the calibration bench),
+creating and resuming sessions in the store, building the runner on the chosen backend, and closing.
 
 The Textual app and the headless runner both drive this one class, so they run exactly the same session.
-Thread use: the setup and the commands are called from the UI thread; ``step`` from the App's robot
-worker thread.  ``stop`` and ``pause`` are safe from any thread (they only set flags in the runner and
-ask the executor to halt).
+What it delegates: ``console.calibration.CalibrationBench`` (Camera & HSV), ``console.session.OpenSession``
+(the open session and the operator's commands on it), ``console.backends`` (the twin or the UR5).
+Thread use: called from the UI thread, except ``session.step`` (the App's robot worker) and ``stop``
+(any thread).
 """
 
 from __future__ import annotations
 
-import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from console.backends import Backend, BackendOptions, build_backend
-from core.protocols import TrialRecord
-
-HSV_FIELDS = (("h_lo", 179), ("h_hi", 179), ("s_lo", 255), ("s_hi", 255), ("v_lo", 255), ("v_hi", 255))
-EXECUTION_RULES = ("zscore", "one_step_ei", "budget_ei")  # core.stopping rule names
-# Failures after which nothing should move until a person has looked: the runner is paused.
-
-
-class SettingsError(ValueError):
-    """An operator entry is invalid; the message names the field and the value."""
-
-
-@dataclass(frozen=True)
-class GarmentChoice:
-    name: str
-    category: str
-    role: str  # "train" | "test"
-    grasp_point: str
-
-
-@dataclass(frozen=True)
-class SessionSettings:
-    algorithm: str = "mab+cem"
-    prior: str = "uninformed"
-    max_trials: int = 50
-    ei_threshold: float = 0.015
-    execution_rule: str = "zscore"
-    seed: int = 0
-
-    @classmethod
-    def parse(cls, *, algorithm: str, prior: str, max_trials: str, ei_threshold_pct: str, execution_rule: str,
-              seed: str) -> SessionSettings:
-        try:
-            cap = int(max_trials)
-        except ValueError:
-            raise SettingsError(f"trial cap: {max_trials!r} is not a whole number") from None
-        if cap < 1:
-            raise SettingsError(f"trial cap: must be at least 1, got {cap}")
-        try:
-            thr = float(ei_threshold_pct)
-        except ValueError:
-            raise SettingsError(f"EI threshold: {ei_threshold_pct!r} is not a number") from None
-        if not 0 < thr < 100:
-            raise SettingsError(f"EI threshold: must be between 0 and 100 %, got {thr:g}")
-        try:
-            seed_v = int(seed)
-        except ValueError:
-            raise SettingsError(f"seed: {seed!r} is not a whole number") from None
-        if execution_rule not in EXECUTION_RULES:
-            raise SettingsError(f"execution stop rule: {execution_rule!r} is not one of "
-                                f"{', '.join(EXECUTION_RULES)}")
-        return cls(algorithm, prior, cap, thr / 100.0, execution_rule, seed_v)
+from console.calibration import CalibrationBench
+from console.session import NoExecutor, NoSensor, OpenSession, ReviewLog
+from console.settings import EXECUTION_RULES, GarmentChoice, SessionSettings, SettingsError
 
 
 @dataclass(frozen=True)
@@ -86,46 +38,8 @@ class SessionSummary:
     resumable: bool
 
 
-@dataclass(frozen=True)
-class Preview:
-    frame: np.ndarray
-    overlay: np.ndarray
-    coverage: float | None
-    warnings: tuple[str, ...]
-
-
-@dataclass(frozen=True)
-class CalibrationInfo:
-    text: str
-    warning: str
-
-
-class _ReviewLog:
-    """A finished session's log, read-only, for a runner that only builds the view (Review screen)."""
-
-    def __init__(self, log) -> None:
-        self._log = log
-
-    def records(self) -> list[TrialRecord]:
-        return self._log.records()
-
-    def latest_snapshot(self, before_idx: int | None = None) -> dict | None:
-        return self._log.latest_snapshot(before_idx)
-
-    def mark_interrupted(self, message: str = "") -> list[int]:
-        return []  # a finished session has no running trial; nothing to change
-
-    def _refuse(self, *args, **kwargs) -> None:
-        raise RuntimeError("this session is finished: it is open for review only")
-
-    commit_initial = begin = commit = _refuse
-
-    def close(self) -> None:
-        self._log.close()
-
-
 class Controller:
-    """One console's session state.  ``backend_factory(options, garment, seed) -> Backend``."""
+    """One console's setup and open session.  ``backend_factory(options, garment, seed) -> Backend``."""
 
     def __init__(self, options: BackendOptions, db_path: str | None = None, *,
                  backend_factory: Callable[[BackendOptions, str, int], Backend] = build_backend,
@@ -136,25 +50,13 @@ class Controller:
         self.backend_factory = backend_factory
         self.config_overrides = dict(config_overrides or {})
         self.operator = operator
-        self.listeners: list[Callable[[Any], None]] = []
-        # setup
+        self.listeners: list[Callable[[Any], None]] = []  # runner events, on the thread that ran it
         self.garment: GarmentChoice | None = None
         self.settings = SessionSettings()
         self.backend: Backend | None = None
         self._backend_key: tuple | None = None
-        self._calibration = None  # vision.calibration.HSVCalibration
-        self._quality = None  # vision.calibration.CalibrationQuality of the last auto-calibration
-        self._flat_frame: np.ndarray | None = None
-        self._region = None  # vision.table.TableRegion
-        self._ranges = {"h_lo": 0, "h_hi": 179, "s_lo": 60, "s_hi": 255, "v_lo": 40, "v_hi": 255}
-        self._last_frame_size: tuple[int, int] | None = None
-        # the open session
-        self.session_id: int | None = None
-        self.session_title = ""
-        self.runner = None
-        self.log = None
-        self.read_only = False
-        self._lock = threading.Lock()
+        self.calibration = CalibrationBench(self.ensure_backend)
+        self.session: OpenSession | None = None
 
     # -- store --------------------------------------------------------------------------------------
     @property
@@ -173,15 +75,24 @@ class Controller:
         return describe_locations(resolve_db_path(self._db_arg, create_dir=False))
 
     @property
+    def data_dir(self) -> Path:
+        """The folder beside the database that holds its images, exports and the operator's log."""
+        from sessions.paths import data_dir_for, resolve_db_path
+
+        return data_dir_for(self.store.path if self._store is not None
+                            else resolve_db_path(self._db_arg, create_dir=False))
+
+    @property
     def backend_label(self) -> str:
         return self.options.label
 
     def list_sessions(self) -> list[SessionSummary]:
         out = []
+        open_id = self.session.id if self.session is not None else None
         for s in self.store.list_sessions():
             cap = (s.config.get("stop") or {}).get("max_trials")
             status = s.display_status  # "interrupted" when its writer died while running
-            if s.lock_state == "held" and s.holder is not None and s.id != self.session_id:
+            if s.lock_state == "held" and s.holder is not None and s.id != open_id:
                 status += f" (open in pid {s.holder.pid} on {s.holder.host})"
             out.append(SessionSummary(
                 id=s.id, garment=s.garment, category=s.category, role=s.role, status=status,
@@ -192,9 +103,6 @@ class Controller:
         return out
 
     # -- garment and settings -----------------------------------------------------------------------
-    def default_settings(self) -> SessionSettings:
-        return self.settings
-
     def execution_rules(self) -> tuple[str, ...]:
         return EXECUTION_RULES
 
@@ -220,7 +128,7 @@ class Controller:
                                     f"{', '.join(spec.grasp_points)}")
         self._make_config(settings, garment)  # fail here, on the form, not after calibration
         if self.garment is None or garment.name != self.garment.name:
-            self._calibration, self._quality, self._flat_frame, self._region = None, None, None, None
+            self.calibration.reset(garment.name)
         self.garment, self.settings = garment, settings
 
     def ensure_backend(self) -> Backend:
@@ -242,166 +150,6 @@ class Controller:
     @property
     def camera_label(self) -> str:
         return self.options.camera or ("twin overhead camera" if self.options.robot == "twin" else "camera")
-
-    # -- camera and calibration ---------------------------------------------------------------------
-    def hsv_ranges(self) -> dict[str, int]:
-        return dict(self._ranges)
-
-    def set_hsv(self, key: str, raw: str) -> None:
-        high = dict(HSV_FIELDS)[key]
-        try:
-            value = int(raw)
-        except ValueError:
-            raise SettingsError(f"{key}: {raw!r} is not a whole number") from None
-        if not 0 <= value <= high:
-            raise SettingsError(f"{key}: {value} is outside 0-{high}")
-        self._ranges[key] = value
-        self._calibration = self._calibration_from_ranges(keep_reference=True)
-        self._quality = None  # the auto-calibration's score described the ranges it fitted
-
-    def region_box(self) -> tuple[int, int, int, int]:
-        if self._region is None:
-            w, h = self._last_frame_size or (0, 0)
-            return (0, 0, w, h)
-        x0, y0, x1, y1 = self._region.bbox()
-        return (int(x0), int(y0), int(x1), int(y1))
-
-    def set_region_box(self, text: str) -> None:
-        from vision.table import TableRegion
-
-        parts = text.replace(",", " ").split()
-        if len(parts) != 4:
-            raise SettingsError(f"table region: need four numbers x0 y0 x1 y1, got {text!r}")
-        try:
-            x0, y0, x1, y1 = (int(p) for p in parts)
-        except ValueError:
-            raise SettingsError(f"table region: {text!r} holds a value that is not a whole number") from None
-        if self._last_frame_size is None:
-            raise SettingsError("table region: no camera frame yet, so its size is unknown")
-        w, h = self._last_frame_size
-        if not (0 <= x0 < x1 <= w and 0 <= y0 < y1 <= h):
-            raise SettingsError(f"table region: ({x0}, {y0})-({x1}, {y1}) must lie inside the {w}x{h} frame "
-                                "with x0 < x1 and y0 < y1")
-        self._region = TableRegion(np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], float), (w, h))
-        if self._calibration is not None:  # the reference area belongs to the old region
-            self._calibration = self._calibration_from_ranges(keep_reference=False)
-
-    def _grab(self) -> np.ndarray:
-        backend = self.ensure_backend()
-        frame = backend.source.read(2.0)
-        size = (frame.shape[1], frame.shape[0])
-        if self._last_frame_size != size:
-            self._last_frame_size = size
-            self._region = backend.default_region(size)
-        return frame
-
-    def _calibration_from_ranges(self, keep_reference: bool):
-        from vision.calibration import HSVCalibration, HSVRange
-
-        rng = HSVRange(**self._ranges)
-        old = self._calibration
-        others = tuple(old.ranges[1:]) if old is not None else ()
-        ref_px = old.reference_area_px if (old is not None and keep_reference) else None
-        ref_mm2 = old.reference_area_mm2 if (old is not None and keep_reference) else None
-        return HSVCalibration((rng, *others), garment=self.garment.name if self.garment else "",
-                              reference_area_px=ref_px, reference_area_mm2=ref_mm2, region=self._region,
-                              quality=None)
-
-    def preview(self) -> Preview:
-        """One frame with the current ranges: its mask tinted, and coverage once a reference exists."""
-        from vision.calibration import threshold_bgr
-        from vision.coverage import measure_coverage
-
-        frame = self._grab()
-        cal = self._calibration or self._calibration_from_ranges(keep_reference=False)
-        has_ref = (cal.reference_area_mm2 if self._region.metric else cal.reference_area_px) is not None
-        if has_ref:
-            result = measure_coverage(frame, cal, self._region)
-            return Preview(frame, result.overlay(), result.coverage, result.warnings)
-        mask = (threshold_bgr(frame, cal.ranges) > 0) & (self._region.mask() > 0)
-        overlay = frame.copy()
-        overlay[mask] = (overlay[mask] * 0.55 + np.array((255, 160, 0)) * 0.45).astype(np.uint8)
-        return Preview(frame, overlay, None, ())
-
-    def _flat(self) -> np.ndarray:
-        """A frame of the garment laid flat: the twin renders one; on the UR5 the operator has laid it
-        flat and this is the next camera frame."""
-        backend = self.ensure_backend()
-        if backend.flat_frame is None:
-            return self._grab()
-        self._grab()  # sets the frame size and the default region
-        return backend.flat_frame()
-
-    def auto_calibrate(self) -> None:
-        """Fit HSV ranges and the 100 % reference from one frame of the garment laid flat."""
-        from vision.calibration import auto_calibrate
-
-        frame = self._flat()
-        cal, quality = auto_calibrate(frame, self._region, garment=self.garment.name)
-        self._calibration, self._quality, self._flat_frame = cal, quality, frame
-        r = cal.ranges[0]
-        self._ranges = {k: int(getattr(r, k)) for k, _ in HSV_FIELDS}
-
-    def capture_reference(self) -> None:
-        """The garment lies flat now: its measured area with the current ranges is the 100 % reference."""
-        from dataclasses import replace as dc_replace
-
-        from vision.coverage import measure_coverage
-
-        frame = self._flat()
-        cal = self._calibration_from_ranges(keep_reference=False)
-        unit = "reference_area_mm2" if self._region.metric else "reference_area_px"
-        probe = measure_coverage(frame, dc_replace(cal, **{unit: 1.0}), self._region)  # area in its unit
-        if probe.area <= 0:
-            raise SettingsError("reference: no garment pixels with these HSV ranges; adjust them first")
-        self._calibration = dc_replace(cal, **{unit: float(probe.area)})
-        self._flat_frame = frame
-        self._quality = None
-
-    def use_stored_calibration(self) -> None:
-        """The garment's latest stored calibration (headless runs on a real robot calibrate in the
-        console first: a person lays the garment flat)."""
-        from sessions.errors import UnknownGarment
-        from vision.calibration import HSVCalibration
-        from vision.table import TableRegion
-
-        try:
-            stored = self.store.latest_calibration(self.garment.name)
-        except UnknownGarment:
-            stored = None
-        if stored is None:
-            raise SettingsError(f"garment {self.garment.name!r} has no stored calibration: calibrate it in "
-                                "the console (Camera & HSV) first")
-        self._calibration = HSVCalibration.from_dict(stored.data)
-        self._region = (TableRegion.from_dict(stored.table_region) if stored.table_region
-                        else self._calibration.region)
-        self._quality = None
-
-    def calibration_summary(self) -> CalibrationInfo:
-        cal, q = self._calibration, self._quality
-        if cal is None:
-            return CalibrationInfo("not calibrated: lay the garment flat, then Auto-calibrate (or set the "
-                                   "ranges and Capture 100 %)", "")
-        area = cal.reference_area_mm2 if cal.reference_area_mm2 is not None else cal.reference_area_px
-        unit = "mm²" if cal.reference_area_mm2 is not None else "px"
-        ref = "no 100 % reference yet" if area is None else f"100 % reference {area:,.0f} {unit}"
-        text = f"{ref} · ranges {len(cal.ranges)}"
-        warning = ""
-        if q is not None:
-            text += (f" · quality: Fisher {q.fisher_ratio:.1f}, garment accepted "
-                     f"{q.garment_accepted * 100:.1f}%, table accepted {q.table_accepted * 100:.2f}%")
-            if not q.ok:
-                why = "; ".join(q.warnings) or "garment and table barely separate"
-                warning = f"POOR CALIBRATION: {why}"
-        return CalibrationInfo(text, warning)
-
-    def calibration_problem(self) -> str:
-        cal = self._calibration
-        if cal is None:
-            return "calibrate first: Auto-calibrate from the flat garment, or set ranges and Capture 100 %"
-        if cal.reference_area_px is None and cal.reference_area_mm2 is None:
-            return "capture the 100 % reference (garment laid flat) before learning"
-        return ""
 
     # -- safety -------------------------------------------------------------------------------------
     def setup_summary(self) -> str:
@@ -451,7 +199,8 @@ class Controller:
 
     def start_new(self) -> int:
         """Store the garment, its calibration and a new session; open its log; build the runner."""
-        problem = self.calibration_problem()
+        bench = self.calibration
+        problem = bench.problem()
         if problem:
             raise SettingsError(problem)
         self.close_session()  # the session shown before this one gives its lock back
@@ -459,16 +208,16 @@ class Controller:
         backend = self.ensure_backend()
         store = self.store
         store.ensure_garment(g.name, g.category, g.role)
-        cal = store.add_calibration(g.name, self._calibration, table_region=self._region,
-                                    frame=self._flat_frame,
-                                    quality=None if self._quality is None else self._quality.fisher_ratio)
+        cal = store.add_calibration(g.name, bench.calibration, table_region=bench.region,
+                                    frame=bench.flat_frame,
+                                    quality=None if bench.quality is None else bench.quality.fisher_ratio)
         config = self._make_config(self.settings, g)
         sid = store.create_session(g.name, config, backend=backend.kind, grasp_point=g.grasp_point,
                                    operator=self.operator, calibration_id=cal.id)
-        self._open(sid, config, backend, self._calibration, self._region)
+        self._open(sid, config, backend, bench.calibration, bench.region)
         return sid
 
-    def open_session(self, session_id: int, *, take_over: bool = False) -> None:
+    def open_session(self, session_id: int, *, take_over: bool = False) -> OpenSession:
         """Resume an unfinished session (its backend rebuilt on the same garment), or open a finished
         one for review.  Raises ``sessions.lock.SessionLocked`` naming the holder when another console
         has it, or, ``stale``, when a dead process left it (``take_over=True`` then takes it)."""
@@ -481,11 +230,11 @@ class Controller:
         config = SessionConfig.from_dict(info.config)
         self.garment = GarmentChoice(info.garment, info.category, info.role, info.grasp_point)
         if info.status in ("finished", "aborted"):
-            log = _ReviewLog(self.store.open_log(session_id, writer=False))
-            self.runner = SessionRunner(config, _NoExecutor(), _NoSensor(), log)
-            self.log, self.session_id, self.read_only = log, session_id, True
-            self.session_title = self._title(info.id)
-            return
+            log = ReviewLog(self.store.open_log(session_id, writer=False))
+            runner = SessionRunner(config, NoExecutor(), NoSensor(), log)
+            self.session = OpenSession(session_id, self._title(session_id), runner, log,
+                                       final_status=info.status)
+            return self.session
         stored = self.store.get_calibration(info.calibration_id) if info.calibration_id else None
         if stored is None:
             raise SettingsError(f"session {session_id} has no calibration stored; it cannot measure coverage")
@@ -493,30 +242,66 @@ class Controller:
         region = TableRegion.from_dict(stored.table_region) if stored.table_region else calibration.region
         self.settings = replace(self.settings, seed=config.seed)
         backend = self.ensure_backend()
-        self._open(session_id, config, backend, calibration, region, take_over=take_over)
+        return self._open(session_id, config, backend, calibration, region, take_over=take_over)
 
-    def _open(self, sid: int, config, backend: Backend, calibration, region, take_over: bool = False) -> None:
+    def _open(self, sid: int, config, backend: Backend, calibration, region,
+              take_over: bool = False) -> OpenSession:
         from core.runner import SessionRunner
 
         log = self.store.open_log(sid, writer=True, take_over=take_over)
         try:
             sensor = backend.make_sensor(calibration, region)
-            self.runner = SessionRunner(config, backend.executor, sensor, log, on_event=self._on_event)
+            session = OpenSession(sid, self._title(sid), None, log, notify=self._notify)
+            session.runner = SessionRunner(config, backend.executor, sensor, log, on_event=session.on_event)
         except BaseException:
             log.close()
             raise
-        self.log, self.session_id, self.read_only = log, sid, False
-        self.session_title = self._title(sid)
+        self.session = session
+        return session
+
+    def _notify(self, event: Any) -> None:
+        for listener in list(self.listeners):
+            listener(event)
 
     def _title(self, sid: int) -> str:
         g = self.garment
         return f"session {sid} · {g.name} ({g.category}, {g.role}) · grasp {g.grasp_point}"
 
     def close_session(self) -> None:
-        """Release the writer lock (a running session is left paused, resumable)."""
-        if self.log is not None:
-            self.log.close()
-        self.log, self.runner, self.session_id, self.read_only = None, None, None, False
+        """Release the open session's writer lock (a running session is left paused, resumable)."""
+        if self.session is not None:
+            self.session.close()
+        self.session = None
+
+    def abort(self) -> OpenSession | None:
+        """End the session for good, between trials (status aborted), and reopen it read-only for review.
+        Call it once no trial runs (the App stops the arm first and waits for the loop to end)."""
+        session = self.session
+        if session is None or session.read_only:
+            return session
+        session.stop()
+        session.log.set_status("aborted", "aborted by the operator")
+        self.close_session()
+        return self.open_session(session.id)
+
+    def stop(self) -> None:
+        """The stop key: halt the arm now, whether or not a session is open; it stays resumable."""
+        session = self.session
+        if session is not None and not session.read_only:
+            session.stop()
+        elif self.backend is not None:
+            self.backend.executor.request_stop()
+
+    def recover(self) -> str:
+        """The backend's guided protective-stop recovery (blocking; the operator has confirmed)."""
+        backend = self.backend
+        if backend is None or backend.recover is None:
+            raise RuntimeError("this backend has no protective-stop recovery")
+        return backend.recover()
+
+    def export(self, fmt: str) -> Path:
+        """Write the open session's trials and summary into the data folder's ``exports``."""
+        return self.session.export(self.store, fmt, self.data_dir / "exports")
 
     def close(self) -> None:
         self.close_session()
@@ -526,81 +311,6 @@ class Controller:
         if self._store is not None:
             self._store.close()
             self._store = None
-
-    # -- running (the robot worker calls step) ------------------------------------------------------
-    def _on_event(self, event: Any) -> None:
-        from core.runner import SessionFinished, SessionPaused, TrialFinished, TrialStarted
-
-        if isinstance(event, SessionPaused) and self.log is not None:
-            self.log.set_status("paused", event.reason)
-        elif isinstance(event, SessionFinished) and self.log is not None:
-            self.log.set_status("finished", event.view.finish_reason)
-        if isinstance(event, TrialStarted | TrialFinished):
-            # The runner goes on mutating its record; listeners get a copy of it as of now.
-            event = replace(event, record=TrialRecord.from_dict(event.record.to_dict()))
-        for listener in list(self.listeners):
-            listener(event)
-
-    def step(self) -> TrialRecord | None:
-        return self.runner.step()
-
-    def resume_running(self) -> None:
-        """Clear a pause (after a stop, a protective stop recovered, or the operator's pause)."""
-        self.runner.unpause()
-        self.log.set_status("running")
-
-    def stop(self) -> None:
-        """The stop key: halt the arm now (runner.abort -> executor.request_stop); session stays resumable."""
-        runner = self.runner
-        if runner is not None and not self.read_only:
-            if not runner.finished:  # a finished session has nothing moving; keep its status
-                runner.abort()
-        elif self.backend is not None:
-            self.backend.executor.request_stop()
-
-    def abort(self) -> None:
-        """End the session for good, between trials (status aborted), and reopen it read-only for review.
-        Call it once no trial runs (the App stops the arm first and waits for the loop to end)."""
-        if self.log is None or self.read_only:
-            return
-        sid = self.session_id
-        self.stop()
-        self.log.set_status("aborted", "aborted by the operator")
-        self.close_session()
-        self.open_session(sid)
-
-    def recover(self) -> str:
-        backend = self.backend
-        if backend is None or backend.recover is None:
-            raise RuntimeError("this backend has no protective-stop recovery")
-        return backend.recover()
-
-    def export(self, fmt: str) -> str:
-        """Write the open session's trials and summary beside the database; returns the file's path."""
-        from sessions.export import export_session
-        from sessions.paths import data_dir_for
-
-        text = export_session(self.store, self.session_id, fmt)
-        folder = data_dir_for(self.store.path) / "exports"
-        folder.mkdir(parents=True, exist_ok=True)
-        path = folder / f"session-{self.session_id:04d}.{fmt}"
-        path.write_text(text)
-        return str(path)
-
-
-class _NoExecutor:
-    """Stand-in for a finished session opened for review: it never moves anything."""
-
-    def execute(self, params):
-        raise RuntimeError("a finished session opened for review runs no trial")
-
-    def request_stop(self) -> None:
-        pass
-
-
-class _NoSensor:
-    def measure(self):
-        raise RuntimeError("a finished session opened for review measures nothing")
 
 
 def _deep_update(d: dict, overrides: dict) -> None:
@@ -612,6 +322,4 @@ def _deep_update(d: dict, overrides: dict) -> None:
 
 
 def _when(ts: float | None) -> str:
-    import time
-
     return "-" if ts is None else time.strftime("%Y-%m-%d %H:%M", time.localtime(ts))

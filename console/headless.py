@@ -14,7 +14,9 @@ from typing import Any
 from rich.console import Console
 
 from console.backends import BackendError, BackendOptions, build_backend
-from console.controller import Controller, GarmentChoice, SessionSettings, SettingsError
+from console.controller import Controller
+from console.events import describe_event
+from console.settings import GarmentChoice, SessionSettings, SettingsError
 
 
 def settings_from_args(args) -> SessionSettings:
@@ -47,49 +49,36 @@ def prepare_new_session(ctl: Controller, args) -> int:
         ctl.config_overrides["repeats"] = args.repeats
     ctl.choose_garment(garment, settings_from_args(args))
     if ctl.options.robot == "twin":
-        ctl.auto_calibrate()  # the twin lays its garment flat; the same vision code fits the ranges
+        ctl.calibration.auto_calibrate()  # the twin lays its garment flat; the same vision code fits it
     else:
-        ctl.use_stored_calibration()
+        ctl.calibration.use_stored(ctl.store)
     return ctl.start_new()
 
 
 class Progress:
-    """Prints one line per trial and the phase changes (rich, on stderr)."""
+    """Prints the console's event lines (``console.events``) on stderr, except a trial's start: one line
+    per trial is enough on a terminal that scrolls."""
 
     def __init__(self, console: Console) -> None:
         self.console = console
 
     def __call__(self, event: Any) -> None:
-        from core.runner import PhaseChanged, SessionFinished, SessionPaused, TrialFinished
+        from core.runner import TrialStarted
 
-        if isinstance(event, TrialFinished):
-            r, v = event.record, event.view
-            arm = f"arm {r.arm:>2}" if r.arm is not None else "      "
-            if r.coverage is None:
-                self.console.print(f"[red]trial {r.idx:>3} {r.phase.value:<9} {arm} failed: "
-                                   f"{r.failure.value if r.failure else '?'}: {r.message}[/red]")
-            else:
-                ei = max(v.arm_ei) if v.arm_ei else float("nan")
-                warn = f"  ⚠ {'; '.join(r.warnings)}" if r.warnings else ""
-                self.console.print(f"trial {r.idx:>3} {r.phase.value:<9} {arm} coverage "
-                                   f"[b]{r.coverage * 100:5.1f}%[/b]  phase {v.trials_in_phase}/{v.trial_cap}"
-                                   f"  max EI {ei * 100:5.2f}%{warn}")
-        elif isinstance(event, PhaseChanged):
-            self.console.print(f"[b]phase → {event.phase.value}[/b]: {event.reason}")
-        elif isinstance(event, SessionPaused):
-            self.console.print(f"[yellow]paused: {event.reason}[/yellow]")
-        elif isinstance(event, SessionFinished):
-            self.console.print(f"[b green]finished[/b green]: {event.view.finish_reason}")
+        line = None if isinstance(event, TrialStarted) else describe_event(event)
+        if line is not None:
+            self.console.print(line)
 
 
 def summary(ctl: Controller, wall_s: float, status: str) -> dict:
-    view = ctl.runner.view()
-    records = ctl.runner.records
+    session = ctl.session
+    view = session.runner.view()
+    records = session.runner.records
     phases: dict[str, int] = {}
     for r in records:
         phases[r.phase.value] = phases.get(r.phase.value, 0) + 1
     return {
-        "session": ctl.session_id, "database": ctl.locations()["database"], "status": status,
+        "session": session.id, "database": ctl.locations()["database"], "status": status,
         "garment": ctl.garment.name if ctl.garment else None, "backend": ctl.options.robot,
         "n_trials": view.n_trials, "n_counted": view.n_counted, "trials_by_phase": phases,
         "phase": view.phase.value, "finish_reason": view.finish_reason, "paused_reason": view.paused_reason,
@@ -136,25 +125,26 @@ def run_headless(args, *, backend_factory=build_backend, config_overrides: dict 
         err.print(f"database {ctl.locations()['database']} · {options.label}")
         if args.session is not None:
             open_for_resume(ctl, int(args.session), err)
-            if ctl.read_only:
-                err.print(f"session {args.session} is {ctl.store.get_session(int(args.session)).status}: "
-                          "nothing to run")
+            session = ctl.session
+            if session.read_only:
+                err.print(f"session {session.id} is {session.final_status}: nothing to run")
                 status = "finished"
-            elif ctl.runner.paused:
-                err.print(f"resuming: {ctl.runner.paused_reason}")
-                ctl.resume_running()
+            elif session.runner.paused:
+                err.print(f"resuming: {session.runner.paused_reason}")
+                session.resume()
         else:
             prepare_new_session(ctl, args)
-            err.print(f"session {ctl.session_id}: {ctl.session_title}")
-        if not ctl.read_only:
-            while ctl.step() is not None:
+            session = ctl.session
+            err.print(f"session {session.id}: {session.title}")
+        if not session.read_only:
+            while session.step() is not None:
                 pass
-            status = "finished" if ctl.runner.finished else "paused"
+            status = "finished" if session.runner.finished else "paused"
         result = summary(ctl, time.perf_counter() - t0, status)
     except KeyboardInterrupt:
         ctl.stop()
-        err.print(f"[yellow]interrupted: session {ctl.session_id} is paused; resume with "
-                  f"--session {ctl.session_id}[/yellow]")
+        sid = ctl.session.id if ctl.session is not None else None
+        err.print(f"[yellow]interrupted: session {sid} is paused; resume with --session {sid}[/yellow]")
         ctl.close()
         return 130
     except (SettingsError, BackendError, ValueError, RuntimeError, OSError) as exc:

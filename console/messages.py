@@ -1,7 +1,10 @@
-"""Typed messages from the robot worker thread to the UI.
+"""Typed messages: the robot worker's reports to the App, and the screens' commands to the App.
 
-The worker never touches a widget: it posts one of these (``App.post_message`` is thread-safe) and the
-App, on its own thread, stores the state and tells the screens (DESIGN.md, Textual facts).
+Workers never touch a widget: they post a message (``post_message`` is thread-safe) and the handler runs
+on the UI thread.  The robot worker posts ``RunnerEvent``, ``LoopEnded`` and ``LoopFailed`` to the App; a
+screen's own workers (camera preview, calibration, export, recovery) post the screen's nested messages to
+that screen.  A screen asks the App to act on the session by posting one of the commands below from
+itself (``self.post_message(TogglePause())``): they bubble from the screen to the App.
 """
 
 from __future__ import annotations
@@ -9,6 +12,8 @@ from __future__ import annotations
 from typing import Any
 
 from textual.message import Message
+
+# -- from the robot worker -------------------------------------------------------------------------
 
 
 class RunnerEvent(Message):
@@ -36,3 +41,49 @@ class LoopFailed(Message):
         super().__init__()
         self.kind = kind
         self.error = error
+
+
+# -- commands from the screens ---------------------------------------------------------------------
+
+
+class ShowSetupStep(Message):
+    """Open a step of the new-session setup: one of ``FlingLabApp.SETUP_STEPS`` ("garment", "camera",
+    "safety"), as a fresh screen on top of the current one."""
+
+    def __init__(self, step: str) -> None:
+        super().__init__()
+        self.step = step
+
+
+class StartSession(Message):
+    """The Safety check is confirmed: store the new session and start learning."""
+
+
+class OpenSessionById(Message):
+    """Resume an unfinished session, or open a finished one for review."""
+
+    def __init__(self, session_id: int, take_over: bool = False) -> None:
+        super().__init__()
+        self.session_id = session_id
+        self.take_over = take_over
+
+
+class TogglePause(Message):
+    """Pause after the trial in motion, or continue a paused session."""
+
+
+class AbortSession(Message):
+    """Stop the arm and close the session for good (the operator has confirmed)."""
+
+
+class MarkLastInvalid(Message):
+    def __init__(self, reason: str) -> None:
+        super().__init__()
+        self.reason = reason
+
+
+class CorrectLastCoverage(Message):
+    def __init__(self, coverage: float, note: str) -> None:
+        super().__init__()
+        self.coverage = coverage
+        self.note = note

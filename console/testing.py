@@ -145,14 +145,14 @@ async def drive_new_session(pilot, garment: str, *, settle_s: float = 30.0) -> N
     await pilot.press("ctrl+n")
     await wait_until(pilot, lambda: type(app.screen).__name__ == "CameraScreen", what="the Camera screen")
     await pilot.press("ctrl+t")
-    await wait_until(pilot, lambda: app.ctl.calibration_problem() == "", settle_s, "auto-calibration")
+    await wait_until(pilot, lambda: app.controller.calibration.problem() == "", settle_s, "auto-calibration")
     await pilot.press("ctrl+n")
     await wait_until(pilot, lambda: type(app.screen).__name__ == "SafetyScreen", what="the Safety screen")
     for cid in ("check-clear", "check-grasp", "check-speed"):
         app.screen.query_one(f"#{cid}", Checkbox).value = True
     await pilot.pause()
     await pilot.press("ctrl+g")
-    await wait_until(pilot, lambda: app.ctl.runner is not None and app.current_mode != "sessions",
+    await wait_until(pilot, lambda: app.controller.session is not None and app.current_mode != "sessions",
                      what="the session's screens")
 
 

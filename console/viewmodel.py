@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from enum import StrEnum
 
 from console.components.arm_table import ArmRow
 from console.components.plots import PlotPoint
@@ -12,11 +13,47 @@ from core.params import ParamSpace
 from core.protocols import Phase, TrialRecord, TrialStatus
 
 
+class SessionState(StrEnum):
+    """What the console's open session is doing (FINISHED and ABORTED are also database statuses)."""
+
+    IDLE = "idle"  # no session, or opened and not started yet
+    RUNNING = "running"  # the robot worker runs trials
+    STOPPING = "stopping"  # paused or stopped while the trial in motion finishes
+    PAUSED = "paused"
+    FINISHED = "finished"
+    ABORTED = "aborted"
+    FAILED = "failed"  # the robot worker stopped on an error; the session was closed, resumable
+
+
+EVENT_LOG_LINES = 200
+
+
+@dataclass(frozen=True)
+class EventLog:
+    """The session's event lines, newest last.  ``total`` counts every line added in this ``epoch`` (a
+    new session starts a new epoch), so a screen that watches it writes only the lines it has not."""
+
+    lines: tuple[str, ...] = ()
+    total: int = 0
+    epoch: int = 0
+
+    def add(self, line: str) -> EventLog:
+        return EventLog((*self.lines, line)[-EVENT_LOG_LINES:], self.total + 1, self.epoch)
+
+    def cleared(self) -> EventLog:
+        return EventLog((), 0, self.epoch + 1)
+
+    def since(self, total: int) -> tuple[str, ...]:
+        """The lines added after the first ``total`` (as many as are still kept)."""
+        new = self.total - total
+        return self.lines[-new:] if new > 0 else ()
+
+
 @dataclass(frozen=True)
 class Dashboard:
     title: str = "no session"
     phase: str = "-"
-    state: str = "idle"  # idle | running | paused | stopping | finished | failed
+    state: SessionState = SessionState.IDLE
     n_trials: int = 0
     trial_cap: int | None = None
     last_coverage: float | None = None
@@ -37,7 +74,7 @@ class Dashboard:
 
     @property
     def paused(self) -> bool:
-        return self.state == "paused"
+        return self.state is SessionState.PAUSED
 
     def status_text(self) -> str:
         cap = "?" if self.trial_cap is None else str(self.trial_cap)
@@ -90,7 +127,8 @@ def plot_points(records: Sequence[TrialRecord]) -> tuple[PlotPoint, ...]:
                  for r in records)
 
 
-def build_dashboard(view, records: Sequence[TrialRecord], space: ParamSpace, *, title: str, state: str,
+def build_dashboard(view, records: Sequence[TrialRecord], space: ParamSpace, *, title: str,
+                    state: SessionState,
                     execution_rule: str = "", message: str = "") -> Dashboard:
     """Everything on screen, from one ``core.runner.RunnerView`` (None before the first) and the log."""
     points = plot_points(records)
@@ -121,9 +159,9 @@ def _from_view(view, records, space, *, title, state, points, exec_cov, executio
     units = {r.name: r.unit for r in space.ranges}
     best_action = tuple((name, float(v), units.get(name, "")) for name, v in best.items())
     if view.finished:
-        state = "finished"
-    elif view.paused_reason and state == "idle":
-        state = "paused"
+        state = SessionState.FINISHED
+    elif view.paused_reason and state is SessionState.IDLE:
+        state = SessionState.PAUSED
     # the trial counter speaks of the phase in progress: "trial n of the cap" (paper: iteration cap)
     return Dashboard(
         title=title, phase=phase, state=state, n_trials=view.trials_in_phase, trial_cap=view.trial_cap,

@@ -4,6 +4,7 @@ flow on the digital twin is in ``test_console_twin.py``."""
 
 from __future__ import annotations
 
+import asyncio
 import os
 import threading
 
@@ -75,7 +76,7 @@ async def test_new_session_runs_to_review_and_navigation_keeps_the_loop(tmp_path
         await wait_until(pilot, lambda: len(app.records) >= 3, what="trials while on the Sessions screen")
         ex.hold_from = ex.calls + 1
         hold.set()  # hold a coming trial in motion while we look at the Learning screen
-        app.show_learning()
+        app.switch_mode("learning")
         await pilot.pause()
         status = text_of(app.screen.query_one("#learning-status", Static))
         assert "phase" in status and "last coverage" in status
@@ -122,7 +123,7 @@ async def test_stop_key_halts_motion_even_from_a_text_field(tmp_path):
         n = len(app.records)
         hold.clear()
         await pilot.press("escape")  # close the modal
-        app.show_learning()
+        app.switch_mode("learning")
         await pilot.press("p")  # resume: the stopped action is redone, the session goes on
         await wait_until(pilot, lambda: len(app.records) > n + 1, what="trials after resuming")
         assert app.records[n].params == last.params
@@ -133,9 +134,15 @@ async def test_stop_key_halts_motion_even_from_a_text_field(tmp_path):
 
 @sync
 async def test_protective_stop_opens_guided_recovery_and_resumes(tmp_path):
-    recovered = []
+    recovered, unlocked = [], threading.Event()
+
+    def recover() -> str:
+        recovered.append(1)
+        unlocked.wait(60)  # the controller's unlock takes its time
+        return "protective stop cleared"
+
     app, _, _ = make_app(tmp_path, ScriptedExecutor(failures={2: FailureCode.PROTECTIVE_STOP}),
-                          recover=lambda: recovered.append(1) or "protective stop cleared")
+                         recover=recover)
     async with app.run_test(size=SIZE) as pilot:
         await drive_new_session(pilot, "towel-test")
         await wait_until(pilot, lambda: isinstance(app.screen, ProtectiveStopModal), what="the modal")
@@ -143,6 +150,11 @@ async def test_protective_stop_opens_guided_recovery_and_resumes(tmp_path):
         modal = app.screen
         assert modal.query_one("#resume", Button).disabled  # no resuming before recovery
         await press_button(pilot, "#recover")
+        await wait_until(pilot, lambda: recovered == [1], what="the recovery to start")
+        await pilot.press("escape")  # while the recovery runs, the dialog stays
+        await pilot.pause()
+        assert app.screen is modal and modal.recovering and modal.query_one("#keep", Button).disabled
+        unlocked.set()
         await wait_until(pilot, lambda: not modal.query_one("#resume", Button).disabled, what="recovery")
         assert recovered == [1]
         assert "cleared" in text_of(modal.query_one("#pstop-status", Label))
@@ -236,7 +248,7 @@ async def test_a_session_open_elsewhere_is_refused_with_the_holder_named(tmp_pat
             await wait_until(pilot, lambda: bool(second.screen.query("#error-body")), what="the refusal")
             body = text_of(second.screen.query_one("#error-body", Static))
             assert f"pid {os.getpid()}" in body and "open for writing" in body
-            assert second.ctl.runner is None
+            assert second.controller.session is None
 
 
 @sync
@@ -276,13 +288,13 @@ async def test_hsv_ranges_by_keys_and_typed(tmp_path):
         await wait_until(pilot, lambda: app.screen.query_one("#frame-image").has_frame, what="a preview")
         field = app.screen.query_one("#hsv-s_lo", Input)
         field.focus()
-        before = app.ctl.hsv_ranges()["s_lo"]
+        before = app.controller.calibration.hsv_ranges()["s_lo"]
         await pilot.press("up", "up", "pageup")
-        assert app.ctl.hsv_ranges()["s_lo"] == before + 12
+        assert app.controller.calibration.hsv_ranges()["s_lo"] == before + 12
         field.value = "300"
         await pilot.press("enter")
         assert "outside 0-255" in text_of(app.screen.query_one("#camera-warning", Label))
-        assert app.ctl.hsv_ranges()["s_lo"] == before + 12
+        assert app.controller.calibration.hsv_ranges()["s_lo"] == before + 12
         await pilot.press("ctrl+n")  # no reference yet: refused, with the reason
         assert "100 % reference" in text_of(app.screen.query_one("#camera-warning", Label))
         assert type(app.screen).__name__ == "CameraScreen"
@@ -304,7 +316,7 @@ async def test_poor_calibration_is_flagged_and_the_reference_can_be_captured_by_
         info = app.screen.query_one("#calibration-info", Static)
         await wait_until(pilot, lambda: "100 % reference" in text_of(info) and "quality" not in text_of(info),
                          what="the hand-captured reference")
-        assert app.ctl.calibration_problem() == ""
+        assert app.controller.calibration.problem() == ""
 
 
 def test_truecolor_is_set_only_when_the_terminal_says_nothing():
@@ -314,3 +326,36 @@ def test_truecolor_is_set_only_when_the_terminal_says_nothing():
     env = {"COLORTERM": "24bit"}
     prepare_terminal(env)
     assert env["COLORTERM"] == "24bit"
+
+
+class SlowToHalt(ScriptedExecutor):
+    """An arm that comes to rest after a stop request only once the event loop has run one more callback:
+    a shutdown that blocked the loop while waiting for the arm would wait out its whole timeout."""
+
+    def __init__(self, hold: threading.Event, loop: asyncio.AbstractEventLoop):
+        super().__init__(hold=hold, hold_from=1)
+        self.loop = loop
+        self.halted = threading.Event()
+
+    def request_stop(self) -> None:
+        self.stop_requests += 1
+        self.loop.call_soon_threadsafe(self.halted.set)
+        threading.Thread(target=lambda: self.halted.wait(60) and self._stop.set(), daemon=True).start()
+
+
+@sync
+async def test_exit_while_the_arm_halts_keeps_the_event_loop_running_and_closes_once_committed(tmp_path):
+    hold = threading.Event()
+    hold.set()
+    ex = SlowToHalt(hold, asyncio.get_running_loop())
+    app, _, _ = make_app(tmp_path, ex, overrides=LONG)
+    async with app.run_test(size=SIZE) as pilot:
+        await drive_new_session(pilot, "towel-test")
+        await wait_until(pilot, ex.moving.is_set, what="the second trial in motion")
+        app.exit()  # the stop request comes from the App's shutdown
+    assert ex.stop_requests >= 1 and ex.halted.is_set()
+    assert app.controller.backend is None and app.controller.session is None  # closed once committed
+    with Store(tmp_path / "console.sqlite") as store:
+        info = store.get_session(1)
+        assert info.lock_state == "free" and info.status == "paused"
+        assert store.open_log(1, writer=False).records()[1].failure is FailureCode.STOPPED

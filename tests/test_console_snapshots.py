@@ -57,7 +57,7 @@ def test_safety_screen(snap_compare):
         await pilot.press("ctrl+n")
         await wait_until(pilot, lambda: type(app.screen).__name__ == "CameraScreen")
         await pilot.press("ctrl+t")
-        await wait_until(pilot, lambda: app.ctl.calibration_problem() == "")
+        await wait_until(pilot, lambda: app.controller.calibration.problem() == "")
         await pilot.press("ctrl+n")
         await wait_until(pilot, lambda: type(app.screen).__name__ == "SafetyScreen")
         app.screen.query_one("#check-clear", Checkbox).value = True

@@ -35,7 +35,7 @@ async def test_twin_flow_new_session_to_review_and_export(tmp_path):
     app = create_app(db=str(db), config_overrides=SHORT, twin_overrides=TWIN)
     async with app.run_test(size=SIZE) as pilot:
         await drive_new_session(pilot, "towel-test", settle_s=60)
-        cal = app.ctl.calibration_summary()
+        cal = app.controller.calibration.summary()
         assert "100 % reference" in cal.text and not cal.warning
         await wait_until(pilot, lambda: any(r.phase.value == "cem" for r in app.records), 60, "CEM trials")
         mab = [r for r in app.records if r.phase.value == "mab"]
@@ -43,13 +43,13 @@ async def test_twin_flow_new_session_to_review_and_export(tmp_path):
         await wait_until(pilot, lambda: app.dashboard.finished, 60, "the session to finish")
         await pilot.pause()
         assert app.current_mode == "review"
-        app.show_execution()
+        app.switch_mode("execution")
         await pilot.pause()
         flings = [r for r in app.records if r.phase.value == "execution"]
         assert app.screen.query_one("#execution-table").row_count == len(flings) >= 1
         assert "zscore" in str(app.screen.query_one("#execution-status", Static).render())
         assert app.screen.query_one("#best-action").row_count == 7  # the 7 fling parameters
-        app.show_review()
+        app.switch_mode("review")
         await pilot.pause()
         summary = str(app.screen.query_one("#review-summary", Static).render())
         assert "finished" in summary and "best action" in summary
@@ -64,10 +64,11 @@ async def test_twin_flow_new_session_to_review_and_export(tmp_path):
         await wait_until(pilot, lambda: app.current_mode == "sessions", what="the Sessions screen")
         row = [str(c) for c in app.screen.query_one("#sessions-table").get_row_at(0)]
         assert row[4] == "finished" and f"{len(app.records)} counted" in row[5]
-        app.show_learning()  # leave, then open it again from the list
-        app.show_sessions()
+        app.switch_mode("learning")  # leave, then open it again from the list
+        app.switch_mode("sessions")
         await pilot.press("enter")
-        await wait_until(pilot, lambda: app.current_mode == "review" and app.ctl.read_only, what="review")
+        await wait_until(pilot, lambda: app.current_mode == "review" and app.controller.session.read_only,
+                         what="review")
         assert "finished" in str(app.screen.query_one("#review-summary", Static).render())
     coverages = [r.coverage for r in app.records]
     assert all(c is not None and 0.0 < c < 1.2 for c in coverages)

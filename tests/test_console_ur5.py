@@ -68,7 +68,8 @@ async def test_protective_stop_modal_recovers_through_the_driver(tmp_path):
             await pilot.press("ctrl+n")
             await wait_until(pilot, lambda: type(app.screen).__name__ == "CameraScreen", what="Camera & HSV")
             await pilot.press("ctrl+t")  # the replayed frame shows the garment laid flat
-            await wait_until(pilot, lambda: app.ctl.calibration_problem() == "", what="auto-calibration")
+            await wait_until(pilot, lambda: app.controller.calibration.problem() == "",
+                             what="auto-calibration")
             await pilot.press("ctrl+n")
             for cid in ("check-clear", "check-grasp", "check-speed"):
                 app.screen.query_one(f"#{cid}", Checkbox).value = True

@@ -11,6 +11,7 @@ from textual import on, work
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, Vertical
+from textual.message import Message
 from textual.screen import ModalScreen
 from textual.widgets import Button, Input, Label, Static
 
@@ -133,15 +134,24 @@ RECOVERY_STEPS = (
 
 class ProtectiveStopModal(ModalScreen[bool]):
     """Guided recovery from a protective stop.  ``recover`` is the backend's recovery (blocking; it runs
-    in a thread worker here); dismisses True to resume, False to stay paused."""
+    in a thread worker here); dismisses True to resume, False to stay paused.  While the recovery runs
+    the dialog stays: the controller is being unlocked, and nobody should think the arm is settled."""
 
     BINDINGS: ClassVar[list[BindingType]] = [
-        Binding("escape", "dismiss(False)", "Keep paused", id="modal.keep_paused"),
+        Binding("escape", "keep_paused", "Keep paused", id="modal.keep_paused"),
     ]
+
+    class Recovered(Message):
+        """The recovery worker finished: ``ok`` and what to tell the operator."""
+
+        def __init__(self, ok: bool, text: str) -> None:
+            super().__init__()
+            self.ok, self.text = ok, text
 
     def __init__(self, message: str, recover: Callable[[], str]):
         super().__init__()
         self._message, self._recover = message, recover
+        self.recovering = False
 
     def compose(self) -> ComposeResult:
         with Vertical(classes="modal-box error", id="pstop-box"):
@@ -155,7 +165,10 @@ class ProtectiveStopModal(ModalScreen[bool]):
                 yield Button("Keep paused", id="keep", compact=True)
 
     @on(Button.Pressed, "#keep")
-    def _keep(self) -> None:
+    def action_keep_paused(self) -> None:
+        if self.recovering:
+            self.notify("Recovery is running: wait until it reports back", severity="warning")
+            return
         self.dismiss(False)
 
     @on(Button.Pressed, "#resume")
@@ -164,7 +177,9 @@ class ProtectiveStopModal(ModalScreen[bool]):
 
     @on(Button.Pressed, "#recover")
     def _start_recovery(self) -> None:
-        self.query_one("#recover", Button).disabled = True
+        self.recovering = True
+        for button in ("#recover", "#keep"):
+            self.query_one(button, Button).disabled = True
         self.query_one("#pstop-status", Label).update("Recovering… (wait ≥ 5 s, unlock, reload script)")
         self._run_recovery()
 
@@ -173,14 +188,17 @@ class ProtectiveStopModal(ModalScreen[bool]):
         try:
             result = self._recover()
         except Exception as exc:  # the driver names what failed; show it, allow a retry
-            self.app.call_from_thread(self._recovered, False, f"Recovery failed: {exc}")
+            self.post_message(self.Recovered(False, f"Recovery failed: {exc}"))
             return
-        self.app.call_from_thread(self._recovered, True, result or "Recovered.")
+        self.post_message(self.Recovered(True, result or "Recovered."))
 
-    def _recovered(self, ok: bool, text: str) -> None:
-        self.query_one("#pstop-status", Label).update(text)
-        self.query_one("#recover", Button).disabled = ok
-        self.query_one("#resume", Button).disabled = not ok
+    @on(Recovered)
+    def _recovered(self, message: Recovered) -> None:
+        self.recovering = False
+        self.query_one("#pstop-status", Label).update(message.text)
+        self.query_one("#recover", Button).disabled = message.ok
+        self.query_one("#keep", Button).disabled = False
+        self.query_one("#resume", Button).disabled = not message.ok
 
 
 class ReasonModal(_FormModal[str]):

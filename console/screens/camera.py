@@ -10,12 +10,15 @@ from textual import on, work
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, Vertical
-from textual.screen import Screen
+from textual.message import Message
 from textual.widgets import Button, Footer, Input, Label, Static
 
+from console.calibration import HSV_FIELDS, Preview
 from console.components.halfblock import HalfBlockImage
 from console.components.title import TitleBar
-from console.controller import HSV_FIELDS, Preview, SettingsError
+from console.messages import ShowSetupStep
+from console.screens.base import ConsoleScreen
+from console.settings import SettingsError
 
 PREVIEW_PERIOD_S = 0.5  # <= 2 Hz: a 4K frame and a half-block repaint are not free over SSH
 
@@ -43,7 +46,21 @@ class HSVField(Input):
         self.post_message(Input.Submitted(self, self.value))
 
 
-class CameraScreen(Screen):
+class CameraScreen(ConsoleScreen):
+    class PreviewReady(Message):
+        """The preview worker grabbed a frame (``preview``) or failed (``error``)."""
+
+        def __init__(self, preview: Preview | None, error: Exception | None = None) -> None:
+            super().__init__()
+            self.preview, self.error = preview, error
+
+    class Calibrated(Message):
+        """The calibration worker finished; ``error`` is None when it succeeded."""
+
+        def __init__(self, error: Exception | None = None) -> None:
+            super().__init__()
+            self.error = error
+
     BINDINGS: ClassVar[list[BindingType]] = [
         Binding("escape", "back", "Back", id="camera.back"),
         Binding("ctrl+t", "auto_calibrate", "Auto-calibrate", id="camera.auto"),
@@ -52,7 +69,7 @@ class CameraScreen(Screen):
     ]
 
     def compose(self) -> ComposeResult:
-        ctl = self.app.ctl
+        bench = self.controller.calibration
         yield TitleBar("New session · 2/3 Camera & HSV")
         yield Label("starting the camera…", id="camera-status", classes="status-line")
         yield Label("", id="preview-warning", classes="warn-text")
@@ -63,10 +80,10 @@ class CameraScreen(Screen):
             with Horizontal(classes="row hsv-row"):
                 for key, high in HSV_FIELDS:
                     yield Label(key)
-                    yield HSVField(key, ctl.hsv_ranges()[key], high)
+                    yield HSVField(key, bench.hsv_ranges()[key], high)
             with Horizontal(classes="row hsv-row"):
                 yield Label("table region x0 y0 x1 y1 (px)")
-                yield Input(" ".join(str(v) for v in ctl.region_box()), id="region", compact=True)
+                yield Input(" ".join(str(v) for v in bench.region_box()), id="region", compact=True)
             yield Static("", id="calibration-info")
             yield Label("", id="camera-warning", classes="warn-text")
             with Horizontal(classes="buttons"):
@@ -83,7 +100,7 @@ class CameraScreen(Screen):
 
     # -- preview, at most 2 Hz --------------------------------------------------------------------
     def _tick(self) -> None:
-        if self._preview_busy or self.app.robot_busy:
+        if self._preview_busy or self.lab.robot_busy:
             return  # never grab while the session loop owns the camera
         self._preview_busy = True
         self._grab_preview()
@@ -91,46 +108,47 @@ class CameraScreen(Screen):
     @work(thread=True, exclusive=True, group="camera", exit_on_error=False)
     def _grab_preview(self) -> None:
         try:
-            preview = self.app.ctl.preview()
+            self.post_message(self.PreviewReady(self.controller.calibration.preview()))
         except Exception as exc:  # CameraError and a bad calibration alike: show it, keep trying
-            self.app.call_from_thread(self._preview_failed, exc)
-            return
-        self.app.call_from_thread(self._show_preview, preview)
+            self.post_message(self.PreviewReady(None, exc))
 
-    def _show_preview(self, preview: Preview) -> None:
+    @on(PreviewReady)
+    def _show_preview(self, message: PreviewReady) -> None:
         self._preview_busy = False
+        preview = message.preview
+        if preview is None:
+            self.query_one("#camera-status", Label).update(f"camera: {message.error}")
+            return
         self.query_one("#frame-image", HalfBlockImage).set_frame(preview.frame)
         self.query_one("#mask-image", HalfBlockImage).set_frame(preview.overlay)
         cov = "n/a (no 100 % reference yet)" if preview.coverage is None else f"{preview.coverage:.1%}"
-        self.query_one("#camera-status", Label).update(f"{self.app.ctl.camera_label} · coverage now {cov}")
+        self.query_one("#camera-status", Label).update(f"{self.controller.camera_label} · coverage now {cov}")
         self.query_one("#preview-warning", Label).update("  ".join(preview.warnings))
         region = self.query_one("#region", Input)
         if not region.has_focus:
-            region.value = " ".join(str(v) for v in self.app.ctl.region_box())
-
-    def _preview_failed(self, exc: Exception) -> None:
-        self._preview_busy = False
-        self.query_one("#camera-status", Label).update(f"camera: {exc}")
+            region.value = " ".join(str(v) for v in self.controller.calibration.region_box())
 
     # -- calibration ------------------------------------------------------------------------------
     def _show_calibration(self) -> None:
-        info = self.app.ctl.calibration_summary()
+        bench = self.controller.calibration
+        info = bench.summary()
         self.query_one("#calibration-info", Static).update(info.text)
         self.query_one("#camera-warning", Label).update(info.warning)
         for key, _ in HSV_FIELDS:
-            self.query_one(f"#hsv-{key}", HSVField).value = str(self.app.ctl.hsv_ranges()[key])
+            self.query_one(f"#hsv-{key}", HSVField).value = str(bench.hsv_ranges()[key])
 
     @on(Input.Submitted)
     def _typed(self, event: Input.Submitted) -> None:
+        bench = self.controller.calibration
         try:
             if event.input.id == "region":
-                self.app.ctl.set_region_box(event.value)
+                bench.set_region_box(event.value)
             elif isinstance(event.input, HSVField):
-                self.app.ctl.set_hsv(event.input.key, event.value)
+                bench.set_hsv(event.input.key, event.value)
         except SettingsError as exc:
             self.query_one("#camera-warning", Label).update(str(exc))
             return
-        self.query_one("#calibration-info", Static).update(self.app.ctl.calibration_summary().text)
+        self.query_one("#calibration-info", Static).update(bench.summary().text)
 
     @on(Button.Pressed, "#auto")
     def action_auto_calibrate(self) -> None:
@@ -144,31 +162,30 @@ class CameraScreen(Screen):
 
     @work(thread=True, exclusive=True, group="calibration", exit_on_error=False)
     def _calibrate(self, what: str) -> None:
-        ctl = self.app.ctl
+        bench = self.controller.calibration
         try:
-            ctl.auto_calibrate() if what == "auto" else ctl.capture_reference()
+            bench.auto_calibrate() if what == "auto" else bench.capture_reference()
         except Exception as exc:
-            self.app.call_from_thread(self._calibration_failed, exc)
+            self.post_message(self.Calibrated(exc))
             return
-        self.app.call_from_thread(self._calibrated)
+        self.post_message(self.Calibrated())
 
-    def _calibrated(self) -> None:
+    @on(Calibrated)
+    def _calibrated(self, message: Calibrated) -> None:
+        if message.error is not None:
+            self.query_one("#camera-warning", Label).update(f"calibration failed: {message.error}")
+            return
         self._show_calibration()
         self.query_one("#camera-status", Label).update("calibrated")
-
-    def _calibration_failed(self, exc: Exception) -> None:
-        self.query_one("#camera-warning", Label).update(f"calibration failed: {exc}")
 
     # -- navigation -------------------------------------------------------------------------------
     @on(Button.Pressed, "#next")
     def action_next(self) -> None:
-        problem = self.app.ctl.calibration_problem()
+        problem = self.controller.calibration.problem()
         if problem:
             self.query_one("#camera-warning", Label).update(problem)
             return
-        from console.screens.safety import SafetyScreen
-
-        self.app.push_screen(SafetyScreen())
+        self.post_message(ShowSetupStep("safety"))
 
     def action_back(self) -> None:
         self.app.pop_screen()

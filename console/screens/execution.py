@@ -7,19 +7,19 @@ from typing import ClassVar
 
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
-from textual.screen import Screen
 from textual.widgets import DataTable, Footer, Static
 
 from console.components.plots import CoveragePlot, PlotPoint
 from console.components.title import TitleBar
+from console.screens.base import ConsoleScreen
 from console.viewmodel import Dashboard
 
 
-class ExecutionScreen(Screen):
+class ExecutionScreen(ConsoleScreen):
     BINDINGS: ClassVar[list[BindingType]] = [
-        Binding("l", "show_learning", "Learning", id="execution.learning"),
-        Binding("r", "show_review", "Review", id="execution.review"),
-        Binding("escape", "sessions", "Sessions", id="execution.sessions"),
+        Binding("l", "app.switch_mode('learning')", "Learning", id="execution.learning"),
+        Binding("r", "app.switch_mode('review')", "Review", id="execution.review"),
+        Binding("escape", "app.switch_mode('sessions')", "Sessions", id="execution.sessions"),
     ]
 
     def compose(self) -> ComposeResult:
@@ -34,9 +34,9 @@ class ExecutionScreen(Screen):
         self.query_one("#best-action", DataTable).add_columns("parameter", "value", "unit")
         self.query_one("#execution-table", DataTable).add_columns("fling", "coverage", "best so far", "note")
         self._shown: tuple = ()
-        self.update_dashboard(self.app.dashboard)
+        self.watch(self.app, "dashboard", self._show_dashboard)
 
-    def update_dashboard(self, d: Dashboard) -> None:
+    def _show_dashboard(self, d: Dashboard) -> None:
         self.query_one("#execution-title", TitleBar).update(f"Execution · {d.title}")
         self.query_one("#execution-status", Static).update(d.execution_text())
         key = (tuple(d.best_action), tuple(d.execution_coverages))
@@ -60,12 +60,3 @@ class ExecutionScreen(Screen):
                           "—" if running_best is None else f"{running_best * 100:.1f}%", note)
         self.query_one("#execution-plot", CoveragePlot).set_points(
             [PlotPoint(c, "execution") for c in d.execution_coverages])
-
-    def action_show_learning(self) -> None:
-        self.app.show_learning()
-
-    def action_show_review(self) -> None:
-        self.app.show_review()
-
-    def action_sessions(self) -> None:
-        self.app.show_sessions()

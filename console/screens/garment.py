@@ -9,26 +9,27 @@ from textual import on
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, VerticalScroll
-from textual.screen import Screen
 from textual.widgets import Button, Footer, Input, Label, RadioButton, RadioSet, Select, Static
 
 from console.components.title import TitleBar
-from console.controller import GarmentChoice, SessionSettings, SettingsError
 from console.guidance import CATEGORIES, GRASP_POINTS, GUIDANCE, grasp_label
+from console.messages import ShowSetupStep
+from console.screens.base import ConsoleScreen
+from console.settings import ALGORITHMS, PRIOR_KINDS, GarmentChoice, SessionSettings, SettingsError
 
 
-class GarmentScreen(Screen):
+class GarmentScreen(ConsoleScreen):
     BINDINGS: ClassVar[list[BindingType]] = [
         Binding("escape", "back", "Back", id="garment.back"),
         Binding("ctrl+n", "next", "Next: camera", id="garment.next"),
     ]
 
     def compose(self) -> ComposeResult:
-        ctl = self.app.ctl
-        defaults = ctl.default_settings()
+        controller = self.controller
+        defaults = controller.settings
         yield TitleBar("New session · 1/3 Garment")
         with VerticalScroll(id="garment-form"):
-            library = ctl.garment_library()
+            library = controller.garment_library()
             if library:
                 with Horizontal(classes="row"):
                     yield Label("twin garment", classes="field-label")
@@ -54,10 +55,10 @@ class GarmentScreen(Screen):
             yield Label("Learning settings", classes="hint")
             with Horizontal(classes="row"):
                 yield Label("algorithm", classes="field-label")
-                yield Select([(a, a) for a in ("mab+cem", "mab", "cem", "bo", "random")], id="algorithm",
+                yield Select([(a, a) for a in ALGORITHMS], id="algorithm",
                              value=defaults.algorithm, allow_blank=False, compact=True)
                 yield Label("prior", classes="field-label")
-                yield Select([(p, p) for p in ("uninformed", "all", "category")], id="prior",
+                yield Select([(p, p) for p in PRIOR_KINDS], id="prior",
                              value=defaults.prior, allow_blank=False, compact=True)
             with Horizontal(classes="row"):
                 yield Label("trial cap", classes="field-label")
@@ -67,7 +68,7 @@ class GarmentScreen(Screen):
                             compact=True)
             with Horizontal(classes="row"):
                 yield Label("exec stop rule", classes="field-label")
-                yield Select([(r, r) for r in ctl.execution_rules()], id="exec-rule",
+                yield Select([(r, r) for r in controller.execution_rules()], id="exec-rule",
                              value=defaults.execution_rule, allow_blank=False, compact=True)
                 yield Label("seed", classes="field-label")
                 yield Input(str(defaults.seed), id="seed", type="integer", compact=True)
@@ -81,11 +82,11 @@ class GarmentScreen(Screen):
     def _library_picked(self, event: Select.Changed) -> None:
         if event.value is Select.BLANK:
             return
-        self._apply_spec(next(g for g in self.app.ctl.garment_library() if g.name == event.value))
+        self._apply_spec(next(g for g in self.controller.garment_library() if g.name == event.value))
 
     @on(Input.Changed, "#name")
     def _name_typed(self, event: Input.Changed) -> None:
-        spec = next((g for g in self.app.ctl.garment_library() if g.name == event.value.strip()), None)
+        spec = next((g for g in self.controller.garment_library() if g.name == event.value.strip()), None)
         if spec is not None and spec is not getattr(self, "_picked", None):
             self._apply_spec(spec)  # a twin garment typed by name: its category, role and grasp points
 
@@ -136,14 +137,12 @@ class GarmentScreen(Screen):
     def action_next(self) -> None:
         try:
             garment, settings = self.read_form()
-            self.app.ctl.choose_garment(garment, settings)
+            self.controller.choose_garment(garment, settings)
         except SettingsError as exc:
             self.query_one("#garment-error", Label).update(str(exc))
             return
         self.query_one("#garment-error", Label).update("")
-        from console.screens.camera import CameraScreen
-
-        self.app.push_screen(CameraScreen())
+        self.post_message(ShowSetupStep("camera"))
 
     @on(Button.Pressed, "#back")
     def action_back(self) -> None:

@@ -10,24 +10,25 @@ from textual import on
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
 from textual.containers import Horizontal
-from textual.screen import Screen
 from textual.widgets import Button, Footer, ProgressBar, RichLog, Static
 
 from console.components.arm_table import ArmTable
 from console.components.modals import ConfirmModal, CorrectCoverageModal, Correction, ReasonModal
 from console.components.plots import CoveragePlot
 from console.components.title import TitleBar
-from console.viewmodel import Dashboard
+from console.messages import AbortSession, CorrectLastCoverage, MarkLastInvalid, TogglePause
+from console.screens.base import ConsoleScreen
+from console.viewmodel import Dashboard, EventLog, SessionState
 
 
-class LearningScreen(Screen):
+class LearningScreen(ConsoleScreen):
     BINDINGS: ClassVar[list[BindingType]] = [
         Binding("p", "toggle_pause", "Pause/resume", id="learning.pause"),
         Binding("a", "abort", "Abort", id="learning.abort"),
         Binding("i", "mark_invalid", "Last invalid", id="learning.invalid"),
         Binding("c", "correct", "Correct coverage", id="learning.correct"),
-        Binding("e", "show_execution", "Execution", id="learning.execution"),
-        Binding("escape", "sessions", "Sessions", id="learning.sessions"),
+        Binding("e", "app.switch_mode('execution')", "Execution", id="learning.execution"),
+        Binding("escape", "app.switch_mode('sessions')", "Sessions", id="learning.sessions"),
     ]
 
     def compose(self) -> ComposeResult:
@@ -45,12 +46,12 @@ class LearningScreen(Screen):
         yield Footer()
 
     def on_mount(self) -> None:
-        self.update_dashboard(self.app.dashboard)
-        for line in self.app.event_lines:
-            self.query_one("#event-log", RichLog).write(line)
+        self._log_epoch, self._log_written = -1, 0
+        self.watch(self.app, "dashboard", self._show_dashboard)
+        self.watch(self.app, "events", self._show_events)
 
-    # -- updates from the App (its thread) ----------------------------------------------------------
-    def update_dashboard(self, d: Dashboard) -> None:
+    # -- what the App publishes -------------------------------------------------------------------
+    def _show_dashboard(self, d: Dashboard) -> None:
         self.query_one("#learning-title", TitleBar).update(f"Learning · {d.title}")
         self.query_one("#learning-status", Static).update(d.status_text())
         bar = self.query_one("#cem-progress", ProgressBar)
@@ -58,26 +59,28 @@ class LearningScreen(Screen):
         bar.display = d.cem_total > 0
         self.query_one("#arm-table", ArmTable).set_arms(d.arms, d.best_arm, d.ei_threshold)
         self.query_one("#coverage-plot", CoveragePlot).set_points(d.points)
-        self.query_one("#pause", Button).label = "Pause" if d.state in ("running", "stopping") else "Resume"
+        running = d.state in (SessionState.RUNNING, SessionState.STOPPING)
+        self.query_one("#pause", Button).label = "Pause" if running else "Resume"
 
-    def clear_log(self) -> None:
-        for log in self.query("#event-log").results(RichLog):  # none before the screen is composed
+    def _show_events(self, events: EventLog) -> None:
+        log = self.query_one("#event-log", RichLog)
+        if events.epoch != self._log_epoch:  # another session: its own log
             log.clear()
-
-    def log_line(self, line: str) -> None:
-        for log in self.query("#event-log").results(RichLog):
+            self._log_epoch, self._log_written = events.epoch, 0
+        for line in events.since(self._log_written):
             log.write(line)
+        self._log_written = events.total
 
     # -- operator actions -----------------------------------------------------------------------
     @on(Button.Pressed, "#pause")
     def action_toggle_pause(self) -> None:
-        self.app.toggle_pause()
+        self.post_message(TogglePause())
 
     @on(Button.Pressed, "#abort")
     def action_abort(self) -> None:
         def answered(yes: bool | None) -> None:
             if yes:
-                self.app.abort_session()
+                self.post_message(AbortSession())
 
         self.app.push_screen(ConfirmModal(
             "Abort the session?", "The arm stops and the session is closed as aborted: every committed trial "
@@ -88,7 +91,7 @@ class LearningScreen(Screen):
     def action_mark_invalid(self) -> None:
         def answered(reason: str | None) -> None:
             if reason:
-                self.app.mark_last_invalid(reason)
+                self.post_message(MarkLastInvalid(reason))
 
         self.app.push_screen(ReasonModal("Mark the last trial invalid",
                                          "It stays in the log but the learner forgets it. Why?"), answered)
@@ -97,12 +100,6 @@ class LearningScreen(Screen):
     def action_correct(self) -> None:
         def answered(c: Correction | None) -> None:
             if c is not None:
-                self.app.correct_last(c.coverage, c.note)
+                self.post_message(CorrectLastCoverage(c.coverage, c.note))
 
-        self.app.push_screen(CorrectCoverageModal(self.app.dashboard.last_coverage), answered)
-
-    def action_show_execution(self) -> None:
-        self.app.show_execution()
-
-    def action_sessions(self) -> None:
-        self.app.show_sessions()
+        self.app.push_screen(CorrectCoverageModal(self.lab.dashboard.last_coverage), answered)

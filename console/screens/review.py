@@ -8,20 +8,28 @@ from textual import on, work
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
 from textual.containers import Horizontal
-from textual.screen import Screen
+from textual.message import Message
 from textual.widgets import Button, Footer, Label, Static
 
 from console.components.arm_table import ArmTable
 from console.components.plots import CoveragePlot
 from console.components.title import TitleBar
+from console.screens.base import ConsoleScreen
 from console.viewmodel import Dashboard
 
 
-class ReviewScreen(Screen):
+class ReviewScreen(ConsoleScreen):
+    class Exported(Message):
+        """The export worker's outcome, in words."""
+
+        def __init__(self, text: str) -> None:
+            super().__init__()
+            self.text = text
+
     BINDINGS: ClassVar[list[BindingType]] = [
         Binding("x", "export('csv')", "Export CSV", id="review.export_csv"),
         Binding("j", "export('json')", "Export JSON", id="review.export_json"),
-        Binding("escape", "sessions", "Sessions", id="review.sessions"),
+        Binding("escape", "app.switch_mode('sessions')", "Sessions", id="review.sessions"),
     ]
 
     def compose(self) -> ComposeResult:
@@ -37,9 +45,9 @@ class ReviewScreen(Screen):
         yield Footer()
 
     def on_mount(self) -> None:
-        self.update_dashboard(self.app.dashboard)
+        self.watch(self.app, "dashboard", self._show_dashboard)
 
-    def update_dashboard(self, d: Dashboard) -> None:
+    def _show_dashboard(self, d: Dashboard) -> None:
         self.query_one("#review-title", TitleBar).update(f"Review · {d.title}")
         self.query_one("#review-summary", Static).update(d.summary_text())
         self.query_one("#review-arms", ArmTable).set_arms(d.arms, d.best_arm, d.ei_threshold)
@@ -60,15 +68,16 @@ class ReviewScreen(Screen):
     @work(thread=True, exclusive=True, group="export", exit_on_error=False)
     def _export(self, fmt: str) -> None:
         try:
-            path = self.app.ctl.export(fmt)
+            path = self.controller.export(fmt)
         except Exception as exc:
-            self.app.call_from_thread(self._exported, f"export failed: {exc}")
+            self.post_message(self.Exported(f"export failed: {exc}"))
             return
-        self.app.call_from_thread(self._exported, f"wrote {path}")
+        self.post_message(self.Exported(f"wrote {path}"))
 
-    def _exported(self, text: str) -> None:
-        self.query_one("#export-status", Label).update(text)
+    @on(Exported)
+    def _exported(self, message: Exported) -> None:
+        self.query_one("#export-status", Label).update(message.text)
 
     @on(Button.Pressed, "#to-sessions")
-    def action_sessions(self) -> None:
-        self.app.show_sessions()
+    def _to_sessions(self) -> None:
+        self.app.switch_mode("sessions")

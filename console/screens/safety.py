@@ -9,10 +9,11 @@ from textual import on
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, Vertical
-from textual.screen import Screen
 from textual.widgets import Button, Checkbox, Footer, Label, Static
 
 from console.components.title import TitleBar
+from console.messages import StartSession
+from console.screens.base import ConsoleScreen
 
 CHECKS = (
     ("check-clear", "Workspace clear: nobody within the arm's reach, the table empty but for the garment"),
@@ -21,20 +22,20 @@ CHECKS = (
 )
 
 
-class SafetyScreen(Screen):
+class SafetyScreen(ConsoleScreen):
     BINDINGS: ClassVar[list[BindingType]] = [
         Binding("escape", "back", "Back", id="safety.back"),
         Binding("ctrl+g", "start", "Start learning", id="safety.start"),
     ]
 
     def compose(self) -> ComposeResult:
-        ctl = self.app.ctl
+        controller = self.controller
         yield TitleBar("New session · 3/3 Safety check")
-        yield Static(ctl.setup_summary(), classes="hint", id="safety-summary")
+        yield Static(controller.setup_summary(), classes="hint", id="safety-summary")
         with Vertical(id="safety-list"):
             for cid, text in CHECKS:
                 yield Checkbox(text, id=cid, compact=True)
-        yield Static(ctl.safety_limits_text(), id="safety-limits")
+        yield Static(controller.safety_limits_text(), id="safety-limits")
         yield Label("", id="safety-error", classes="form-error")
         with Horizontal(classes="buttons"):
             yield Button("Start learning", id="start", variant="warning", disabled=True, compact=True)
@@ -56,10 +57,7 @@ class SafetyScreen(Screen):
                        if not self.query_one(f"#{cid}", Checkbox).value]
             self.query_one("#safety-error", Label).update(f"not confirmed: {', '.join(missing)}")
             return
-        try:
-            self.app.start_new_session()
-        except Exception as exc:  # store or backend refused: say why; nothing moved
-            self.query_one("#safety-error", Label).update(str(exc))
+        self.post_message(StartSession())
 
     @on(Button.Pressed, "#back")
     def action_back(self) -> None:

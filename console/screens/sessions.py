@@ -8,14 +8,15 @@ from textual import on
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
 from textual.containers import Horizontal
-from textual.screen import Screen
 from textual.widgets import Button, DataTable, Footer, Label, Static
 
 from console.components.title import TitleBar
 from console.controller import SessionSummary
+from console.messages import OpenSessionById, ShowSetupStep
+from console.screens.base import ConsoleScreen
 
 
-class SessionsScreen(Screen):
+class SessionsScreen(ConsoleScreen):
     BINDINGS: ClassVar[list[BindingType]] = [
         Binding("n", "new_session", "New", id="sessions.new"),
         Binding("enter,o", "open_selected", "Resume/Open", id="sessions.open"),
@@ -40,10 +41,10 @@ class SessionsScreen(Screen):
         table = self.query_one("#sessions-table", DataTable)
         table.add_columns("id", "garment", "category", "role", "status", "progress", "phase", "backend",
                           "updated")
-        loc = self.app.ctl.locations()
+        loc = self.controller.locations()
         self.query_one("#db-location", Static).update(
             f"database {loc['database']}  ·  files {loc['files']}  ·  chosen by {loc['chosen_by']}"
-            f"  ·  backend {self.app.ctl.backend_label}")
+            f"  ·  backend {self.controller.backend_label}")
         self.action_refresh()
 
     def on_screen_resume(self) -> None:
@@ -57,7 +58,7 @@ class SessionsScreen(Screen):
         table = self.query_one("#sessions-table", DataTable)
         error = self.query_one("#sessions-error", Label)
         try:
-            self._sessions = self.app.ctl.list_sessions()
+            self._sessions = self.controller.list_sessions()
         except Exception as exc:  # a corrupt/newer/locked database: say which and why
             self._sessions = []
             error.update(str(exc))
@@ -70,7 +71,7 @@ class SessionsScreen(Screen):
 
     @on(Button.Pressed, "#new")
     def action_new_session(self) -> None:
-        self.app.start_setup()
+        self.post_message(ShowSetupStep("garment"))
 
     @on(Button.Pressed, "#open")
     def action_open_selected(self) -> None:
@@ -79,7 +80,7 @@ class SessionsScreen(Screen):
             self.query_one("#sessions-error", Label).update("no session yet: press n for a new one")
             return
         row = max(0, min(table.cursor_row, len(self._sessions) - 1))
-        self.app.open_session(self._sessions[row].id)
+        self.post_message(OpenSessionById(self._sessions[row].id))
 
     @on(DataTable.RowSelected, "#sessions-table")
     def _selected(self) -> None:

@@ -1,0 +1,215 @@
+"""The calibration bench: the Camera & HSV step of a new session, without any UI.  It owns the HSV
+ranges, the table region, the live preview, the auto-calibration and the 100 % reference of one garment,
+and hands the result (calibration, region, flat frame, quality) to the session that is started with it.
+
+Thread use: the preview and the calibrations run in the Camera screen's thread workers; the setters are
+called from the UI thread between them (one operator, one bench).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from dataclasses import replace as dc_replace
+
+import numpy as np
+
+from console.backends import Backend
+from console.settings import SettingsError
+
+HSV_FIELDS = (("h_lo", 179), ("h_hi", 179), ("s_lo", 255), ("s_hi", 255), ("v_lo", 255), ("v_hi", 255))
+DEFAULT_RANGES = {"h_lo": 0, "h_hi": 179, "s_lo": 60, "s_hi": 255, "v_lo": 40, "v_hi": 255}
+
+
+@dataclass(frozen=True)
+class Preview:
+    frame: np.ndarray
+    overlay: np.ndarray
+    coverage: float | None
+    warnings: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class CalibrationInfo:
+    text: str
+    warning: str
+
+
+class CalibrationBench:
+    """``backend()`` gives the chosen garment's backend (camera, flat frame, default table region)."""
+
+    def __init__(self, backend: Callable[[], Backend]) -> None:
+        self._backend = backend
+        self.garment = ""
+        self.calibration = None  # vision.calibration.HSVCalibration
+        self.quality = None  # vision.calibration.CalibrationQuality of the last auto-calibration
+        self.flat_frame: np.ndarray | None = None
+        self.region = None  # vision.table.TableRegion
+        self._ranges = dict(DEFAULT_RANGES)
+        self._last_frame_size: tuple[int, int] | None = None
+
+    def reset(self, garment: str) -> None:
+        """A different garment: what was measured for the last one no longer holds."""
+        self.garment = garment
+        self.calibration, self.quality, self.flat_frame, self.region = None, None, None, None
+
+    # -- ranges and region ------------------------------------------------------------------------
+    def hsv_ranges(self) -> dict[str, int]:
+        return dict(self._ranges)
+
+    def set_hsv(self, key: str, raw: str) -> None:
+        high = dict(HSV_FIELDS)[key]
+        try:
+            value = int(raw)
+        except ValueError:
+            raise SettingsError(f"{key}: {raw!r} is not a whole number") from None
+        if not 0 <= value <= high:
+            raise SettingsError(f"{key}: {value} is outside 0-{high}")
+        self._ranges[key] = value
+        self.calibration = self._from_ranges(keep_reference=True)
+        self.quality = None  # the auto-calibration's score described the ranges it fitted
+
+    def region_box(self) -> tuple[int, int, int, int]:
+        if self.region is None:
+            w, h = self._last_frame_size or (0, 0)
+            return (0, 0, w, h)
+        x0, y0, x1, y1 = self.region.bbox()
+        return (int(x0), int(y0), int(x1), int(y1))
+
+    def set_region_box(self, text: str) -> None:
+        from vision.table import TableRegion
+
+        parts = text.replace(",", " ").split()
+        if len(parts) != 4:
+            raise SettingsError(f"table region: need four numbers x0 y0 x1 y1, got {text!r}")
+        try:
+            x0, y0, x1, y1 = (int(p) for p in parts)
+        except ValueError:
+            raise SettingsError(f"table region: {text!r} holds a value that is not a whole number") from None
+        if self._last_frame_size is None:
+            raise SettingsError("table region: no camera frame yet, so its size is unknown")
+        w, h = self._last_frame_size
+        if not (0 <= x0 < x1 <= w and 0 <= y0 < y1 <= h):
+            raise SettingsError(f"table region: ({x0}, {y0})-({x1}, {y1}) must lie inside the {w}x{h} frame "
+                                "with x0 < x1 and y0 < y1")
+        self.region = TableRegion(np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], float), (w, h))
+        if self.calibration is not None:  # the reference area belongs to the old region
+            self.calibration = self._from_ranges(keep_reference=False)
+
+    # -- frames -----------------------------------------------------------------------------------
+    def _grab(self) -> np.ndarray:
+        backend = self._backend()
+        frame = backend.source.read(2.0)
+        size = (frame.shape[1], frame.shape[0])
+        if self._last_frame_size != size:
+            self._last_frame_size = size
+            self.region = backend.default_region(size)
+        return frame
+
+    def _flat(self) -> np.ndarray:
+        """A frame of the garment laid flat: the twin renders one; on the UR5 the operator has laid it
+        flat and this is the next camera frame."""
+        backend = self._backend()
+        if backend.flat_frame is None:
+            return self._grab()
+        self._grab()  # sets the frame size and the default region
+        return backend.flat_frame()
+
+    def _from_ranges(self, keep_reference: bool):
+        from vision.calibration import HSVCalibration, HSVRange
+
+        rng = HSVRange(**self._ranges)
+        old = self.calibration
+        others = tuple(old.ranges[1:]) if old is not None else ()
+        ref_px = old.reference_area_px if (old is not None and keep_reference) else None
+        ref_mm2 = old.reference_area_mm2 if (old is not None and keep_reference) else None
+        return HSVCalibration((rng, *others), garment=self.garment, reference_area_px=ref_px,
+                              reference_area_mm2=ref_mm2, region=self.region, quality=None)
+
+    def preview(self) -> Preview:
+        """One frame with the current ranges: its mask tinted, and coverage once a reference exists."""
+        from vision.calibration import threshold_bgr
+        from vision.coverage import measure_coverage
+
+        frame = self._grab()
+        cal = self.calibration or self._from_ranges(keep_reference=False)
+        has_ref = (cal.reference_area_mm2 if self.region.metric else cal.reference_area_px) is not None
+        if has_ref:
+            result = measure_coverage(frame, cal, self.region)
+            return Preview(frame, result.overlay(), result.coverage, result.warnings)
+        mask = (threshold_bgr(frame, cal.ranges) > 0) & (self.region.mask() > 0)
+        overlay = frame.copy()
+        overlay[mask] = (overlay[mask] * 0.55 + np.array((255, 160, 0)) * 0.45).astype(np.uint8)
+        return Preview(frame, overlay, None, ())
+
+    # -- calibrating ------------------------------------------------------------------------------
+    def auto_calibrate(self) -> None:
+        """Fit HSV ranges and the 100 % reference from one frame of the garment laid flat."""
+        from vision.calibration import auto_calibrate
+
+        frame = self._flat()
+        cal, quality = auto_calibrate(frame, self.region, garment=self.garment)
+        self.calibration, self.quality, self.flat_frame = cal, quality, frame
+        r = cal.ranges[0]
+        self._ranges = {k: int(getattr(r, k)) for k, _ in HSV_FIELDS}
+
+    def capture_reference(self) -> None:
+        """The garment lies flat now: its measured area with the current ranges is the 100 % reference."""
+        from vision.coverage import measure_coverage
+
+        frame = self._flat()
+        cal = self._from_ranges(keep_reference=False)
+        unit = "reference_area_mm2" if self.region.metric else "reference_area_px"
+        probe = measure_coverage(frame, dc_replace(cal, **{unit: 1.0}), self.region)  # area in its unit
+        if probe.area <= 0:
+            raise SettingsError("reference: no garment pixels with these HSV ranges; adjust them first")
+        self.calibration = dc_replace(cal, **{unit: float(probe.area)})
+        self.flat_frame = frame
+        self.quality = None
+
+    def use_stored(self, store) -> None:
+        """The garment's latest stored calibration (headless runs on a real robot calibrate in the
+        console first: a person lays the garment flat)."""
+        from sessions.errors import UnknownGarment
+        from vision.calibration import HSVCalibration
+        from vision.table import TableRegion
+
+        try:
+            stored = store.latest_calibration(self.garment)
+        except UnknownGarment:
+            stored = None
+        if stored is None:
+            raise SettingsError(f"garment {self.garment!r} has no stored calibration: calibrate it in "
+                                "the console (Camera & HSV) first")
+        self.calibration = HSVCalibration.from_dict(stored.data)
+        self.region = (TableRegion.from_dict(stored.table_region) if stored.table_region
+                       else self.calibration.region)
+        self.quality = None
+
+    # -- what the operator reads ------------------------------------------------------------------
+    def summary(self) -> CalibrationInfo:
+        cal, q = self.calibration, self.quality
+        if cal is None:
+            return CalibrationInfo("not calibrated: lay the garment flat, then Auto-calibrate (or set the "
+                                   "ranges and Capture 100 %)", "")
+        area = cal.reference_area_mm2 if cal.reference_area_mm2 is not None else cal.reference_area_px
+        unit = "mm²" if cal.reference_area_mm2 is not None else "px"
+        ref = "no 100 % reference yet" if area is None else f"100 % reference {area:,.0f} {unit}"
+        text = f"{ref} · ranges {len(cal.ranges)}"
+        warning = ""
+        if q is not None:
+            text += (f" · quality: Fisher {q.fisher_ratio:.1f}, garment accepted "
+                     f"{q.garment_accepted * 100:.1f}%, table accepted {q.table_accepted * 100:.2f}%")
+            if not q.ok:
+                why = "; ".join(q.warnings) or "garment and table barely separate"
+                warning = f"POOR CALIBRATION: {why}"
+        return CalibrationInfo(text, warning)
+
+    def problem(self) -> str:
+        """Why learning cannot start with this calibration yet ("" when it can)."""
+        cal = self.calibration
+        if cal is None:
+            return "calibrate first: Auto-calibrate from the flat garment, or set ranges and Capture 100 %"
+        if cal.reference_area_px is None and cal.reference_area_mm2 is None:
+            return "capture the 100 % reference (garment laid flat) before learning"
+        return ""
