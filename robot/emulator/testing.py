@@ -35,11 +35,12 @@ class EmulatorProcess:
 
     def __init__(self, host: str | None = None, controller: str = "cb3", *, unlock_delay_s: float = 5.0,
                  q0_rad: tuple[float, ...] | None = None, gripper_object: bool = False,
-                 start_timeout_s: float = 15.0) -> None:
+                 start_timeout_s: float = 15.0, realtime: bool = False) -> None:
         self.host = check_loopback(host) if host is not None else _free_loopback_host()
         if controller not in ("cb3", "e-series"):
             raise ValueError(f"controller must be 'cb3' or 'e-series', got {controller!r}")
         self.controller = controller
+        self.realtime = realtime  # SCHED_FIFO (where allowed), below the UR5 driver's: a controller's own CPU
         self._options = {"unlock_delay_s": unlock_delay_s, "q0_rad": q0_rad, "gripper_object": gripper_object}
         self._start_timeout_s = start_timeout_s
         self._proc = None
@@ -57,7 +58,8 @@ class EmulatorProcess:
         options = {k: v for k, v in self._options.items() if v is not None}
         self._proc = subprocess.Popen(
             [sys.executable, "-m", "robot.emulator.server", "--host", self.host,
-             "--controller", self.controller, "--options", json.dumps(options)],
+             "--controller", self.controller, "--options", json.dumps(options),
+             *(["--realtime"] if self.realtime else [])],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, cwd=_repo_root(), bufsize=0)
         self._buf = bytearray()
         try:
