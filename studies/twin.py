@@ -3,12 +3,13 @@ garment, grasp point and seed.
 
 The same pieces, wired the same way, as the console's twin backend (``console.backends.build_twin``,
 which a study may not import: it sits above this layer): ``TwinWorld`` drives the ``SimArm`` through
-``robot.executor.ArmFlingExecutor`` (plan -> safety check -> arm), ``OverheadCamera`` renders the scene
-and ``vision`` measures coverage from the frame after an auto-calibration on the garment laid flat.  The
-seed fixes the world's resets and the camera noise, so one (garment, grasp, seed, twin settings) gives
-one sequence of outcomes on any machine.  Two differences, both for studies: the sensor keeps no images
-(thousands of trials), and its camera timeout is long, because a timeout on a loaded machine would turn
-into a failed trial and a redo that the same run elsewhere would not have.
+``TwinFlingExecutor`` (plan -> safety check -> arm), ``OverheadCamera`` renders the scene and
+``vision`` measures coverage from the frame after an auto-calibration on the garment laid flat.  The
+session seed fixes the world and, through the runner's trial seeds, every reset and frame, so one
+(garment, grasp, seed, twin settings) gives one sequence of outcomes on any machine.  Two differences,
+both for studies: the sensor keeps no images (thousands of trials), and its camera timeout is long,
+because a timeout on a loaded machine would turn into a failed trial and a redo that the same run
+elsewhere would not have.
 """
 
 from __future__ import annotations
@@ -51,12 +52,11 @@ def twin_stack(garment: str, grasp: str | None, seed: int, overrides: Mapping | 
     """The twin for ``garment`` held at ``grasp`` (None: its default) with world seed ``seed``;
     ``overrides`` are ``robot.sim.world.TwinConfig`` fields (a coarse mesh for tests)."""
     from robot.config import MotionConfig, SafetyLimits
-    from robot.executor import ArmFlingExecutor
     from robot.safety import SafetyChecker
     from robot.sim.camera import CameraConfig, OverheadCamera, TableMarker
     from robot.sim.garments import get_garment
     from robot.sim.scene import CORNER_MARKERS_M, TABLE_BOX_M
-    from robot.sim.world import TwinConfig, TwinWorld
+    from robot.sim.world import TwinConfig, TwinFlingExecutor, TwinWorld
     from vision.calibration import auto_calibrate
     from vision.camera import CallableSource
     from vision.coverage import CameraCoverageSensor
@@ -67,11 +67,14 @@ def twin_stack(garment: str, grasp: str | None, seed: int, overrides: Mapping | 
     motion = MotionConfig()
     checker = SafetyChecker(SafetyLimits.for_motion(motion))
     world = TwinWorld(spec, seed, motion, sim_config, limits=checker.limits)
-    executor = ArmFlingExecutor(world.arm, motion, checker)
+    # The runner hands each trial's seed to the world (core.protocols.SeededExecutor): its reset and
+    # frame noise come from it.  No gripper: the twin's jaws stay closed (the paper's never open).
+    executor = TwinFlingExecutor(world, checker)
     markers = tuple(TableMarker(i, xy) for i, xy in enumerate(CORNER_MARKERS_M))
     camera = OverheadCamera(CameraConfig(markers=markers))  # as the console's twin camera
-    rng = np.random.default_rng(seed + 1)
-    source = CallableSource(lambda: camera.render(world.scene(), rng), name="twin overhead camera")
+    rng = np.random.default_rng(seed + 1)  # the calibration frame's
+    source = CallableSource(lambda: camera.render(world.scene(), world.frame_rng),
+                            name="twin overhead camera")
     try:
         size = camera.config.width_px, camera.config.height_px
         region = TableRegion(camera.table_to_pixel(TABLE_BOX_M), size)
