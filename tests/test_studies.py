@@ -80,7 +80,10 @@ def test_pool_of_two_gives_the_same_report(tmp_path, reference):
     assert report_files(tmp_path, "stopping") == reference
 
 
+# The slow ones get 15 minutes: at a load of 17-19 on two cores (other sessions' suites) the default 5
+# ran out while the runs were still making progress.
 @pytest.mark.slow
+@pytest.mark.timeout(900)
 def test_local_ray_gives_the_same_report(tmp_path, reference):
     import importlib.util
 
@@ -97,6 +100,7 @@ def test_local_ray_gives_the_same_report(tmp_path, reference):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(900)
 def test_killed_study_restarts_to_the_same_report(tmp_path, reference):
     out = tmp_path / "killed"
     db = out / "studies.sqlite"
@@ -127,6 +131,7 @@ def test_killed_study_restarts_to_the_same_report(tmp_path, reference):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(900)
 def test_every_study_end_to_end_on_a_tiny_twin(tmp_path):
     args = type("Args", (), {"name": "all", "preset": "tiny", "seeds": None, "out": str(tmp_path),
                              "workers": 1, "ray": None, "estimate": False})()
