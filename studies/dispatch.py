@@ -22,6 +22,7 @@ OnRun = Callable[[dict, dict], None]  # (spec, result) of a finished run
 POLL_S = 0.25
 # Children of the pool and Ray workers: one BLAS thread each (scipy's small solves in the GP baseline
 # are 7x slower with OpenBLAS's threads on two cores, scipy#22438), set before numpy loads there.
+LOCAL_START_ATTEMPTS = 3
 LOCAL_ONLY_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"  # "0": Ray's node address is 127.0.0.1
 WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
@@ -116,8 +117,7 @@ class RayDispatcher:
         self._started = not ray.is_initialized()
         env = {"env_vars": dict(WORKER_ENV)}
         if address == "local":
-            ray.init(num_cpus=num_cpus or os.cpu_count() or 1, include_dashboard=False, runtime_env=env,
-                     logging_level="ERROR", log_to_driver=False, configure_logging=False)
+            self._init_local(num_cpus or os.cpu_count() or 1, env)
             node_ip = ray.util.get_node_ip_address()
             if node_ip != "127.0.0.1":
                 ray.shutdown()
@@ -133,6 +133,21 @@ class RayDispatcher:
         self.label = f"Ray cluster at {address} ({self.workers} CPUs)"
         self._queue = Queue()
         self._remote = ray.remote(num_cpus=1, max_retries=0)(execute_run)
+
+    def _init_local(self, num_cpus: int, env: dict) -> None:
+        """``ray.init`` of a local instance.  Ray gives its raylet a fixed 30 s to register with the GCS;
+        on a heavily loaded machine (seen at a load of 15 on two cores) that runs out while both are
+        still starting, so a start that timed out is shut down and tried again."""
+        ray = self._ray
+        for attempt in range(1, LOCAL_START_ATTEMPTS + 1):
+            try:
+                ray.init(num_cpus=num_cpus, include_dashboard=False, runtime_env=env, logging_level="ERROR",
+                         log_to_driver=False, configure_logging=False)
+                return
+            except Exception as exc:
+                if "timed out during startup" not in str(exc) or attempt == LOCAL_START_ATTEMPTS:
+                    raise
+                ray.shutdown()
 
     def run(self, specs: Iterable[dict], on_trial: OnTrial, on_run: OnRun) -> None:
         ray = self._ray
