@@ -3,20 +3,8 @@ and "Results for Different Grasp Points")."""
 
 from __future__ import annotations
 
-CATEGORIES = ("towel", "tshirt", "longsleeve", "dress", "sweatpants", "jeans")
-
-# The paper's grasp point per category first; for shirts and dresses the other seven points of the
-# paper's T-shirt grasp study after it.  Identifiers are the twin's (robot.sim.garments), stored as is.
-_STUDY = ("back_collar", "sleeve_hem", "sleeve_joint", "shoulder", "side_seam", "bottom_centre_1layer",
-          "bottom_centre_2layer", "bottom_corner")
-GRASP_POINTS: dict[str, tuple[str, ...]] = {
-    "towel": ("centre_top",),
-    "tshirt": _STUDY,
-    "longsleeve": _STUDY,
-    "dress": _STUDY,
-    "sweatpants": ("waist_back_centre",),
-    "jeans": ("waist_back_centre",),
-}
+# The vocabulary (categories, grasp points per category, the paper's one first) is core's.
+from core.vocabulary import CATEGORIES, GRASP_POINTS  # noqa: F401 (re-exported for the screens)
 
 
 def grasp_label(point: str) -> str:

@@ -32,6 +32,7 @@ a single future trial (the execution-time stop rules).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -48,7 +49,8 @@ class ArmPrior:
 
     mean: tuple[float, ...]
     std: tuple[float, ...]
-    kind: str = "uninformed"  # "uninformed", "all", "category"; informational
+    kind: str = "uninformed"  # core.vocabulary.PRIOR_KINDS; informational
+    std_mode: str = "between"  # core.vocabulary.PRIOR_STD_MODES: how core.priors made the std
 
     def __post_init__(self) -> None:
         if len(self.mean) != len(self.std) or not self.mean:
@@ -69,34 +71,40 @@ class ArmPrior:
         return len(self.mean)
 
     def to_dict(self) -> dict:
-        return {"mean": list(self.mean), "std": list(self.std), "kind": self.kind}
+        return {"mean": list(self.mean), "std": list(self.std), "kind": self.kind, "std_mode": self.std_mode}
 
     @classmethod
     def from_dict(cls, d: Mapping) -> ArmPrior:
         return cls(tuple(float(v) for v in d["mean"]), tuple(float(v) for v in d["std"]),
-                   str(d.get("kind", "uninformed")))
+                   str(d.get("kind", "uninformed")), str(d.get("std_mode", "between")))
 
 
 @dataclass(frozen=True)
 class TrainingStopRule:
-    """Stop MAB training when max EI < ``ei_threshold`` (after ``min_trials``) or at ``max_trials``."""
+    """Stop MAB training when max EI < ``ei_threshold`` (after ``min_trials``) or at ``max_trials``.
 
-    ei_threshold: float = 0.015
+    ``ei_threshold=None`` turns the EI stop off: MAB runs exactly ``max_trials`` trials (the paper's
+    training runs, N_train = 50)."""
+
+    ei_threshold: float | None = 0.015
     max_trials: int = 50
     min_trials: int = 1
 
     def __post_init__(self) -> None:
-        if not self.ei_threshold > 0:
-            raise ValueError(f"ei_threshold must be > 0, got {self.ei_threshold}")
-        if self.max_trials < 1 or self.min_trials < 0:
-            raise ValueError(f"max_trials must be >= 1 and min_trials >= 0, got {self.max_trials}, "
-                             f"{self.min_trials}")
+        thr = self.ei_threshold
+        if thr is not None and (isinstance(thr, bool) or not isinstance(thr, int | float)
+                                or not (math.isfinite(thr) and thr > 0)):
+            raise ValueError(f"ei_threshold must be a number > 0 or None (off), got {thr!r}")
+        for name, least in (("max_trials", 1), ("min_trials", 0)):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < least:
+                raise ValueError(f"{name} must be a whole number >= {least}, got {value!r}")
 
     def reason(self, n_trials: int, max_ei: float) -> str | None:
         """Why to stop now, or None to go on."""
         if n_trials >= self.max_trials:
             return f"iteration cap {self.max_trials} reached"
-        if n_trials >= self.min_trials and max_ei < self.ei_threshold:
+        if self.ei_threshold is not None and n_trials >= self.min_trials and max_ei < self.ei_threshold:
             return f"max EI {max_ei:.4f} < threshold {self.ei_threshold:.4f}"
         return None
 

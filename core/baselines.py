@@ -11,9 +11,13 @@ Choices the paper leaves open, made here for BO:
 - GP: scikit-learn's ``GaussianProcessRegressor`` with ``Constant * Matern(nu=2.5, one length scale per
   parameter) + White`` noise, ``normalize_y``, on inputs scaled to [0, 1]^d.
 - Initial design: ``n_init`` uniform random actions (default d + 1).
-- EI is the analytic one of :mod:`core.ei`, against the highest GP posterior mean at the observed
-  actions (the "plug-in" incumbent: with trial noise of several points, the best raw coverage is an
-  optimistic outlier).  ``best()`` is that incumbent action.
+- EI is the analytic one of :mod:`core.ei` on the posterior of the *latent* function -- its mean and
+  its std without the White noise term (``predict_latent``).  scikit-learn's ``predict(return_std=True)``
+  adds the fitted noise level to the predictive variance, i.e. gives the std of a *noisy observation*:
+  that std never falls below the trial noise, so EI would keep rewarding places already measured many
+  times.  EI is against the highest GP posterior mean at the observed actions (the "plug-in"
+  incumbent: with trial noise of several points, the best raw coverage is an optimistic outlier).
+  ``best()`` is that incumbent action.
 - EI is maximised over ``candidates`` uniform random points plus ``local_candidates`` Gaussian
   perturbations (std ``local_std`` in unit coordinates) of the incumbent; no gradient polish.
 - Hyperparameters are fitted by L-BFGS-B on the log marginal likelihood with at most ``max_fun_evals``
@@ -43,6 +47,8 @@ from sklearn.gaussian_process.kernels import ConstantKernel, Kernel, Matern, Whi
 from core.ei import expected_improvement
 from core.learner import Proposal, observed_coverage
 from core.params import Params, ParamSpace
+
+_JITTER = 1e-10  # scikit-learn's default alpha, kept beside the noise level
 
 
 class _Recorded:
@@ -169,6 +175,19 @@ class BayesOpt(_Recorded):
         return self.space.from_vector(self.xs[int(np.argmax(mean_obs))])
 
     # -- model ------------------------------------------------------------------------------------
+    def predict_latent(self, params: list[Params]) -> tuple[np.ndarray, np.ndarray]:
+        """GP posterior mean and std of the latent coverage function (no observation noise) at
+        ``params``; what EI is computed on."""
+        gp, _, _ = self._fit()
+        x = np.array([self.space.to_unit(p) for p in params])
+        mu, sd = gp.predict(x, return_std=True)
+        return mu, np.maximum(sd, 0.0)
+
+    def noise_std(self) -> float:
+        """The fitted trial-noise std, in coverage units (the White kernel's level, de-normalised)."""
+        gp, _, _ = self._fit()
+        return float(np.sqrt(gp.alpha - _JITTER) * gp._y_train_std)
+
     def _kernel(self, theta: list[float] | None) -> Kernel:
         """The kernel at log-hyperparameters ``theta`` (None: the defaults)."""
         d = self.space.dims
@@ -183,10 +202,14 @@ class BayesOpt(_Recorded):
         return res.x, res.fun
 
     def _fit(self) -> tuple[GaussianProcessRegressor, np.ndarray, np.ndarray]:
-        """GP on all observations; returns it, the unit-scaled actions and the posterior mean there.
+        """GP of the latent function on all observations; returns it, the unit-scaled actions and the
+        posterior mean there.
 
         The GP used for prediction is always rebuilt from the stored hyperparameters with no optimiser,
-        so that an uninterrupted and a restored learner compute bit-identical predictions.
+        so that an uninterrupted and a restored learner compute bit-identical predictions.  It holds the
+        signal kernel only, with the fitted White noise level as ``alpha`` (added to the training
+        covariance's diagonal, as the White kernel was): the same mean and likelihood, and a
+        ``predict`` std of the latent function.
         """
         x_unit = (np.asarray(self.xs) - self.space.low) / (self.space.high - self.space.low)
         y = np.asarray(self.ys)
@@ -203,7 +226,9 @@ class BayesOpt(_Recorded):
                 best = max(tuned, key=lambda g: g.log_marginal_likelihood_value_)
                 self._theta = best.kernel_.theta.tolist()
                 self._theta_n = len(y)
-            gp = GaussianProcessRegressor(self._kernel(self._theta), normalize_y=True, optimizer=None)
+            fitted = self._kernel(self._theta)
+            gp = GaussianProcessRegressor(fitted.k1, alpha=fitted.k2.noise_level + _JITTER, normalize_y=True,
+                                          optimizer=None)
             gp.fit(x_unit, y)
         return gp, x_unit, gp.predict(x_unit)
 

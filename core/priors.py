@@ -12,15 +12,24 @@ Choices the paper leaves open, made here:
 
 - The prior is on the new garment's *arm mean* (what :class:`core.bandit.ThompsonBandit`'s prior
   describes), so its mean is the average of the garments' per-arm means, each garment weighing the
-  same, and its std is the spread *across garments* of those means (sample std, ddof = 1), not the
-  pooled trial std: trial noise is already the bandit's noise model, and counting it again in the prior
-  would make the prior needlessly vague.  The paper's own figure of the training data ("mean +- 1 std
-  ... variability among different garments within a category") is this between-garment spread.  The
-  spread of *estimated* means also carries their estimation error (std / sqrt(n)), a mild inflation on
-  the safe side.
-- An arm tried on a single garment has no measured spread across garments: it keeps the uninformed
-  std (1.0) with that garment's mean, i.e. next to no pull.  (That garment's trial std is no stand-in:
-  it measures fling noise, not how garments differ.)  So a record's ``std`` does not enter the prior.
+  same.
+- Its std has two readings (``std_mode``, ``core.vocabulary.PRIOR_STD_MODES``):
+
+  ``"between"`` (the default): the spread *across garments* of those means (sample std, ddof = 1).
+  Why the default: the prior describes where a new garment's arm mean lies, and that is what garments
+  differ in; trial noise is already the bandit's noise model, so counting it again in the prior would
+  make the prior needlessly vague.  The paper's own figure of the training data ("mean +- 1 std ...
+  variability among different garments within a category") is this spread.  The spread of *estimated*
+  means also carries their estimation error (std / sqrt(n)), a mild inflation on the safe side.  An arm
+  tried on a single garment has no measured spread across garments: it keeps the uninformed std (1.0)
+  with that garment's mean, i.e. next to no pull (that garment's trial std measures fling noise, not
+  how garments differ).
+
+  ``"pooled"``: the paper's literal words, "the empirical mean and standard deviation of coverage across
+  all training garments for those corresponding actions": the sample std of every training trial of
+  that arm, garments pooled (within-garment noise and between-garment spread together, by the law of
+  total variance from each record's n, mean and std).  Wider, so the prior pulls less.  An arm with a
+  single trial in all keeps the uninformed std.
 - Several records for the same garment and arm (two training sessions) count as one garment: their
   n-weighted mean.
 - The std is floored at ``min_std`` (default 0.02, two coverage points) so that a few garments that
@@ -38,10 +47,11 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from core.bandit import ArmPrior
+from core.vocabulary import PRIOR_KINDS, PRIOR_STD_MODES, one_of
 
 UNINFORMED_MEAN = 0.5
 UNINFORMED_STD = 1.0
-KINDS = ("all", "category")
+KINDS = tuple(k for k in PRIOR_KINDS if k != "uninformed")  # the informed kinds build_prior makes
 
 
 @dataclass(frozen=True)
@@ -84,14 +94,15 @@ class ArmStats:
 
 
 def build_prior(stats: Iterable[ArmStats], n_arms: int, kind: str = "all", category: str | None = None,
-                *, min_std: float = 0.02) -> ArmPrior:
-    """The All-Garment (``kind="all"``) or Category (``kind="category"``, for ``category``) prior.
+                *, min_std: float = 0.02, std_mode: str = "between") -> ArmPrior:
+    """The All-Garment (``kind="all"``) or Category (``kind="category"``, for ``category``) prior, its
+    std as ``std_mode`` says (module docstring).
 
     For "all", ``category`` is ignored (the runner may pass the test garment's anyway).
     """
     stats = list(stats)
-    if kind not in KINDS:
-        raise ValueError(f"prior kind must be one of {', '.join(KINDS)}, got {kind!r}")
+    one_of("prior kind", kind, KINDS)
+    one_of("prior std mode", std_mode, PRIOR_STD_MODES)
     if not isinstance(n_arms, int) or isinstance(n_arms, bool) or n_arms < 1:
         raise ValueError(f"n_arms must be a whole number >= 1, got {n_arms!r}")
     if not (math.isfinite(min_std) and min_std > 0):
@@ -117,12 +128,30 @@ def build_prior(stats: Iterable[ArmStats], n_arms: int, kind: str = "all", categ
     means = [UNINFORMED_MEAN] * n_arms
     stds = [UNINFORMED_STD] * n_arms
     for arm in range(n_arms):
-        m = _garment_means([s for s in stats if s.arm == arm])
+        records = [s for s in stats if s.arm == arm]
+        m = _garment_means(records)
         if m.size == 0:
             continue
         means[arm] = float(m.mean())
-        stds[arm] = max(float(m.std(ddof=1)), min_std) if m.size > 1 else UNINFORMED_STD
-    return ArmPrior(tuple(means), tuple(stds), kind)
+        if std_mode == "between":
+            spread = float(m.std(ddof=1)) if m.size > 1 else None
+        else:
+            spread = _pooled_trial_std(records)
+        stds[arm] = UNINFORMED_STD if spread is None else max(spread, min_std)
+    return ArmPrior(tuple(means), tuple(stds), kind, std_mode)
+
+
+def _pooled_trial_std(records: list[ArmStats]) -> float | None:
+    """Sample std of all the records' trials together, from each record's n, mean and std (the law of
+    total variance); None for a single trial."""
+    n = np.array([r.n for r in records], dtype=float)
+    if n.sum() < 2:
+        return None
+    mean = np.array([r.mean for r in records])
+    std = np.array([r.std for r in records])
+    grand = float(np.sum(n * mean) / n.sum())
+    ss = float(np.sum((n - 1) * std**2) + np.sum(n * (mean - grand) ** 2))
+    return float(np.sqrt(ss / (n.sum() - 1)))
 
 
 def _garment_means(records: list[ArmStats]) -> np.ndarray:

@@ -35,8 +35,10 @@ class FailureCode(enum.StrEnum):
 class Phase(enum.StrEnum):
     MAB = "mab"
     CEM = "cem"
+    MODEL = "model"  # flings of CEM's final action that estimate its coverage distribution
     BASELINE = "baseline"
     EXECUTION = "execution"
+    EVALUATION = "evaluation"  # a finished session's flings of its MAB-best and final actions (Table 1)
     DONE = "done"
 
 

@@ -60,14 +60,14 @@ def stats_by_category(store: Store, *, n_arms: int | None = None) -> dict[str, l
 
 
 def prior_for(store: Store, n_arms: int, kind: str, category: str | None = None, *,
-              exclude_garment: str | None = None) -> ArmPrior:
+              exclude_garment: str | None = None, std_mode: str = "between") -> ArmPrior:
     """The prior a new session starts from: ``uninformed``, ``all`` (every training garment) or
-    ``category`` (training garments of ``category``).  ``exclude_garment`` leaves the garment being
-    learned out of its own prior."""
+    ``category`` (training garments of ``category``), its std as ``std_mode`` says
+    (``core.priors``).  ``exclude_garment`` leaves the garment being learned out of its own prior."""
     if kind == "uninformed":
         return ArmPrior.uninformed(n_arms)
     stats = arm_stats(store, n_arms=n_arms, exclude_garment=exclude_garment)
-    return build_prior(stats, n_arms, kind, category)
+    return build_prior(stats, n_arms, kind, category, std_mode=std_mode)
 
 
 def _mean(c: list[float]) -> float:

@@ -108,6 +108,13 @@ MIGRATIONS: tuple[tuple[int, str, tuple[str, ...]], ...] = (
             token TEXT NOT NULL
         ) STRICT""",
     )),
+    # Trials may now be in the phases 'model' and 'evaluation' and session configurations carry more
+    # settings (core.runner.SessionConfig.from_dict reads the older ones); a FlingLab of version 1
+    # would misread both, so it is refused by the version check.  The index serves evaluation rows and
+    # the prior library, which read trials by phase.
+    (2, "trials by phase; model and evaluation phases", (
+        "CREATE INDEX trials_phase ON trials(session_id, phase)",
+    )),
 )
 SCHEMA_VERSION = MIGRATIONS[-1][0]
 INITIAL_SNAPSHOT_IDX = -1

@@ -27,13 +27,13 @@ import sqlite_utils
 
 from core.params import ParamSpace
 from core.protocols import TrialStatus
+from core.vocabulary import GARMENT_ROLES
 from sessions.errors import ReadOnlyDatabase, StoreError, UnknownGarment, UnknownSession, translated
 from sessions.lock import LockHolder, SessionLock, lock_state, read_holder
 from sessions.log import SqliteTrialLog, dump_json, write_png
 from sessions.paths import data_dir_for, describe_locations, resolve_db_path
 from sessions.schema import SESSION_STATUSES, connect, inspect_existing, migrate, write_transaction
 
-GARMENT_ROLES = ("train", "test")
 _GARMENT_COLUMNS = "id, name, category, role, notes, created_at"
 
 
@@ -299,17 +299,21 @@ class Store:
         if cur.rowcount == 0:
             raise UnknownSession(f"no session {session_id} in {self.path}", self.path)
 
-    def open_log(self, session_id: int, writer: bool = True, *, take_over: bool = False) -> SqliteTrialLog:
+    def open_log(self, session_id: int, writer: bool = True, *, take_over: bool = False,
+                 evaluate: bool = False) -> SqliteTrialLog:
         """The trial log of a session.  ``writer=True`` takes the single-writer lock (raises
         :class:`sessions.lock.SessionLocked` naming the holder; ``take_over=True`` takes a stale lock
-        left by a dead process) and marks the session ``running``."""
+        left by a dead process) and marks the session ``running``.  A finished session takes a writer
+        only with ``evaluate=True``: its evaluation trials (``core.evaluation``) are appended to it."""
         session_id = int(session_id)
         info = self.get_session(session_id)
         if not writer:
             return SqliteTrialLog(self, session_id, None)
-        if info.status in ("finished", "aborted"):
+        if info.status == "aborted" or (info.status == "finished" and not evaluate):
             raise StoreError(f"session {session_id} in {self.path} is {info.status}; it can be opened "
-                             "read-only (writer=False) but not appended to", self.path)
+                             "read-only (writer=False) but not appended to"
+                             + (" (a finished one takes evaluation trials)" if info.status == "finished"
+                                else ""), self.path)
         lock = SessionLock.acquire(self.db, self.path, self.data_dir, session_id, take_over=take_over)
         try:
             self.set_session_status(session_id, "running")

@@ -75,7 +75,8 @@ def test_records_round_trip_through_plain_data():
 @pytest.mark.parametrize("kwargs, message", [
     ({"kind": "category", "category": "hat"}, "no training records for category 'hat'.*jeans, towel"),
     ({"kind": "category"}, "no training records for category None"),
-    ({"kind": "garment"}, "prior kind must be one of all, category"),
+    ({"kind": "garment"}, "prior kind: .garment. is not one of all, category"),
+    ({"std_mode": "median"}, "prior std mode: .median. is not one of between, pooled"),
     ({"n_arms": 2}, "garment 'jeans-1' names arm 2, but the grid has 2 arms"),
     ({"n_arms": 0}, "n_arms must be"),
     ({"min_std": 0.0}, "min_std must be finite and > 0"),

@@ -79,7 +79,7 @@ class SimulatedCrash(BaseException):
 
 def small_config(**kw) -> SessionConfig:
     base = {"stop": TrainingStopRule(ei_threshold=0.02, max_trials=25),
-            "cem": CEMConfig(samples=3, elites=2, iterations=2), "repeats": 2,
+            "cem": CEMConfig(samples=3, elites=2, iterations=2), "cem_repeats": 2, "baseline_repeats": 2,
             "execution": {"rule": "zscore", "z": 0.5, "budget": 4}, "seed": 3}
     base.update(kw)
     return SessionConfig(**base)
@@ -97,9 +97,12 @@ def test_mab_cem_execution_runs_to_done_with_phases_in_order():
     view = runner.run()
     assert view.finished and runner.plan.phase is Phase.DONE
     phases = [r.phase for r in runner.records]
-    first = {p: phases.index(p) for p in (Phase.MAB, Phase.CEM, Phase.EXECUTION)}
-    assert first[Phase.MAB] < first[Phase.CEM] < first[Phase.EXECUTION]
+    first = {p: phases.index(p) for p in (Phase.MAB, Phase.CEM, Phase.MODEL, Phase.EXECUTION)}
+    assert first[Phase.MAB] < first[Phase.CEM] < first[Phase.MODEL] < first[Phase.EXECUTION]
     assert phases.count(Phase.CEM) == 2 * 3 * 2  # iterations x samples x repeats
+    assert phases.count(Phase.MODEL) == 3  # model_trials, all of the executed action
+    executed = runner.plan.exec_params
+    assert all(r.params == executed for r in runner.records if r.phase in (Phase.MODEL, Phase.EXECUTION))
     assert 1 <= phases.count(Phase.EXECUTION) <= 4
     # CEM stays inside the chosen arm's cell
     cell = runner.plan.bandit.arms[runner.plan.cem_arm].bounds
@@ -109,7 +112,7 @@ def test_mab_cem_execution_runs_to_done_with_phases_in_order():
     kinds = [type(e) for e in events]
     assert kinds.count(TrialFinished) == len(runner.records)
     changes = [e.phase for e in events if isinstance(e, PhaseChanged)]
-    assert changes == [Phase.CEM, Phase.EXECUTION, Phase.DONE]
+    assert changes == [Phase.CEM, Phase.MODEL, Phase.EXECUTION, Phase.DONE]
     assert isinstance(events[-1], SessionFinished)
     assert runner.step() is None
 
@@ -248,7 +251,8 @@ def test_abort_stops_the_arm_and_records_the_trial_as_stopped():
 
 @pytest.mark.parametrize("algorithm", ["random", "bo", "cem"])
 def test_baselines_run_to_their_cap_without_execution(algorithm):
-    config = small_config(algorithm=algorithm, baseline_trials=6, repeats=1 if algorithm != "cem" else 2)
+    config = small_config(algorithm=algorithm, baseline_trials=6,
+                          baseline_repeats=1 if algorithm != "cem" else 2)
     runner = make_runner(config, SyntheticLandscape())
     runner.run()
     assert runner.finished
@@ -261,8 +265,9 @@ def test_config_round_trips_and_bad_settings_are_named():
     assert SessionConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
     with pytest.raises(ValueError, match="algorithm"):
         SessionConfig(algorithm="genetic")
-    with pytest.raises(ValueError, match="repeats"):
-        SessionConfig(repeats=0)
+    for name in ("cem_repeats", "baseline_repeats", "model_trials"):
+        with pytest.raises(ValueError, match=name):
+            SessionConfig(**{name: 0})
     with pytest.raises(ValueError, match="unknown session setting"):
         SessionConfig.from_dict({"sed": 1})
     with pytest.raises(ValueError, match="unknown execution stop rule"):

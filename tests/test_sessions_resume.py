@@ -25,7 +25,7 @@ from sessions.testing import drive, fork_resume, synthetic_pair
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = SessionConfig(algorithm="mab+cem", stop=TrainingStopRule(max_trials=6),
-                       cem=CEMConfig(samples=3, elites=2, iterations=1), repeats=2,
+                       cem=CEMConfig(samples=3, elites=2, iterations=1), cem_repeats=2,
                        execution={"rule": "zscore", "z": 1.0, "budget": 3}, seed=7)
 
 
@@ -43,7 +43,7 @@ def reference(tmp_path_factory):
             drive(SessionRunner(CONFIG, *synthetic_pair(CONFIG.seed, [], move_s=0.0), log))
             records = log.records()
     # The scenario must exercise failures and every phase, or the comparison below proves little.
-    assert {r.phase for r in records} == {Phase.MAB, Phase.CEM, Phase.EXECUTION}
+    assert {r.phase for r in records} == {Phase.MAB, Phase.CEM, Phase.MODEL, Phase.EXECUTION}
     assert any(r.status is TrialStatus.FAILED for r in records)
     return records
 

@@ -35,17 +35,10 @@ from functools import cache
 
 import numpy as np
 
+from core.vocabulary import CATEGORIES, DEFAULT_GRASP, TSHIRT_GRASP_STUDY  # noqa: F401 (re-exported)
 from robot.sim.cloth import ClothMaterial, triangle_areas
 
-CATEGORIES: tuple[str, ...] = ("towel", "tshirt", "longsleeve", "dress", "sweatpants", "jeans")
-N_TRAIN = 5
-
-# The paper's default grasp per category (section "Workspace Definition").
-DEFAULT_GRASP = {"towel": "centre_top", "tshirt": "back_collar", "longsleeve": "back_collar",
-                 "dress": "back_collar", "sweatpants": "waist_back_centre", "jeans": "waist_back_centre"}
-# The T-shirt grasp study (section "Results for Different Grasp Points"), in the paper's order.
-TSHIRT_GRASP_STUDY = ("back_collar", "sleeve_hem", "sleeve_joint", "shoulder", "side_seam",
-                      "bottom_centre_1layer", "bottom_centre_2layer", "bottom_corner")
+N_TRAIN = 5  # training garments per category (paper: "the training set G_train includes 5 garments")
 
 # The jaws (the paper leaves the gripper open): pads 4 cm wide holding the cloth 1.5 cm deep, as a
 # 3 x 2 grid of material points per layer held.
