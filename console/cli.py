@@ -57,14 +57,11 @@ def build_parser() -> argparse.ArgumentParser:
                      help="no console; rich progress on the terminal")
     run.add_argument("--garment", default="towel-test", help="twin garment name, or a name for a real one")
     run.add_argument("--category", default=None, help="garment category (real garments)")
-    run.add_argument("--algorithm", default="mab+cem",
-                     choices=("mab+cem", "mab", "cem", "bo", "random"))
-    run.add_argument("--repeats", type=int, default=None, help="repetitions per action (baselines)")
-    run.add_argument("--prior", default="uninformed", choices=("uninformed", "all", "category"))
-    run.add_argument("--max-trials", type=int, default=None, help="cap on MAB / baseline trials")
-    run.add_argument("--seed", type=int, default=0)
+    run.add_argument("--role", default=None, help="train or test (real garments; twin garments have theirs)")
+    _add_session_settings(run)
     run.add_argument("--session", default=None, help="resume this session id instead of starting one")
     run.add_argument("--json", action="store_true", help="print a JSON summary at the end")
+    _add_evaluate_command(sub)
 
     bench = sub.add_parser("bench", help="print speed and memory figures",
                            description="TARGET's benchmarks; 'flinglab bench TARGET --help' lists options.")
@@ -82,6 +79,33 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--out", default=None, help="output file (default: stdout)")
     export.add_argument("--db", default=argparse.SUPPRESS, help="session database (as for the console)")
     return parser
+
+
+def _add_session_settings(p: argparse.ArgumentParser) -> None:
+    """Every learning setting (console.settings.FIELDS): parsed there, so that the CLI and the console's
+    form accept and refuse the same values, each error naming the option."""
+    from console.settings import FIELDS
+
+    group = p.add_argument_group("learning settings (default: the protocol's)")
+    for f in FIELDS:
+        group.add_argument(f.flag, dest=f.key, default=None, metavar=f.key.split("_")[-1].upper(),
+                           help=f.help.replace("%", "%%"))
+    # Retired: each set two things (console.headless.RETIRED_OPTIONS says which option to use now).
+    group.add_argument("--max-trials", dest="max_trials", default=None, help=argparse.SUPPRESS)
+    group.add_argument("--repeats", dest="repeats", default=None, help=argparse.SUPPRESS)
+
+
+def _add_evaluate_command(sub) -> None:
+    ev = sub.add_parser("evaluate", help="Table 1: fling a finished session's MAB-best and final actions",
+                        description="Evaluation runs (the paper's Table 1): --n flings of the action MAB "
+                                    "identified and of the final (MAB+CEM) action, interleaved, stored as "
+                                    "trials of the session (resumable: run it again to go on), then mean "
+                                    "+- std of each and Welch's t-test p.")
+    _add_backend_options(ev, top=False)
+    ev.add_argument("session", help="session id (a finished session)")
+    ev.add_argument("--action", default="both", help="mab-best, final or both (default both)")
+    ev.add_argument("--n", default="20", help="flings per action (default 20, the paper's)")
+    ev.add_argument("--json", action="store_true", help="print the row as JSON")
 
 
 def run_bench(target: str, options: Sequence[str]) -> int:
@@ -119,6 +143,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             from console.headless import run_headless
 
             return run_headless(args)
+        if args.command == "evaluate":
+            from console.headless import evaluate_headless
+
+            return evaluate_headless(args)
         if args.command == "bench":
             return run_bench(args.target, args.options)
         if args.command == "emulate-ur":

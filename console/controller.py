@@ -17,57 +17,21 @@ from typing import Any
 import numpy as np
 
 from console.backends import Backend, BackendOptions, build_backend
+from console.settings import SessionSettings, SettingsError, to_config
 from core.protocols import TrialRecord
+from core.vocabulary import EXECUTION_RULES
+
+__all__ = ["Controller", "GarmentChoice", "SessionSettings", "SettingsError"]
 
 HSV_FIELDS = (("h_lo", 179), ("h_hi", 179), ("s_lo", 255), ("s_hi", 255), ("v_lo", 255), ("v_hi", 255))
-EXECUTION_RULES = ("zscore", "one_step_ei", "budget_ei")  # core.stopping rule names
-# Failures after which nothing should move until a person has looked: the runner is paused.
-
-
-class SettingsError(ValueError):
-    """An operator entry is invalid; the message names the field and the value."""
 
 
 @dataclass(frozen=True)
 class GarmentChoice:
     name: str
     category: str
-    role: str  # "train" | "test"
+    role: str  # core.vocabulary.GARMENT_ROLES
     grasp_point: str
-
-
-@dataclass(frozen=True)
-class SessionSettings:
-    algorithm: str = "mab+cem"
-    prior: str = "uninformed"
-    max_trials: int = 50
-    ei_threshold: float = 0.015
-    execution_rule: str = "zscore"
-    seed: int = 0
-
-    @classmethod
-    def parse(cls, *, algorithm: str, prior: str, max_trials: str, ei_threshold_pct: str, execution_rule: str,
-              seed: str) -> SessionSettings:
-        try:
-            cap = int(max_trials)
-        except ValueError:
-            raise SettingsError(f"trial cap: {max_trials!r} is not a whole number") from None
-        if cap < 1:
-            raise SettingsError(f"trial cap: must be at least 1, got {cap}")
-        try:
-            thr = float(ei_threshold_pct)
-        except ValueError:
-            raise SettingsError(f"EI threshold: {ei_threshold_pct!r} is not a number") from None
-        if not 0 < thr < 100:
-            raise SettingsError(f"EI threshold: must be between 0 and 100 %, got {thr:g}")
-        try:
-            seed_v = int(seed)
-        except ValueError:
-            raise SettingsError(f"seed: {seed!r} is not a whole number") from None
-        if execution_rule not in EXECUTION_RULES:
-            raise SettingsError(f"execution stop rule: {execution_rule!r} is not one of "
-                                f"{', '.join(EXECUTION_RULES)}")
-        return cls(algorithm, prior, cap, thr / 100.0, execution_rule, seed_v)
 
 
 @dataclass(frozen=True)
@@ -206,7 +170,10 @@ class Controller:
 
         return list(garment_library())
 
-    def choose_garment(self, garment: GarmentChoice, settings: SessionSettings) -> None:
+    def choose_garment(self, garment: GarmentChoice, settings: SessionSettings, *, names: str = "label"
+                       ) -> None:
+        """The garment and the settings for a new session; the settings' protocol defaults to the
+        garment's role.  Raises SettingsError naming the field (``names="flag"``: the CLI option)."""
         if self.options.robot == "twin":
             spec = next((g for g in self.garment_library() if g.name == garment.name), None)
             if spec is None:
@@ -218,6 +185,7 @@ class Controller:
             if garment.grasp_point not in spec.grasp_points:
                 raise SettingsError(f"grasp point: {spec.name!r} has no {garment.grasp_point!r}; it has "
                                     f"{', '.join(spec.grasp_points)}")
+        settings = settings.resolved(garment.role, names=names)
         self._make_config(settings, garment)  # fail here, on the form, not after calibration
         if self.garment is None or garment.name != self.garment.name:
             self._calibration, self._quality, self._flat_frame, self._region = None, None, None, None
@@ -408,10 +376,8 @@ class Controller:
         g = self.garment
         if g is None:
             return ""
-        s = self.settings
-        return (f"{g.name} ({g.category}, {g.role}) · grasp: {g.grasp_point} · {s.algorithm}, "
-                f"prior {s.prior}, cap {s.max_trials}, EI < {s.ei_threshold * 100:g}% · "
-                f"execution {s.execution_rule} · seed {s.seed} · {self.backend_label}")
+        return (f"{g.name} ({g.category}, {g.role}) · grasp: {g.grasp_point} · {self.settings.summary()} · "
+                f"{self.backend_label}")
 
     def safety_limits_text(self) -> str:
         backend = self.backend
@@ -421,31 +387,22 @@ class Controller:
 
     # -- sessions -----------------------------------------------------------------------------------
     def _make_config(self, settings: SessionSettings, garment: GarmentChoice):
-        from core.bandit import TrainingStopRule
-        from core.runner import SessionConfig
+        from core.params import ParamSpace
 
-        base = SessionConfig(algorithm=settings.algorithm,
-                             stop=TrainingStopRule(ei_threshold=settings.ei_threshold,
-                                                   max_trials=settings.max_trials),
-                             execution={"rule": settings.execution_rule, "budget": 10}, seed=settings.seed)
-        d = base.to_dict()
-        _deep_update(d, self.config_overrides)
-        try:
-            config = SessionConfig.from_dict(d)
-        except (ValueError, TypeError) as exc:
-            raise SettingsError(f"session settings: {exc}") from exc
+        prior = None
         if settings.prior != "uninformed":
-            config = replace(config, prior=self._informed_prior(settings.prior, garment, config))
-        return config
+            prior = self._informed_prior(settings, garment, ParamSpace.paper(settings.dims).n_arms)
+        return to_config(settings, prior, self.config_overrides)
 
-    def _informed_prior(self, kind: str, garment: GarmentChoice, config):
+    def _informed_prior(self, settings: SessionSettings, garment: GarmentChoice, n_arms: int):
         """All-Garment or Category prior from the finished training sessions in this database (the
         garment being learned left out of its own prior)."""
         from sessions.priors import prior_for
 
+        kind = settings.prior
         try:
-            return prior_for(self.store, config.space.n_arms, kind,
-                             garment.category if kind == "category" else None, exclude_garment=garment.name)
+            return prior_for(self.store, n_arms, kind, garment.category if kind == "category" else None,
+                             exclude_garment=garment.name, std_mode=settings.prior_std)
         except ValueError as exc:
             raise SettingsError(f"prior {kind!r}: {exc}") from exc
 
@@ -468,10 +425,11 @@ class Controller:
         self._open(sid, config, backend, self._calibration, self._region)
         return sid
 
-    def open_session(self, session_id: int, *, take_over: bool = False) -> None:
+    def open_session(self, session_id: int, *, take_over: bool = False, evaluate: bool = False) -> None:
         """Resume an unfinished session (its backend rebuilt on the same garment), or open a finished
-        one for review.  Raises ``sessions.lock.SessionLocked`` naming the holder when another console
-        has it, or, ``stale``, when a dead process left it (``take_over=True`` then takes it)."""
+        one for review -- or, ``evaluate=True``, to run its evaluation trials (``start_evaluation``).
+        Raises ``sessions.lock.SessionLocked`` naming the holder when another console has it, or,
+        ``stale``, when a dead process left it (``take_over=True`` then takes it)."""
         from core.runner import SessionConfig, SessionRunner
         from vision.calibration import HSVCalibration
         from vision.table import TableRegion
@@ -480,7 +438,7 @@ class Controller:
         info = self.store.get_session(session_id)
         config = SessionConfig.from_dict(info.config)
         self.garment = GarmentChoice(info.garment, info.category, info.role, info.grasp_point)
-        if info.status in ("finished", "aborted"):
+        if info.status == "aborted" or (info.status == "finished" and not evaluate):
             log = _ReviewLog(self.store.open_log(session_id, writer=False))
             self.runner = SessionRunner(config, _NoExecutor(), _NoSensor(), log)
             self.log, self.session_id, self.read_only = log, session_id, True
@@ -493,12 +451,13 @@ class Controller:
         region = TableRegion.from_dict(stored.table_region) if stored.table_region else calibration.region
         self.settings = replace(self.settings, seed=config.seed)
         backend = self.ensure_backend()
-        self._open(session_id, config, backend, calibration, region, take_over=take_over)
+        self._open(session_id, config, backend, calibration, region, take_over=take_over, evaluate=evaluate)
 
-    def _open(self, sid: int, config, backend: Backend, calibration, region, take_over: bool = False) -> None:
+    def _open(self, sid: int, config, backend: Backend, calibration, region, take_over: bool = False,
+              evaluate: bool = False) -> None:
         from core.runner import SessionRunner
 
-        log = self.store.open_log(sid, writer=True, take_over=take_over)
+        log = self.store.open_log(sid, writer=True, take_over=take_over, evaluate=evaluate)
         try:
             sensor = backend.make_sensor(calibration, region)
             self.runner = SessionRunner(config, backend.executor, sensor, log, on_event=self._on_event)
@@ -513,8 +472,11 @@ class Controller:
         return f"session {sid} · {g.name} ({g.category}, {g.role}) · grasp {g.grasp_point}"
 
     def close_session(self) -> None:
-        """Release the writer lock (a running session is left paused, resumable)."""
+        """Release the writer lock (a running session is left paused, resumable; a finished one opened
+        for evaluation and left without an evaluation to run stays finished)."""
         if self.log is not None:
+            if not self.read_only and self.runner is not None and self.runner.finished:
+                self.log.set_status("finished", self.runner.plan.finish_reason)
             self.log.close()
         self.log, self.runner, self.session_id, self.read_only = None, None, None, False
 
@@ -543,6 +505,23 @@ class Controller:
 
     def step(self) -> TrialRecord | None:
         return self.runner.step()
+
+    def start_evaluation(self, actions: tuple[str, ...], n: int) -> None:
+        """Evaluation trials of the open session (opened with ``evaluate=True``, or resumed in its
+        evaluation): ``n`` flings of each of ``actions`` (``core.vocabulary.EVALUATION_ACTIONS``)."""
+        if self.runner is None or self.read_only:
+            raise SettingsError("open the session for evaluation first")
+        try:
+            self.runner.start_evaluation(tuple(actions), n)
+        except ValueError as exc:
+            raise SettingsError(f"evaluate session {self.session_id}: {exc}") from exc
+        self.log.set_status("running")
+
+    def table1_row(self):
+        """The open session's Table 1 row (``sessions.evaluation.table1_row``)."""
+        from sessions.evaluation import table1_row
+
+        return table1_row(self.store, self.session_id)
 
     def resume_running(self) -> None:
         """Clear a pause (after a stop, a protective stop recovered, or the operator's pause)."""
@@ -601,14 +580,6 @@ class _NoExecutor:
 class _NoSensor:
     def measure(self):
         raise RuntimeError("a finished session opened for review measures nothing")
-
-
-def _deep_update(d: dict, overrides: dict) -> None:
-    for k, v in overrides.items():
-        if isinstance(v, dict) and isinstance(d.get(k), dict):
-            _deep_update(d[k], v)
-        else:
-            d[k] = v
 
 
 def _when(ts: float | None) -> str:

@@ -15,13 +15,24 @@ from rich.console import Console
 
 from console.backends import BackendError, BackendOptions, build_backend
 from console.controller import Controller, GarmentChoice, SessionSettings, SettingsError
+from core.vocabulary import CATEGORIES, DEFAULT_GRASP, EVALUATION_ACTIONS, GARMENT_ROLES, PROTOCOL_TEXT
+
+RETIRED_OPTIONS = {
+    "max_trials": "--max-trials set only the MAB cap; use --mab-trials (MAB cap) or --baseline-trials "
+                  "(baseline budget)",
+    "repeats": "--repeats set both the CEM refinement's and the baselines' repeats; use --cem-repeats or "
+               "--baseline-repeats",
+}
 
 
 def settings_from_args(args) -> SessionSettings:
-    base = SessionSettings()
-    return SessionSettings(algorithm=args.algorithm, prior=args.prior,
-                           max_trials=args.max_trials or base.max_trials, ei_threshold=base.ei_threshold,
-                           execution_rule=base.execution_rule, seed=args.seed)
+    """The session settings of ``run``'s options (``console.settings.FIELDS``); errors name the option."""
+    from console.settings import FIELDS
+
+    for key, why in RETIRED_OPTIONS.items():
+        if getattr(args, key, None) is not None:
+            raise SettingsError(why)
+    return SessionSettings.parse({f.key: getattr(args, f.key, None) for f in FIELDS}, names="flag")
 
 
 def garment_from_args(ctl: Controller, args) -> GarmentChoice:
@@ -34,18 +45,22 @@ def garment_from_args(ctl: Controller, args) -> GarmentChoice:
                             "tshirt-train-1)")
     if not args.category:
         raise SettingsError(f"--category: needed for the real garment {args.garment!r}")
-    from console.guidance import GRASP_POINTS
+    if args.category not in CATEGORIES:
+        raise SettingsError(f"--category: {args.category!r} is not one of {', '.join(CATEGORIES)}")
+    role = getattr(args, "role", None) or "test"
+    if role not in GARMENT_ROLES:
+        raise SettingsError(f"--role: {role!r} is not one of {', '.join(GARMENT_ROLES)}")
+    return GarmentChoice(args.garment, args.category, role, DEFAULT_GRASP[args.category])
 
-    if args.category not in GRASP_POINTS:
-        raise SettingsError(f"--category: {args.category!r} is not one of {', '.join(GRASP_POINTS)}")
-    return GarmentChoice(args.garment, args.category, "test", GRASP_POINTS[args.category][0])
 
-
-def prepare_new_session(ctl: Controller, args) -> int:
+def prepare_new_session(ctl: Controller, args, err: Console | None = None) -> int:
+    settings = settings_from_args(args)  # every option checked before the garment or the arm is touched
     garment = garment_from_args(ctl, args)
-    if args.repeats is not None:
-        ctl.config_overrides["repeats"] = args.repeats
-    ctl.choose_garment(garment, settings_from_args(args))
+    ctl.choose_garment(garment, settings, names="flag")
+    if err is not None:
+        chosen = ctl.settings
+        how = "chosen with --protocol" if settings.protocol else f"from the garment's role ({garment.role})"
+        err.print(f"protocol [b]{chosen.protocol}[/b] ({how}): {PROTOCOL_TEXT[chosen.protocol]}")
     if ctl.options.robot == "twin":
         ctl.auto_calibrate()  # the twin lays its garment flat; the same vision code fits the ranges
     else:
@@ -93,14 +108,14 @@ def summary(ctl: Controller, wall_s: float, status: str) -> dict:
         "garment": ctl.garment.name if ctl.garment else None, "backend": ctl.options.robot,
         "n_trials": view.n_trials, "n_counted": view.n_counted, "trials_by_phase": phases,
         "phase": view.phase.value, "finish_reason": view.finish_reason, "paused_reason": view.paused_reason,
-        "best_arm": view.best_arm, "best_params": view.best_params,
+        "protocol": view.protocol, "best_arm": view.best_arm, "best_params": view.best_params,
         "execution_coverages": [list(e) for e in view.exec_coverages],
         "max_coverage": max((r.coverage for r in records if r.counts), default=None),
         "wall_s": round(wall_s, 3),
     }
 
 
-def open_for_resume(ctl: Controller, session_id: int, err: Console) -> None:
+def open_for_resume(ctl: Controller, session_id: int, err: Console, *, evaluate: bool = False) -> None:
     """Open a session to resume it.  A lock left by a dead process on this host is taken over, saying so
     (asking ``--session`` is the operator's decision to resume); a live holder or one on another host
     is refused with the holder named."""
@@ -109,12 +124,12 @@ def open_for_resume(ctl: Controller, session_id: int, err: Console) -> None:
     from sessions.lock import SessionLocked
 
     try:
-        ctl.open_session(session_id)
+        ctl.open_session(session_id, evaluate=evaluate)
     except SessionLocked as exc:
         if not (exc.stale and exc.holder is not None and exc.holder.host == socket.gethostname()):
             raise RuntimeError(str(exc)) from exc
         err.print(f"[yellow]{exc}[/yellow]\n[yellow]taking the stale lock over[/yellow]")
-        ctl.open_session(session_id, take_over=True)
+        ctl.open_session(session_id, take_over=True, evaluate=evaluate)
 
 
 def run_headless(args, *, backend_factory=build_backend, config_overrides: dict | None = None,
@@ -144,7 +159,7 @@ def run_headless(args, *, backend_factory=build_backend, config_overrides: dict 
                 err.print(f"resuming: {ctl.runner.paused_reason}")
                 ctl.resume_running()
         else:
-            prepare_new_session(ctl, args)
+            prepare_new_session(ctl, args, err)
             err.print(f"session {ctl.session_id}: {ctl.session_title}")
         if not ctl.read_only:
             while ctl.step() is not None:
@@ -167,4 +182,88 @@ def run_headless(args, *, backend_factory=build_backend, config_overrides: dict 
                   f"flinglab run --headless --session {result['session']}[/yellow]")
     if args.json:
         print(json.dumps(result, indent=2, default=float))
+    return 0 if status == "finished" else 3
+
+
+def evaluation_actions(action: str) -> tuple[str, ...]:
+    """``--action`` -> the actions to evaluate: ``mab-best``, ``final`` or ``both``."""
+    if action == "both":
+        return EVALUATION_ACTIONS
+    if action not in EVALUATION_ACTIONS:
+        raise SettingsError(f"--action: {action!r} is not one of {', '.join(EVALUATION_ACTIONS)}, both")
+    return (action,)
+
+
+def evaluation_count(raw: object) -> int:
+    try:
+        n = int(str(raw))
+    except ValueError:
+        raise SettingsError(f"--n: {raw!r} is not a whole number") from None
+    if n < 2:
+        raise SettingsError(f"--n: at least 2 flings per action (a std needs two), got {n}")
+    return n
+
+
+def evaluate_headless(args, *, backend_factory=build_backend, twin_overrides: dict | None = None) -> int:
+    """``flinglab evaluate SESSION``: the paper's Table 1 evaluation of a finished session -- ``--n``
+    flings of the MAB-identified action and of the final one, interleaved, as trials of the session
+    (phase ``evaluation``; resumable: running it again goes on), then the Table 1 row.
+
+    Exit codes as ``run --headless``: 0 done, 3 paused (resume with the same command), 2 bad options,
+    130 interrupted."""
+    err = Console(stderr=True)
+    try:
+        actions = evaluation_actions(args.action)
+        n = evaluation_count(args.n)
+        session_id = int(args.session)
+        options = BackendOptions(robot=args.robot, host=args.host, camera=args.camera,
+                                 twin_overrides=dict(twin_overrides or {}))
+    except (SettingsError, BackendError) as exc:
+        err.print(f"[red]flinglab: {exc}[/red]")
+        return 2
+    except ValueError:
+        err.print(f"[red]flinglab: SESSION: {args.session!r} is not a session id (a whole number)[/red]")
+        return 2
+    ctl = Controller(options, args.db, backend_factory=backend_factory)
+    ctl.listeners.append(Progress(err))
+    t0 = time.perf_counter()
+    try:
+        err.print(f"database {ctl.locations()['database']} · {options.label}")
+        from core.protocols import Phase
+        from sessions.evaluation import stored_plan
+
+        phase = stored_plan(ctl.store, session_id).phase
+        if phase not in (Phase.DONE, Phase.EVALUATION):
+            raise SettingsError(f"session {session_id} has not finished learning (phase {phase.value}); "
+                                "evaluate it once it has")
+        open_for_resume(ctl, session_id, err, evaluate=True)
+        if ctl.read_only:
+            raise SettingsError(f"session {session_id} is "
+                                f"{ctl.store.get_session(session_id).status}: it cannot be evaluated")
+        if ctl.runner.paused:
+            err.print(f"resuming: {ctl.runner.paused_reason}")
+            ctl.resume_running()
+        ctl.start_evaluation(actions, n)
+        err.print(f"session {session_id}: {ctl.session_title} · {ctl.runner.plan.phase_reason}")
+        while ctl.step() is not None:
+            pass
+        status = "finished" if ctl.runner.finished else "paused"
+        row = ctl.table1_row()
+        paused_reason = ctl.runner.paused_reason
+    except KeyboardInterrupt:
+        ctl.stop()
+        err.print(f"[yellow]interrupted: the evaluation of session {session_id} is paused; run the same "
+                  "command to go on[/yellow]")
+        ctl.close()
+        return 130
+    except (SettingsError, BackendError, ValueError, RuntimeError, OSError) as exc:
+        err.print(f"[red]flinglab: {exc}[/red]")
+        ctl.close()
+        return 2
+    ctl.close()
+    if status == "paused":
+        err.print(f"[yellow]evaluation of session {session_id} paused: {paused_reason}; run the same "
+                  "command to go on[/yellow]")
+    print(json.dumps({**row.to_dict(), "status": status, "wall_s": round(time.perf_counter() - t0, 3)},
+                     indent=2, default=float) if args.json else row.text())
     return 0 if status == "finished" else 3

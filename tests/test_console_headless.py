@@ -11,7 +11,7 @@ from console.headless import run_headless
 from sessions.store import Store
 
 SHORT = {"stop": {"max_trials": 3, "ei_threshold": 0.5}, "cem": {"iterations": 1, "samples": 2, "elites": 1},
-         "cem_repeats": 1, "execution": {"rule": "zscore", "z": 1.0, "budget": 2}}
+         "cem_repeats": 1, "model_trials": 1, "execution": {"rule": "zscore", "z": 1.0, "budget": 2}}
 
 
 def headless_args(db, **kw):

@@ -33,6 +33,7 @@ from core.protocols import FailureCode, TrialStatus
 from sessions.store import Store
 
 SMALL = {"stop": {"max_trials": 6, "ei_threshold": 0.3}, "cem": {"iterations": 1}, "cem_repeats": 1,
+         "model_trials": 1,
          "execution": {"rule": "zscore", "z": 1.0, "budget": 3}}
 LONG = {**SMALL, "stop": {"max_trials": 20, "ei_threshold": 0.001}}
 SIZE = (100, 30)

@@ -24,6 +24,7 @@ from core.protocols import FailureCode
 SIZE = (100, 30)
 SNAP_DB = Path("/tmp/flinglab-snapshots/console.sqlite")
 SMALL = {"stop": {"max_trials": 6, "ei_threshold": 0.3}, "cem": {"iterations": 1}, "cem_repeats": 1,
+         "model_trials": 1,
          "execution": {"rule": "zscore", "z": 1.0, "budget": 3}}
 
 

@@ -25,7 +25,7 @@ from sessions.store import Store
 
 TWIN = {"refine": 0.6}
 SHORT = {"stop": {"max_trials": 4, "ei_threshold": 0.5}, "cem": {"iterations": 1, "samples": 3, "elites": 2},
-         "cem_repeats": 1, "execution": {"rule": "zscore", "z": 1.0, "budget": 2}}
+         "cem_repeats": 1, "model_trials": 1, "execution": {"rule": "zscore", "z": 1.0, "budget": 2}}
 SIZE = (100, 30)
 
 
