@@ -21,7 +21,7 @@ class Dashboard:
     trial_cap: int | None = None
     last_coverage: float | None = None
     best_arm: int | None = None
-    ei_threshold: float = 0.015
+    ei_threshold: float | None = 0.015  # None: the EI stop is off
     max_ei: float | None = None
     arms: tuple[ArmRow, ...] = ()
     cem_done: int = 0
@@ -47,7 +47,8 @@ class Dashboard:
                  else f"trial {self.n_trials} of {cap} in this phase")
         lines = [
             f"phase [b]{self.phase}[/b] · {self.state} · {count} · "
-            f"last coverage [b]{last}[/b] · max EI {ei} (stop < {self.ei_threshold * 100:.2f}%)",
+            f"last coverage [b]{last}[/b] · max EI {ei} ("
+            + ("no EI stop" if self.ei_threshold is None else f"stop < {self.ei_threshold * 100:.2f}%") + ")",
         ]
         if self.cem_text:
             lines.append(self.cem_text)

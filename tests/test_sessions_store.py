@@ -334,3 +334,42 @@ def test_a_damaged_trial_row_is_reported_with_the_file(store):
         store.db.execute("UPDATE trials SET params = '{}', phase = 'warp' WHERE idx = 0")
         with pytest.raises(StoreError, match="bad value 'warp'"):
             log.records()
+
+
+def test_a_version_1_database_and_its_session_configuration_load_and_resume(tmp_path, monkeypatch):
+    """A file written before the protocol settings existed: schema 1, a config with the single
+    ``repeats`` and no protocol, model or prior-std fields.  It migrates to the current schema, its
+    session loads with the old meaning and resumes; the version-1 code then refuses the file."""
+    import sessions.schema as schema
+    from core.runner import SessionConfig, SessionRunner
+    from sessions.testing import synthetic_pair
+
+    old_config = {"space": ParamSpace.paper().to_dict(), "algorithm": "mab+cem", "prior": None,
+                  "stop": {"ei_threshold": 0.015, "max_trials": 4, "min_trials": 1},
+                  "cem": {"samples": 2, "elites": 1, "iterations": 1, "init_std_frac": 0.25,
+                          "min_std_frac": 0.02, "smoothing": 0.0},
+                  "repeats": 2, "baseline_trials": 210, "execution": {"rule": "zscore", "z": 1.0, "budget": 2},
+                  "execution_episodes": 1, "noise_std0": 0.1, "noise_dof0": 3.0, "seed": 3}
+    path = tmp_path / "v1.sqlite"
+    v1 = schema.MIGRATIONS[:1]
+    with monkeypatch.context() as m:
+        m.setattr(schema, "MIGRATIONS", v1)
+        m.setattr(schema, "SCHEMA_VERSION", 1)
+        with Store(path) as s:
+            s.add_garment("towel-1", "towel", "test")
+            sid = s.create_session("towel-1", old_config, backend="synthetic")
+            assert s.schema_version == 1
+    with Store(path) as s:
+        assert s.schema_version == SCHEMA_VERSION >= 2
+        config = SessionConfig.from_dict(s.get_session(sid).config)
+        assert config.cem_repeats == config.baseline_repeats == 2 and config.protocol == "test"
+        with s.open_log(sid) as log:
+            runner = SessionRunner(config, *synthetic_pair(config.seed, [], move_s=0.0, fail_rate=0.0), log)
+            runner.run(max_trials=3)
+        with s.open_log(sid) as log:  # and again, from the log
+            resumed = SessionRunner(config, *synthetic_pair(config.seed, [], move_s=0.0, fail_rate=0.0), log)
+            assert len(resumed.records) == 3 and resumed.plan.bandit.n_trials == 3
+    monkeypatch.setattr(schema, "MIGRATIONS", v1)
+    monkeypatch.setattr(schema, "SCHEMA_VERSION", 1)
+    with pytest.raises(SchemaTooNew, match="schema version 2"):
+        Store(path)

@@ -43,7 +43,9 @@ class ArmTable(DataTable):
     def rows_shown(self) -> tuple[ArmRow, ...]:
         return self._rows
 
-    def set_arms(self, rows: Sequence[ArmRow], best: int | None, threshold: float) -> None:
+    def set_arms(self, rows: Sequence[ArmRow], best: int | None, threshold: float | None) -> None:
+        """``threshold`` None (no EI stop): the bars are drawn against the paper's 1.5 % for scale."""
+        threshold = PAPER_EI_THRESHOLD if threshold is None else threshold
         rows = tuple(rows)
         if rows == self._rows and best == self._best:
             return
@@ -57,6 +59,9 @@ class ArmTable(DataTable):
                 ei_bar(r.ei, threshold, self.BAR_CELLS),
                 key=str(r.index),
             )
+
+
+PAPER_EI_THRESHOLD = 0.015
 
 
 def ei_bar(ei: float, threshold: float, cells: int) -> Text:

@@ -14,7 +14,8 @@ from textual.widgets import Button, Footer, Input, Label, RadioButton, RadioSet,
 
 from console.components.title import TitleBar
 from console.controller import GarmentChoice, SessionSettings, SettingsError
-from console.guidance import CATEGORIES, GRASP_POINTS, GUIDANCE, grasp_label
+from console.guidance import GUIDANCE, grasp_label
+from core.vocabulary import ALGORITHMS, CATEGORIES, GRASP_POINTS, PRIOR_KINDS
 
 
 class GarmentScreen(Screen):
@@ -54,21 +55,21 @@ class GarmentScreen(Screen):
             yield Label("Learning settings", classes="hint")
             with Horizontal(classes="row"):
                 yield Label("algorithm", classes="field-label")
-                yield Select([(a, a) for a in ("mab+cem", "mab", "cem", "bo", "random")], id="algorithm",
-                             value=defaults.algorithm, allow_blank=False, compact=True)
+                yield Select([(a, a) for a in ALGORITHMS], id="algorithm",
+                             value=defaults.algorithm or ALGORITHMS[0], allow_blank=False, compact=True)
                 yield Label("prior", classes="field-label")
-                yield Select([(p, p) for p in ("uninformed", "all", "category")], id="prior",
+                yield Select([(p, p) for p in PRIOR_KINDS], id="prior",
                              value=defaults.prior, allow_blank=False, compact=True)
             with Horizontal(classes="row"):
                 yield Label("trial cap", classes="field-label")
-                yield Input(str(defaults.max_trials), id="max-trials", type="integer", compact=True)
+                yield Input(str(defaults.mab_trials), id="max-trials", type="integer", compact=True)
                 yield Label("EI threshold %", classes="field-label")
-                yield Input(f"{defaults.ei_threshold * 100:g}", id="ei-threshold", type="number",
-                            compact=True)
+                yield Input("1.5" if defaults.ei_threshold_pct is None else f"{defaults.ei_threshold_pct:g}",
+                            id="ei-threshold", compact=True)
             with Horizontal(classes="row"):
                 yield Label("exec stop rule", classes="field-label")
                 yield Select([(r, r) for r in ctl.execution_rules()], id="exec-rule",
-                             value=defaults.execution_rule, allow_blank=False, compact=True)
+                             value=defaults.execution_rule or "zscore", allow_blank=False, compact=True)
                 yield Label("seed", classes="field-label")
                 yield Input(str(defaults.seed), id="seed", type="integer", compact=True)
         yield Label("", id="garment-error", classes="form-error")
@@ -122,14 +123,16 @@ class GarmentScreen(Screen):
         role = "test" if self.query_one("#role-test", RadioButton).value else "train"
         garment = GarmentChoice(name=name, category=str(self.query_one("#category", Select).value),
                                 role=role, grasp_point=str(self.query_one("#grasp", Select).value))
-        settings = SessionSettings.parse(
-            algorithm=str(self.query_one("#algorithm", Select).value),
-            prior=str(self.query_one("#prior", Select).value),
-            max_trials=self.query_one("#max-trials", Input).value,
-            ei_threshold_pct=self.query_one("#ei-threshold", Input).value,
-            execution_rule=str(self.query_one("#exec-rule", Select).value),
-            seed=self.query_one("#seed", Input).value,
-        )
+        raw = {
+            "prior": str(self.query_one("#prior", Select).value),
+            "mab_trials": self.query_one("#max-trials", Input).value,
+            "seed": self.query_one("#seed", Input).value,
+        }
+        if role == "test":  # a training garment runs the training protocol (MAB only, no EI stop)
+            raw.update(algorithm=str(self.query_one("#algorithm", Select).value),
+                       ei_threshold_pct=self.query_one("#ei-threshold", Input).value,
+                       execution_rule=str(self.query_one("#exec-rule", Select).value))
+        settings = SessionSettings.parse(raw)
         return garment, settings
 
     @on(Button.Pressed, "#next")
