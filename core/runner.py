@@ -302,7 +302,8 @@ class SessionPlan:
             self.cem_arm = arm
             self._set_phase(Phase.CEM, f"MAB stopped: {reason}; refining arm {arm}")
         elif self.config.execution is None:
-            self._finish(f"MAB stopped: {reason}; no execution ({self.config.protocol} run)")
+            self._finish(f"MAB stopped: {reason}; no execution"
+                         + (" (training run)" if self.config.protocol == "train" else ""))
         else:
             mean, _ = self.bandit.posterior()
             model = (float(mean[arm]), float(self.bandit.predictive_std()[arm]))
