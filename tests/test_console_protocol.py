@@ -126,12 +126,13 @@ def test_evaluate_on_a_finished_twin_session_prints_the_table_1_row(tmp_path, ca
     assert evaluate_headless(ev, twin_overrides=twin) == 0
     out = capsys.readouterr()
     row = out.out.strip()
-    assert row.startswith("towel-test (towel) · prior uninformed · # 3 · MAB ") and " · p " in row
-    assert "+CEM" in row and "(n 2)" in row
     with Store(db) as store:
         info = store.get_session(sid)
         assert info.status == "finished"
         records = store.open_log(sid, writer=False).records()
+    n_mab = sum(r.phase.value == "mab" and r.counts for r in records)
+    assert row.startswith(f"towel-test (towel) · prior uninformed · # {n_mab} · MAB ") and " · p " in row
+    assert "+CEM" in row and "(n 2)" in row
     evaluation = [r for r in records if r.phase.value == "evaluation"]
     assert len(evaluation) == 4 and all(r.counts for r in evaluation)
     # Again with more flings: it goes on from the four made (resumable), JSON this time.

@@ -90,7 +90,7 @@ async def test_new_session_runs_to_review_and_navigation_keeps_the_loop(tmp_path
         assert "finished" in summary and "execution" in summary
     n = len(app.records)
     assert events.count("TrialStarted") == events.count("TrialFinished") == n
-    assert events.count("PhaseChanged") == 3  # mab -> cem -> execution -> done
+    assert events.count("PhaseChanged") == 4  # mab -> cem -> model -> execution -> done
     assert events[-3:] == ["PhaseChanged", "SessionFinished", "LoopEnded:finished"]
     phases = [r.phase.value for r in app.records]
     assert phases[:6] == ["mab"] * 6 and "cem" in phases and phases[-1] == "execution"
@@ -263,7 +263,7 @@ async def test_garment_form_names_the_bad_field(tmp_path):
         await pilot.pause()
         app.screen.query_one("#max-trials", Input).value = "0"
         await pilot.press("ctrl+n")
-        assert "trial cap" in text_of(app.screen.query_one("#garment-error", Label))
+        assert "MAB trials" in text_of(app.screen.query_one("#garment-error", Label))
         assert type(app.screen).__name__ == "GarmentScreen"
 
 

@@ -348,7 +348,8 @@ def test_a_version_1_database_and_its_session_configuration_load_and_resume(tmp_
                   "stop": {"ei_threshold": 0.015, "max_trials": 4, "min_trials": 1},
                   "cem": {"samples": 2, "elites": 1, "iterations": 1, "init_std_frac": 0.25,
                           "min_std_frac": 0.02, "smoothing": 0.0},
-                  "repeats": 2, "baseline_trials": 210, "execution": {"rule": "zscore", "z": 1.0, "budget": 2},
+                  "repeats": 2, "baseline_trials": 210,
+                  "execution": {"rule": "zscore", "z": 1.0, "budget": 2},
                   "execution_episodes": 1, "noise_std0": 0.1, "noise_dof0": 3.0, "seed": 3}
     path = tmp_path / "v1.sqlite"
     v1 = schema.MIGRATIONS[:1]

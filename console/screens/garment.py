@@ -61,7 +61,7 @@ class GarmentScreen(Screen):
                 yield Select([(p, p) for p in PRIOR_KINDS], id="prior",
                              value=defaults.prior, allow_blank=False, compact=True)
             with Horizontal(classes="row"):
-                yield Label("trial cap", classes="field-label")
+                yield Label("MAB trials", classes="field-label")
                 yield Input(str(defaults.mab_trials), id="max-trials", type="integer", compact=True)
                 yield Label("EI threshold %", classes="field-label")
                 yield Input("1.5" if defaults.ei_threshold_pct is None else f"{defaults.ei_threshold_pct:g}",
