@@ -35,6 +35,9 @@ def _add_backend_options(p: argparse.ArgumentParser, *, top: bool = True) -> Non
     p.add_argument("--robot", choices=("twin", "ur5"), default=default("twin"),
                    help="arm backend: the built-in digital twin (default) or a real UR5 over ur_rtde")
     p.add_argument("--host", default=default(None), help="UR controller address (with --robot ur5)")
+    p.add_argument("--gripper", choices=("robotiq", "none"), default=default(None),
+                   help="robotiq: the Robotiq URCap on the UR controller (default with --robot ur5); none: "
+                        "the grasp is set and confirmed by hand. The twin has its own jaws by default")
     p.add_argument("--camera", default=default(None),
                    help="camera: 'twin' (default on the twin), a device index or /dev path, a video file "
                         "or an image folder")
@@ -78,6 +81,8 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--format", choices=("csv", "json"), default="csv")
     export.add_argument("--out", default=None, help="output file (default: stdout)")
     export.add_argument("--db", default=argparse.SUPPRESS, help="session database (as for the console)")
+
+    _add_study_parser(sub)
     return parser
 
 
@@ -106,6 +111,21 @@ def _add_evaluate_command(sub) -> None:
     ev.add_argument("--action", default="both", help="mab-best, final or both (default both)")
     ev.add_argument("--n", default="20", help="flings per action (default 20, the paper's)")
     ev.add_argument("--json", action="store_true", help="print the row as JSON")
+
+
+def _add_study_parser(sub) -> None:
+    from studies.cli import add_arguments  # argparse only; the study machinery loads when one runs
+
+    study = sub.add_parser("study", help="run one of the paper's experiments on the twin, with a report",
+                           description="Reproduce a figure or table of the paper on the digital twin: "
+                                       "Markdown report, CSV, plots, and the runs as sessions.")
+    add_arguments(study)
+
+
+def run_study(args) -> int:
+    from studies.cli import study_cli
+
+    return study_cli(args)
 
 
 def run_bench(target: str, options: Sequence[str]) -> int:
@@ -157,6 +177,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             from sessions.export import export_cli
 
             return export_cli(args)
+        if args.command == "study":
+            return run_study(args)
     except KeyboardInterrupt:
         return 130
     parser.error(f"unknown command {args.command!r}")

@@ -108,12 +108,22 @@ MIGRATIONS: tuple[tuple[int, str, tuple[str, ...]], ...] = (
             token TEXT NOT NULL
         ) STRICT""",
     )),
+    (2, "study runs: which session ran which run of a study (flinglab study)", (
+        """CREATE TABLE study_runs (
+            study TEXT NOT NULL CHECK (length(study) > 0),
+            run_key TEXT NOT NULL CHECK (length(run_key) > 0),
+            session_id INTEGER NOT NULL UNIQUE REFERENCES sessions(id),
+            spec TEXT NOT NULL,       -- JSON: the run's specification; a rerun must match it
+            created_at REAL NOT NULL,
+            PRIMARY KEY (study, run_key)
+        ) STRICT""",
+    )),
     # Trials may now be in the phases 'model' and 'evaluation' and session configurations carry more
-    # settings (core.runner.SessionConfig.from_dict reads the older ones); a FlingLab of version 1
+    # settings (core.runner.SessionConfig.from_dict reads the older ones); a FlingLab of version 2
     # would misread both, so it is refused by the version check.  The index serves evaluation rows and
     # the prior library, which read trials by phase.
-    (2, "trials by phase; model and evaluation phases", (
-        "CREATE INDEX trials_phase ON trials(session_id, phase)",
+    (3, "trials by phase; model and evaluation phases", (
+        "CREATE INDEX IF NOT EXISTS trials_phase ON trials(session_id, phase)",
     )),
 )
 SCHEMA_VERSION = MIGRATIONS[-1][0]

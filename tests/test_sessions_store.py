@@ -372,5 +372,5 @@ def test_a_version_1_database_and_its_session_configuration_load_and_resume(tmp_
             assert len(resumed.records) == 3 and resumed.plan.bandit.n_trials == 3
     monkeypatch.setattr(schema, "MIGRATIONS", v1)
     monkeypatch.setattr(schema, "SCHEMA_VERSION", 1)
-    with pytest.raises(SchemaTooNew, match="schema version 2"):
+    with pytest.raises(SchemaTooNew, match=f"schema version {SCHEMA_VERSION}"):
         Store(path)
