@@ -1,5 +1,5 @@
-"""``flinglab run --headless``: the same session as the console (one :class:`Controller`), without the
-UI — rich progress on stderr, an optional JSON summary on stdout.
+"""``flinglab run``: the same session as the console (one :class:`Controller`), without the UI — rich
+progress on stderr, an optional JSON summary on stdout.
 
 Exit codes: 0 finished, 3 paused (a failed trial, e.g. a protective stop or a lost camera: the session
 is resumable with ``--session ID``), 2 bad options, 130 interrupted by Ctrl-C (also resumable).
@@ -108,8 +108,8 @@ def open_for_resume(ctl: Controller, session_id: int, err: Console) -> None:
 
 def run_headless(args, *, backend_factory=build_backend, config_overrides: dict | None = None,
                  twin_overrides: dict | None = None) -> int:
-    """The CLI's ``run --headless``; the keyword arguments are for tests and benchmarks (a small twin,
-    a short session)."""
+    """The CLI's ``run``; the keyword arguments are for tests and benchmarks (a small twin, a short
+    session)."""
     err = Console(stderr=True)
     try:
         options = BackendOptions(robot=args.robot, host=args.host, camera=args.camera,
@@ -125,7 +125,7 @@ def run_headless(args, *, backend_factory=build_backend, config_overrides: dict 
     try:
         err.print(f"database {ctl.locations()['database']} · {options.label}")
         if args.session is not None:
-            open_for_resume(ctl, int(args.session), err)
+            open_for_resume(ctl, args.session, err)
             session = ctl.session
             if session.read_only:
                 err.print(f"session {session.id} is {session.final_status}: nothing to run")
@@ -155,7 +155,7 @@ def run_headless(args, *, backend_factory=build_backend, config_overrides: dict 
     ctl.close()
     if status == "paused":
         err.print(f"[yellow]session {result['session']} paused: {result['paused_reason']}; resume with "
-                  f"flinglab run --headless --session {result['session']}[/yellow]")
+                  f"flinglab run --session {result['session']}[/yellow]")
     if args.json:
         print(json.dumps(result, indent=2, default=float))
     return 0 if status == "finished" else 3

@@ -5,10 +5,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from core.runner import ALGORITHMS
+from core.names import ALGORITHMS, PRIOR_KINDS
+from core.stopping import RULES
 
-PRIOR_KINDS = ("uninformed", "all", "category")  # sessions.priors.prior_for's kinds
-EXECUTION_RULES = ("zscore", "one_step_ei", "budget_ei")  # core.stopping rule names
+EXECUTION_RULES = tuple(RULES)
 
 
 class SettingsError(ValueError):

@@ -33,7 +33,7 @@ TARGETS_US = {"thompson_propose_update": 100.0, "bo_propose_200": 200_000.0}
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke run)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the random inputs")
 
 
 def _synthetic(space: ParamSpace, rng: np.random.Generator):

@@ -37,6 +37,7 @@ import numpy as np
 from core.bandit import ArmPrior, ThompsonBandit, TrainingStopRule
 from core.cem import CEM, CEMConfig
 from core.learner import Learner, Proposal
+from core.names import ALGORITHMS
 from core.params import Params, ParamSpace
 from core.protocols import (
     CameraError,
@@ -50,8 +51,6 @@ from core.protocols import (
 )
 from core.repeat import Repeated, restore_learner
 from core.stopping import StopRule, make_rule
-
-ALGORITHMS = ("mab+cem", "mab", "cem", "bo", "random")
 
 
 @dataclass(frozen=True)

@@ -1,10 +1,15 @@
-"""``flinglab export SESSION --format csv|json``: a session's trials and a summary.
+"""``flinglab export SESSION --format csv|json``: a session's trials and a summary; ``flinglab export --all
+--out DIR``: every session, with its images, as a folder that stands on its own (a data set).
 
 JSON: one document ``{"session": ..., "summary": ..., "trials": [...]}``.  CSV: one row per trial (one
 column per fling parameter, in the session's parameter order, and one per timed stage), written to
 ``--out`` or stdout; with ``--out FILE.csv`` the summary goes to ``FILE-summary.json`` beside it.  Image
 paths in exports are absolute (the database stores them relative to its own directory), so an export
 can be read from anywhere while the data folder stays where it is.
+
+``--all`` writes ``DIR/session-NNNN.<fmt>`` per session (CSV with ``session-NNNN-summary.json``), copies
+each trial's frame and mask to ``DIR/images/session-NNNN/``, and lists every session's summary in
+``DIR/sessions.json``; image paths in those files are relative to ``DIR``, so the folder can be moved.
 
 The session is read through a read-only log: exporting works while a console is running it.
 """
@@ -14,6 +19,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import shutil
 import sys
 from collections import defaultdict
 from datetime import UTC, datetime
@@ -33,7 +39,7 @@ def export_cli(args) -> int:
     """Entry point of ``flinglab export``: ``args.session``, ``args.format``, ``args.out``, ``args.db``."""
     try:
         with Store(args.db, create=False) as store:
-            sid = _session_id(args.session)
+            sid = int(args.session)
             text, summary = export_session(store, sid, args.format), session_summary(store, sid)
     except (StoreError, ValueError) as exc:
         print(f"flinglab export: {exc}", file=sys.stderr)
@@ -55,11 +61,67 @@ def export_cli(args) -> int:
     return 0
 
 
+def export_all_cli(args) -> int:
+    """Entry point of ``flinglab export --all``: ``args.out`` (a folder), ``args.format``, ``args.db``."""
+    out = Path(args.out)
+    try:
+        with Store(args.db, create=False) as store:
+            summaries = export_all(store, out, args.format)
+    except (StoreError, ValueError) as exc:
+        print(f"flinglab export: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:
+        print(f"flinglab export: cannot write {exc.filename or out}: {exc.strerror or exc}", file=sys.stderr)
+        return 1
+    for s in summaries:
+        print(_summary_line(s), file=sys.stderr)
+    print(f"wrote {len(summaries)} sessions to {out}", file=sys.stderr)
+    return 0
+
+
+def export_all(store: Store, folder: Path, fmt: str) -> list[dict]:
+    """Every session of ``store`` into ``folder`` (see the module's docstring); their summaries."""
+    _check_format(fmt)
+    sessions = store.list_sessions()
+    if not sessions:
+        raise ValueError(f"{store.path} holds no session to export")
+    folder.mkdir(parents=True, exist_ok=True)
+    summaries = []
+    for info in sorted(sessions, key=lambda s: s.id):
+        info, records, paths, summary = _read(store, info.id)
+        copied = {idx: {kind: _copy_image(src, folder / "images" / f"session-{info.id:04d}")
+                        .relative_to(folder) for kind, src in kinds.items()}
+                  for idx, kinds in paths.items()}
+        summary = {**summary, "files": "."}
+        stem = f"session-{info.id:04d}"
+        _write(folder / f"{stem}.{fmt}", _render(info, records, copied, summary, fmt))
+        if fmt == "csv":
+            _write(folder / f"{stem}-summary.json", json.dumps(summary, indent=2) + "\n")
+        summaries.append(summary)
+    _write(folder / "sessions.json", json.dumps({"database": str(store.path), "sessions": summaries},
+                                                indent=2) + "\n")
+    return summaries
+
+
+def _copy_image(src: Path, to_dir: Path) -> Path:
+    to_dir.mkdir(parents=True, exist_ok=True)
+    dst = to_dir / src.name
+    shutil.copyfile(src, dst)
+    return dst
+
+
 def export_session(store: Store, session_id: int, fmt: str) -> str:
     """One session's trials as text: ``json`` (session, summary and trials) or ``csv`` (trials)."""
+    _check_format(fmt)
+    return _render(*_read(store, session_id), fmt)
+
+
+def _check_format(fmt: str) -> None:
     if fmt not in FORMATS:
         raise ValueError(f"export format must be one of {', '.join(FORMATS)}, got {fmt!r}")
-    info, records, paths, summary = _read(store, session_id)
+
+
+def _render(info: SessionInfo, records: list[TrialRecord], paths: dict, summary: dict, fmt: str) -> str:
     if fmt == "json":
         trials = [{**r.to_dict(), **{f"{k}_path": str(p) for k, p in paths.get(r.idx, {}).items()}}
                   for r in records]
@@ -137,14 +199,6 @@ def _session_dict(info: SessionInfo) -> dict:
     for k in ("created_at", "started_at", "updated_at", "finished_at"):
         d[k] = _iso(d[k]) or None
     return d
-
-
-def _session_id(text) -> int:
-    try:
-        return int(text)
-    except (TypeError, ValueError):
-        raise ValueError(f"session id must be a whole number (see the console's session list), got "
-                         f"{text!r}") from None
 
 
 def _blank(v) -> object:

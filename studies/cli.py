@@ -30,7 +30,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="print the trial count and the expected run time (one trial timed here); run nothing")
     p.add_argument("--ray", default=None, metavar="ADDRESS",
                    help="run on a Ray cluster (ADDRESS, e.g. ray://head:10001 or auto) or 'local' "
-                        "(needs flinglab[cluster])")
+                        "(needs flinglab[cluster]; default: local worker processes, no Ray)")
 
 
 def study_cli(args) -> int:

@@ -1,4 +1,4 @@
-"""``flinglab run --headless``: the same runner as the console, without the UI, on a small twin; and the
+"""``flinglab run``: the same runner as the console, without the UI, on a small twin; and the
 command line's clear refusals."""
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ def test_headless_twin_session_prints_a_json_summary_that_matches_the_database(t
         best = max(r.coverage for r in store.open_log(info.id, writer=False).records() if r.counts)
     assert best == summary["max_coverage"]
     # asking to resume a finished session runs nothing and says so
-    rc = run_headless(headless_args(db, session=str(summary["session"])), config_overrides=SHORT)
+    rc = run_headless(headless_args(db, session=summary["session"]), config_overrides=SHORT)
     out = capsys.readouterr()
     assert rc == 0 and "nothing to run" in out.err
     assert json.loads(out.out)["n_trials"] == summary["n_trials"]

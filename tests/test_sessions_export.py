@@ -63,7 +63,7 @@ def test_json_export_has_session_summary_and_every_trial(db, tmp_path):
 def test_csv_export_one_row_per_trial_with_parameter_columns_and_summary_file(db, tmp_path):
     path, sid = db
     out = tmp_path / "trials.csv"
-    args = Namespace(session=str(sid), format="csv", out=str(out), db=str(path))
+    args = Namespace(session=sid, format="csv", out=str(out), db=str(path))
     assert export_cli(args) == 0
     rows = list(csv.DictReader(out.open()))
     assert [r["idx"] for r in rows] == ["0", "1", "2", "3"]
@@ -80,7 +80,7 @@ def test_csv_export_one_row_per_trial_with_parameter_columns_and_summary_file(db
 
 def test_csv_to_stdout_and_summary_line_to_stderr(db, capsys):
     path, sid = db
-    assert export_cli(Namespace(session=str(sid), format="csv", out=None, db=str(path))) == 0
+    assert export_cli(Namespace(session=sid, format="csv", out=None, db=str(path))) == 0
     captured = capsys.readouterr()
     assert len(list(csv.reader(io.StringIO(captured.out)))) == 5
     assert "4 trials, 3 counted, best 0.720 (trial 1)" in captured.err
@@ -88,11 +88,46 @@ def test_csv_to_stdout_and_summary_line_to_stderr(db, capsys):
 
 def test_export_errors_name_what_is_wrong(db, tmp_path, capsys):
     path, _ = db
-    assert export_cli(Namespace(session="99", format="json", out=None, db=str(path))) == 1
+    assert export_cli(Namespace(session=99, format="json", out=None, db=str(path))) == 1
     assert f"no session 99 in {path}" in capsys.readouterr().err
-    assert export_cli(Namespace(session="abc", format="json", out=None, db=str(path))) == 1
-    assert "session id must be a whole number" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_:  # argparse refuses a session id that is not one
+        main(["export", "abc", "--db", str(path)])
+    assert exit_.value.code == 2
+    assert "argument session: 'abc' is not a session id (a whole number" in capsys.readouterr().err
     missing = tmp_path / "nope.sqlite"
-    assert export_cli(Namespace(session="1", format="json", out=None, db=str(missing))) == 1
+    assert export_cli(Namespace(session=1, format="json", out=None, db=str(missing))) == 1
     assert f"no session database at {missing}" in capsys.readouterr().err
     assert not missing.exists()
+
+
+def test_export_all_writes_every_session_with_its_images_into_one_movable_folder(db, tmp_path, capsys):
+    path, sid = db
+    with Store(path) as store:  # a second session, with no trial yet
+        second = store.create_session("tshirt-1", {"algorithm": "mab", "space": SPACE.to_dict()},
+                                      backend="twin")
+    out = tmp_path / "dataset"
+    assert main(["export", "--all", "--out", str(out), "--db", str(path)]) == 0
+    assert f"wrote 2 sessions to {out}" in capsys.readouterr().err
+    moved = tmp_path / "moved"
+    out.rename(moved)  # every path inside is relative to the folder
+    index = json.loads((moved / "sessions.json").read_text())
+    assert [s["session"] for s in index["sessions"]] == [sid, second]
+    rows = list(csv.DictReader((moved / f"session-{sid:04d}.csv").open()))
+    assert [r["idx"] for r in rows] == ["0", "1", "2", "3"]
+    frame, mask = moved / rows[0]["frame_path"], moved / rows[0]["mask_path"]
+    assert not Path(rows[0]["frame_path"]).is_absolute() and frame.is_file() and mask.is_file()
+    assert rows[2]["frame_path"] == ""  # the failed trial stored no image
+    assert json.loads((moved / f"session-{sid:04d}-summary.json").read_text())["counted"] == 3
+    assert (moved / f"session-{second:04d}.csv").read_text().count("\n") == 1  # header only
+    assert main(["export", "--all", "--format", "json", "--out", str(tmp_path / "j"), "--db", str(path)]) == 0
+    doc = json.loads((tmp_path / "j" / f"session-{sid:04d}.json").read_text())
+    assert (tmp_path / "j" / doc["trials"][0]["frame_path"]).is_file()
+
+
+def test_export_needs_a_session_or_all_and_all_needs_a_folder(db, capsys):
+    path, sid = db
+    assert main(["export", "--db", str(path)]) == 2
+    assert "either a session id or --all" in capsys.readouterr().err
+    assert main(["export", str(sid), "--all", "--db", str(path)]) == 2
+    assert main(["export", "--all", "--db", str(path)]) == 2
+    assert "--all needs --out FOLDER" in capsys.readouterr().err

@@ -15,7 +15,8 @@ from console.components.title import TitleBar
 from console.guidance import CATEGORIES, GRASP_POINTS, GUIDANCE, grasp_label
 from console.messages import ShowSetupStep
 from console.screens.base import ConsoleScreen
-from console.settings import ALGORITHMS, PRIOR_KINDS, GarmentChoice, SessionSettings, SettingsError
+from console.settings import GarmentChoice, SessionSettings, SettingsError
+from core.names import ALGORITHMS, PRIOR_KINDS
 
 
 class GarmentScreen(ConsoleScreen):

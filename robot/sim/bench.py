@@ -53,7 +53,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--garments", default="towel-test,tshirt-test", help="fidelity garments, comma-separated"
     )
-    parser.add_argument("--permutations", type=int, default=2000)
+    parser.add_argument("--permutations", type=int, default=2000,
+                        help="shuffles in the landscape's permutation test (fidelity)")
     parser.add_argument("--processes", type=int, default=2, help="worker processes for fidelity trials")
     parser.add_argument(
         "--dt-ms", type=float, default=None,
