@@ -112,9 +112,12 @@ def _sensor_factory(source) -> Callable[[Any, Any], CoverageSensor]:
 
 
 def _motion_stack(arm_factory: Callable[[Any, Any], Any],
-                  gripper_factory: Callable[[Any], Any]) -> tuple[Any, Any, FlingExecutor, str]:
+                  gripper_factory: Callable[[Any], Any],
+                  executor_factory: Callable[..., FlingExecutor] | None = None,
+                  ) -> tuple[Any, Any, FlingExecutor, str]:
     """(arm, gripper, executor, limits text): one MotionConfig and the SafetyLimits made for it, shared
-    by the arm and the executor's checker (one place for each limit); ``gripper_factory(arm)``."""
+    by the arm and the executor's checker (one place for each limit); ``gripper_factory(arm)``;
+    ``executor_factory(arm, config, checker, gripper)`` defaults to ``robot.executor.ArmFlingExecutor``."""
     from robot.config import MotionConfig, SafetyLimits
     from robot.executor import ArmFlingExecutor
     from robot.safety import SafetyChecker
@@ -129,7 +132,8 @@ def _motion_stack(arm_factory: Callable[[Any, Any], Any],
         if close is not None:
             close()
         raise
-    return arm, gripper, ArmFlingExecutor(arm, config, checker, gripper), describe_limits(checker.limits)
+    executor = (executor_factory or ArmFlingExecutor)(arm, config, checker, gripper)
+    return arm, gripper, executor, describe_limits(checker.limits)
 
 
 def describe_limits(limits: Any) -> str:
@@ -163,7 +167,7 @@ def build_twin(options: BackendOptions, garment: str, seed: int) -> Backend:
 
     from robot.sim.camera import CameraConfig, OverheadCamera, TableMarker
     from robot.sim.garments import get_garment
-    from robot.sim.world import TwinConfig, TwinWorld
+    from robot.sim.world import TwinConfig, TwinFlingExecutor, TwinWorld
     from vision.camera import CallableSource
     from vision.table import TableRegion
 
@@ -184,13 +188,18 @@ def build_twin(options: BackendOptions, garment: str, seed: int) -> Backend:
 
         return TwinGripper(worlds[0]) if options.gripper_kind == "twin" else _manual_gripper()
 
-    _, gripper, executor, limits_text = _motion_stack(make_arm, make_gripper)
+    # The twin's executor takes the runner's trial seeds (core.protocols.SeededExecutor): each cycle's
+    # garment state and frame noise come from its seed, so a resumed session redoes the same trials.
+    _, gripper, executor, limits_text = _motion_stack(
+        make_arm, make_gripper,
+        lambda arm, config, checker, grip: TwinFlingExecutor(worlds[0], checker, grip))
     world = worlds[0]
     camera = OverheadCamera(CameraConfig(markers=tuple(TableMarker(i, xy)
                                                        for i, xy in enumerate(TWIN_CORNER_MARKERS_M))))
-    rng = np.random.default_rng(seed + 1)
+    rng = np.random.default_rng(seed + 1)  # the calibration frames'
     if options.camera in (None, "twin"):
-        source = CallableSource(lambda: camera.render(world.scene(), rng), name="twin overhead camera")
+        source = CallableSource(lambda: camera.render(world.scene(), world.frame_rng),
+                                name="twin overhead camera")
     else:
         source = open_camera(options.camera)
 
