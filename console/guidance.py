@@ -3,8 +3,7 @@ and "Results for Different Grasp Points")."""
 
 from __future__ import annotations
 
-# The vocabulary (categories, grasp points per category, the paper's one first) is core's.
-from core.vocabulary import CATEGORIES, GRASP_POINTS  # noqa: F401 (re-exported for the screens)
+# Categories and grasp points (the paper's first per category) are core.vocabulary's.
 
 
 def grasp_label(point: str) -> str:

@@ -1,7 +1,7 @@
-"""A session's learning settings as the operator gives them: one table of every setting the paper varies,
-parsed the same way from the command line (``flinglab run``) and from the console's new-session form,
-each error naming the option or field it came from, and turned into the stored
-``core.runner.SessionConfig``.
+"""What the operator chooses before a session starts: the garment and the learning settings -- one
+table of every setting the paper varies, parsed the same way from the command line (``flinglab run``)
+and from the console's new-session form, each error naming the option or field it came from, and
+turned into the stored ``core.runner.SessionConfig``.
 
 The protocol (``core.vocabulary.PROTOCOLS``) defaults to the garment's role: a training garment runs
 the paper's training protocol (MAB only, exactly N_train = 50 trials, EI stop off, no CEM, no
@@ -30,6 +30,14 @@ from core.vocabulary import (
 
 class SettingsError(ValueError):
     """An operator entry is invalid; the message names the field (or option) and the value."""
+
+
+@dataclass(frozen=True)
+class GarmentChoice:
+    name: str
+    category: str
+    role: str  # core.vocabulary.GARMENT_ROLES
+    grasp_point: str
 
 
 def _choice(options: tuple[str, ...]) -> Callable[[str], str]:
@@ -93,42 +101,48 @@ FIELDS: tuple[SettingField, ...] = (
                  "train: the paper's training run (MAB only, exactly N_train trials, no EI stop, CEM or "
                  "execution); test: the learning run (default: the garment's role)"),
     SettingField("algorithm", "--algorithm", "algorithm", _choice(ALGORITHMS),
-                 "learning algorithm (default mab+cem; a training run is mab)"),
+                 "learning algorithm (default: mab+cem; a training run is mab)"),
     SettingField("dims", "--dims", "space", lambda raw: int(_choice(("7", "9"))(raw)),
-                 "parameter space: 7 (the paper's) or 9 (with the two accelerations learnable, Fig. 5)"),
+                 "parameter space: 7 (the paper's) or 9 (the two accelerations learnable, Fig. 5) "
+                 "(default: 7)"),
     SettingField("prior", "--prior", "prior", _choice(PRIOR_KINDS),
-                 "bandit prior: uninformed N(0.5, 1), all training garments, or the garment's category"),
+                 "bandit prior: uninformed N(0.5, 1), all training garments, or the garment's category "
+                 "(default: uninformed)"),
     SettingField("prior_std", "--prior-std", "prior std", _choice(PRIOR_STD_MODES),
-                 "informed prior's std: between (spread of the training garments' arm means; default) "
-                 "or pooled (std of all their trials, the paper's literal wording)"),
+                 "informed prior's std: between (spread of the training garments' arm means) or pooled "
+                 "(std of all their trials, the paper's literal wording) (default: between)"),
     SettingField("mab_trials", "--mab-trials", "MAB trials", _whole(1),
-                 f"MAB trial cap; a training run makes exactly this many (default {N_TRAIN})"),
+                 f"MAB trial cap; a training run makes exactly this many (default: {N_TRAIN})"),
     SettingField("ei_threshold_pct", "--ei-threshold", "EI threshold %", _ei_percent,
-                 "MAB stops when max EI falls below this, in % coverage (default 1.5; 'off' or 0: no EI "
-                 "stop, a fixed-length MAB)"),
-    SettingField("cem_samples", "--cem-samples", "CEM samples", _whole(1), "CEM samples per iteration (5)"),
-    SettingField("cem_elites", "--cem-elites", "CEM elites", _whole(1), "CEM elites per iteration (3)"),
+                 "MAB stops when max EI falls below this, in % coverage; 'off' or 0: no EI stop, a "
+                 "fixed-length MAB (default: 1.5; off in a training run)"),
+    SettingField("cem_samples", "--cem-samples", "CEM samples", _whole(1),
+                 "CEM samples per iteration (default: 5)"),
+    SettingField("cem_elites", "--cem-elites", "CEM elites", _whole(1),
+                 "CEM elites per iteration (default: 3)"),
     SettingField("cem_iterations", "--cem-iterations", "CEM iterations", _whole(1),
-                 "CEM iterations of the refinement (2)"),
+                 "CEM iterations of the refinement (default: 2)"),
     SettingField("cem_repeats", "--cem-repeats", "CEM repeats", _whole(1),
-                 "trials per CEM candidate in the refinement, averaged (3)"),
+                 "trials per CEM candidate in the refinement, averaged (default: 3)"),
     SettingField("baseline_trials", "--baseline-trials", "baseline trials", _whole(1),
-                 "trial budget of the random, cem and bo baselines (210)"),
+                 "trial budget of the random, cem and bo baselines (default: 210)"),
     SettingField("baseline_repeats", "--baseline-repeats", "baseline repeats", _whole(1),
-                 "trials per action of the cem and bo baselines (3; 1 = without repetition; random never "
-                 "repeats)"),
+                 "trials per action of the cem and bo baselines, 1 = without repetition; random never "
+                 "repeats (default: 3)"),
     SettingField("execution_rule", "--execution-rule", "execution rule",
                  _choice((*EXECUTION_RULES, NO_EXECUTION)),
-                 "execution-time stop rule (zscore; none: no execution phase)"),
+                 "execution-time stop rule; none: no execution phase (default: zscore; none in a training "
+                 "run)"),
     SettingField("execution_threshold", "--execution-threshold", "exec threshold", _number,
-                 "the rule's threshold: z for zscore (1), EI in % coverage for one_step_ei and budget_ei "
-                 "(1)"),
+                 "the rule's threshold: z for zscore, EI in % coverage for one_step_ei and budget_ei "
+                 "(default: 1 for each)"),
     SettingField("execution_budget", "--execution-budget", "exec budget", _whole(1),
-                 "most flings of one execution episode (10)"),
+                 "most flings of one execution episode (default: 10)"),
     SettingField("model_trials", "--model-trials", "model flings", _whole(1),
                  "flings of CEM's final action that estimate its coverage distribution before execution "
-                 "(3)"),
-    SettingField("seed", "--seed", "seed", _seed, "seed of the learner's random draws (0)"),
+                 "(default: 3)"),
+    SettingField("seed", "--seed", "seed", _seed,
+                 "seed of the learner's random draws and of the twin's garment (default: 0)"),
 )
 BY_KEY = {f.key: f for f in FIELDS}
 
