@@ -35,6 +35,7 @@ from console.events import describe_event
 from console.messages import (
     AbortSession,
     CorrectLastCoverage,
+    EvaluateSession,
     LoopEnded,
     LoopFailed,
     MarkLastInvalid,
@@ -139,6 +140,30 @@ class FlingLabApp(App[int]):
             self.controller.start_new()
         except Exception as exc:  # store or backend refused: say why; nothing moved
             self.push_screen(ErrorModal("Cannot start the session", str(exc)))
+            return
+        self._enter_session()
+        self._start_loop()
+
+    @on(EvaluateSession)
+    def _evaluate_session(self, message: EvaluateSession) -> None:
+        """Reopen the session on Review for its evaluation trials and run them like any trial."""
+        from core.vocabulary import EVALUATION_ACTIONS
+
+        session = self.controller.session
+        if session is None or self.robot_busy:
+            return
+        sid = session.id
+        try:
+            reopened = self.controller.open_session(sid, evaluate=True)
+            actions = EVALUATION_ACTIONS
+            available = reopened.runner.plan.evaluation_actions()
+            if available.get("mab-best", (None,))[0] == available.get("final", (None,))[0]:
+                actions = ("final",)  # a MAB-only session: its one action
+            reopened.start_evaluation(actions, message.n)
+        except Exception as exc:  # not finished learning, no calibration, robot unreachable
+            self.push_screen(ErrorModal(f"Cannot evaluate session {sid}", str(exc)))
+            with contextlib.suppress(Exception):
+                self.controller.open_session(sid)  # back to review
             return
         self._enter_session()
         self._start_loop()

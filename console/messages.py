@@ -68,6 +68,15 @@ class OpenSessionById(Message):
         self.take_over = take_over
 
 
+class EvaluateSession(Message):
+    """Review's Evaluate: fling the open finished session's MAB-best and final actions ``n`` times each
+    (the paper's Table 1), as trials of that session."""
+
+    def __init__(self, n: int) -> None:
+        super().__init__()
+        self.n = n
+
+
 class TogglePause(Message):
     """Pause after the trial in motion, or continue a paused session."""
 

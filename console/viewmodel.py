@@ -71,6 +71,9 @@ class Dashboard:
     finished: bool = False
     reason: str = ""
     message: str = ""
+    settings: tuple[tuple[str, str], ...] = ()  # core.runner.SessionConfig.describe()
+    mab_trials: int = 0
+    evaluation: str = ""  # core.evaluation.EvaluationSummary.text(), once evaluation flings exist
 
     @property
     def paused(self) -> bool:
@@ -117,6 +120,17 @@ class Dashboard:
             f"execution ({self.execution_rule or '—'}): {len(done)} flings, "
             f"best {_pct(max(done)) if done else '—'}",
         ])
+
+
+    def settings_text(self) -> str:
+        return "settings: " + " · ".join(f"{k} {v}" for k, v in self.settings) if self.settings else ""
+
+    def table1_text(self) -> str:
+        """The session's row of the paper's Table 1 (Evaluate runs the flings it needs)."""
+        if not self.settings:
+            return ""
+        row = self.evaluation or "not evaluated yet: Evaluate flings the MAB-best and final actions"
+        return f"Table 1 · # {self.mab_trials} MAB trials · {row}"
 
 
 def _pct(x: float) -> str:
@@ -172,4 +186,6 @@ def _from_view(view, records, space, *, title, state, points, exec_cov, executio
         execution_coverages=exec_cov, points=points, finished=view.finished,
         reason=view.finish_reason or view.phase_reason,
         message=message or (f"paused: {view.paused_reason}" if view.paused_reason else ""),
+        settings=view.settings, mab_trials=sum(view.arm_pulls),
+        evaluation=view.evaluation.text() if view.evaluation is not None and view.evaluation.actions else "",
     )

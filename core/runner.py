@@ -566,6 +566,7 @@ class RunnerView:
     finish_reason: str
     protocol: str = "test"
     evaluation: EvaluationSummary | None = None
+    settings: tuple[tuple[str, str], ...] = ()  # SessionConfig.describe()
 
 
 @dataclass(frozen=True)
@@ -812,6 +813,7 @@ class SessionRunner:
             paused_reason=self.paused_reason if self.paused else "",
             finished=self.finished, finish_reason=plan.finish_reason, protocol=cfg.protocol,
             evaluation=None if plan.evaluation is None else plan.evaluation.summary(),
+            settings=tuple(cfg.describe()),
         )
 
     def best_params(self) -> Params:

@@ -360,3 +360,61 @@ async def test_exit_while_the_arm_halts_keeps_the_event_loop_running_and_closes_
         info = store.get_session(1)
         assert info.lock_state == "free" and info.status == "paused"
         assert store.open_log(1, writer=False).records()[1].failure is FailureCode.STOPPED
+
+
+@sync
+async def test_garment_screen_picks_the_protocol_from_the_role_and_lets_the_operator_choose(tmp_path):
+    app, _, _ = make_app(tmp_path, overrides={})
+    async with app.run_test(size=SIZE) as pilot:
+        await pilot.press("n")
+        await wait_until(pilot, lambda: type(app.screen).__name__ == "GarmentScreen", what="Garment")
+        screen = app.screen
+        screen.query_one("#name", Input).value = "tshirt-train-1"
+        await pilot.pause()
+        assert screen.query_one("#protocol", Select).value == "train"
+        assert "from the garment's role" in text_of(screen.query_one("#protocol-text", Static))
+        assert screen.query_one("#algorithm", Select).disabled
+        assert screen.query_one("#ei-threshold", Input).value == "off"
+        garment, settings = screen.read_form()
+        app.controller.choose_garment(garment, settings)
+        chosen = app.controller.settings
+        assert (chosen.protocol, chosen.execution_rule) == ("train", "none")
+        screen.query_one("#protocol", Select).value = "test"  # the operator chooses otherwise
+        await pilot.pause()
+        assert "chosen" in text_of(screen.query_one("#protocol-text", Static))
+        assert not screen.query_one("#algorithm", Select).disabled
+        screen.query_one("#cem-samples", Input).value = "x"
+        await pilot.press("ctrl+n")
+        assert "CEM samples: 'x' is not a whole number" in text_of(screen.query_one("#garment-error", Label))
+        screen.query_one("#cem-samples", Input).value = "4"
+        screen.query_one("#dims", Select).value = "9"
+        garment, settings = screen.read_form()
+        app.controller.choose_garment(garment, settings)
+        chosen = app.controller.settings
+        assert (chosen.protocol, chosen.algorithm, chosen.cem_samples, chosen.dims) == (
+            "test", "mab+cem", 4, 9)
+
+
+@sync
+async def test_review_shows_the_settings_and_runs_the_table_1_evaluation(tmp_path):
+    app, _, _ = make_app(tmp_path)
+    async with app.run_test(size=SIZE) as pilot:
+        await drive_new_session(pilot, "towel-test")
+        await wait_until(pilot, lambda: app.dashboard.finished and app.current_mode == "review", 60, "review")
+        screen = app.screen
+        assert "protocol test" in text_of(screen.query_one("#review-settings", Static))
+        assert "not evaluated yet" in text_of(screen.query_one("#review-table1", Static))
+        screen.query_one("#evaluate-n", Input).value = "1"
+        await press_button(pilot, "#evaluate")
+        assert "not a whole number >= 2" in text_of(screen.query_one("#export-status", Label))
+        screen.query_one("#evaluate-n", Input).value = "2"
+        await press_button(pilot, "#evaluate")
+        await wait_until(pilot, lambda: app.dashboard.finished and "p " in app.dashboard.table1_text()
+                         and app.current_mode == "review", 60, "the evaluation")
+        row = text_of(app.screen.query_one("#review-table1", Static))
+        assert "mab-best" in row and "final" in row and "(n 2)" in row
+        sid = app.controller.session.id
+    with Store(tmp_path / "console.sqlite") as store:
+        assert store.get_session(sid).status == "finished"
+        phases = [r.phase.value for r in store.open_log(sid, writer=False).records()]
+    assert phases[-4:] == ["evaluation"] * 4

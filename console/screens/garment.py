@@ -129,18 +129,12 @@ class GarmentScreen(ConsoleScreen):
 
     def _follow_role(self) -> None:
         if not self._protocol_chosen:
-            select = self.query_one("#protocol", Select)
-            if select.value != self._role():
-                self._setting_protocol = True
-                select.value = self._role()
+            self.query_one("#protocol", Select).value = self._role()
         self._show_protocol()
 
     @on(Select.Changed, "#protocol")
     def _protocol_changed(self) -> None:
-        if getattr(self, "_setting_protocol", False):
-            self._setting_protocol = False
-        else:
-            self._protocol_chosen = self.query_one("#protocol", Select).value != self._role()
+        self._protocol_chosen = self.query_one("#protocol", Select).value != self._role()
         self._show_protocol()
 
     def _show_protocol(self) -> None:
@@ -176,6 +170,8 @@ class GarmentScreen(ConsoleScreen):
             name.value = spec.name
         self.query_one("#category", Select).value = spec.category
         self.query_one("#role-test" if spec.role == "test" else "#role-train", RadioButton).value = True
+        self._protocol_chosen = False  # a garment picked: its role's protocol, until chosen otherwise
+        self._follow_role()
         self._set_grasp_options(tuple(spec.grasp_points), spec.default_grasp)
 
     @on(Select.Changed, "#category")

@@ -1,4 +1,6 @@
-"""Review: the session's summary, its coverage history and final posteriors, and export to CSV/JSON."""
+"""Review: the session's summary and every setting it ran with, its Table 1 row (evaluation runs of
+the MAB-best and final actions, which Evaluate starts), its coverage history and final posteriors, and
+export to CSV/JSON."""
 
 from __future__ import annotations
 
@@ -9,11 +11,12 @@ from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
 from textual.containers import Horizontal
 from textual.message import Message
-from textual.widgets import Button, Footer, Label, Static
+from textual.widgets import Button, Footer, Input, Label, Static
 
 from console.components.arm_table import ArmTable
 from console.components.plots import CoveragePlot
 from console.components.title import TitleBar
+from console.messages import EvaluateSession
 from console.screens.base import ConsoleScreen
 from console.viewmodel import Dashboard
 
@@ -35,12 +38,16 @@ class ReviewScreen(ConsoleScreen):
     def compose(self) -> ComposeResult:
         yield TitleBar("Review", id="review-title")
         yield Static("", id="review-summary")
+        yield Static("", id="review-settings")
+        yield Static("", id="review-table1")
         yield ArmTable(id="review-arms")
         yield CoveragePlot(id="review-plot")
         yield Label("", id="export-status", classes="hint")
         with Horizontal(classes="buttons"):
             yield Button("Export CSV", id="export-csv", compact=True)
             yield Button("Export JSON", id="export-json", compact=True)
+            yield Button("Evaluate (Table 1)", id="evaluate", compact=True)
+            yield Input("20", id="evaluate-n", compact=True, tooltip="flings per action (the paper's 20)")
             yield Button("Sessions", id="to-sessions", compact=True)
         yield Footer()
 
@@ -50,8 +57,19 @@ class ReviewScreen(ConsoleScreen):
     def _show_dashboard(self, d: Dashboard) -> None:
         self.query_one("#review-title", TitleBar).update(f"Review · {d.title}")
         self.query_one("#review-summary", Static).update(d.summary_text())
+        self.query_one("#review-settings", Static).update(d.settings_text())
+        self.query_one("#review-table1", Static).update(d.table1_text())
         self.query_one("#review-arms", ArmTable).set_arms(d.arms, d.best_arm, d.ei_threshold)
         self.query_one("#review-plot", CoveragePlot).set_points(d.points)
+
+    @on(Button.Pressed, "#evaluate")
+    def action_evaluate(self) -> None:
+        raw = self.query_one("#evaluate-n", Input).value.strip()
+        if not raw.isdigit() or int(raw) < 2:
+            self.query_one("#export-status", Label).update(
+                f"flings per action: {raw!r} is not a whole number >= 2 (a std needs two)")
+            return
+        self.post_message(EvaluateSession(int(raw)))
 
     @on(Button.Pressed, "#export-csv")
     def _csv(self) -> None:
