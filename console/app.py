@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 import os
 import threading
 from collections.abc import Callable
@@ -32,6 +33,7 @@ from console.backends import Backend, BackendError, BackendOptions, build_backen
 from console.components.modals import ConfirmModal, ErrorModal, ProtectiveStopModal
 from console.controller import Controller
 from console.events import describe_event
+from console.logs import plain, setup_logging
 from console.messages import (
     AbortSession,
     CorrectLastCoverage,
@@ -56,6 +58,7 @@ from core.protocols import CameraError, FailureCode, Phase, TrialRecord
 from core.runner import PhaseChanged, SessionFinished, SessionPaused, TrialFinished
 from sessions.lock import SessionLocked
 
+_log = logging.getLogger(__name__)
 STOP_KEY = "ctrl+x"
 SHUTDOWN_WAIT_S = 15.0  # on exit, how long the arm may take to halt and its trial to commit
 ROBOT_GROUP = "robot"
@@ -138,7 +141,8 @@ class FlingLabApp(App[int]):
         try:
             self.controller.start_new()
         except Exception as exc:  # store or backend refused: say why; nothing moved
-            self.push_screen(ErrorModal("Cannot start the session", str(exc)))
+            _log.exception("cannot start the session")
+            self.show_error("Cannot start the session", str(exc))
             return
         self._enter_session()
         self._start_loop()
@@ -149,13 +153,13 @@ class FlingLabApp(App[int]):
 
     def open_session(self, session_id: int, take_over: bool = False) -> None:
         if self.robot_busy:
-            self.push_screen(ErrorModal("A session is running", "Stop it (^X) before opening another."))
+            self.show_error("A session is running", "Stop it (^X) before opening another.")
             return
         try:
             session = self.controller.open_session(session_id, take_over=take_over)
         except SessionLocked as exc:
             if not exc.stale:
-                self.push_screen(ErrorModal(f"Session {session_id} is in use", str(exc)))
+                self.show_error(f"Session {session_id} is in use", str(exc))
                 return
 
             def answered(yes: bool | None) -> None:
@@ -168,7 +172,8 @@ class FlingLabApp(App[int]):
                                           no="Cancel"), answered)
             return
         except Exception as exc:  # missing calibration, robot unreachable, newer database
-            self.push_screen(ErrorModal(f"Cannot open session {session_id}", str(exc)))
+            _log.exception("cannot open session %d", session_id)
+            self.show_error(f"Cannot open session {session_id}", str(exc))
             return
         self._enter_session()
         if session.read_only:
@@ -227,12 +232,15 @@ class FlingLabApp(App[int]):
                 if session.step() is None:
                     break
         except CameraError as exc:
+            _log.exception("robot loop stopped: the camera failed")
             self.post_message(LoopFailed("camera", exc))
             return
         except (ConnectionError, OSError, TimeoutError) as exc:
+            _log.exception("robot loop stopped: the robot connection failed")
             self.post_message(LoopFailed("robot", exc))
             return
         except Exception as exc:  # a bug or a store error: show it; the session stays resumable
+            _log.exception("robot loop stopped on an error")
             self.post_message(LoopFailed(_failure_kind(exc), exc))
             return
         self.post_message(LoopEnded("finished" if session.runner.finished else "paused"))
@@ -245,8 +253,8 @@ class FlingLabApp(App[int]):
     def _runner_event(self, message: RunnerEvent) -> None:
         ev = message.event
         line = describe_event(ev)
-        if line is not None:
-            self._note(line)
+        if line is not None:  # (the Controller logs runner events, for the headless run alike)
+            self.events = self.events.add(line)
         if isinstance(ev, TrialFinished):
             self._view = ev.view
             self.records = [r for r in self.records if r.idx != ev.record.idx] + [ev.record]
@@ -268,16 +276,15 @@ class FlingLabApp(App[int]):
         if record.failure is FailureCode.PROTECTIVE_STOP:
             self._open_protective_stop(record.message)
         elif record.failure is FailureCode.CAMERA_FAILED:
-            self.push_screen(ErrorModal(
+            self.show_error(
                 "Camera lost", f"{record.message}\n\nThe trial was recorded as failed and the session "
                 "paused; every committed trial is kept. Reconnect the camera, then resume (p) or resume "
-                "later from Sessions."))
+                "later from Sessions.")
         elif record.failure in (FailureCode.CONNECTION_LOST, FailureCode.EMERGENCY_STOP):
-            self.push_screen(ErrorModal("Robot lost" if record.failure is FailureCode.CONNECTION_LOST
-                                        else "Emergency stop",
-                                        f"{record.message}\n\nThe session is paused and resumable; every "
-                                        "committed trial is kept. Fix the robot, then resume (p) or resume "
-                                        "later from Sessions."))
+            lost = record.failure is FailureCode.CONNECTION_LOST
+            self.show_error("Robot lost" if lost else "Emergency stop",
+                            f"{record.message}\n\nThe session is paused and resumable; every committed "
+                            "trial is kept. Fix the robot, then resume (p) or resume later from Sessions.")
 
     def _open_protective_stop(self, message: str) -> None:
         def answered(resume: bool | None) -> None:
@@ -306,10 +313,15 @@ class FlingLabApp(App[int]):
         self._message = f"{what}: {message.error}"
         self._note(f"[red]{self._message}[/red]")
         self._refresh()
-        self.push_screen(ErrorModal(what, f"{message.error}\n\nThe session stopped between trials and is "
-                                    "resumable: every committed trial is kept. Fix the cause, then open the "
-                                    "session again from Sessions."))
+        self.show_error(what, f"{message.error}\n\nThe session stopped between trials and is resumable: "
+                              "every committed trial is kept. Fix the cause, then open the session again "
+                              "from Sessions.")
         self.controller.close_session()  # release the lock so the session can be reopened
+
+    def show_error(self, title: str, body: str) -> None:
+        """An error dialog that names where the operator's log is; the error is logged too."""
+        _log.error("%s: %s", title, body.split("\n\n")[0])
+        self.push_screen(ErrorModal(title, body, log_path=str(self.controller.log_path)))
 
     # -- operator commands ------------------------------------------------------------------------
     def action_stop_motion(self) -> None:
@@ -372,6 +384,7 @@ class FlingLabApp(App[int]):
         try:
             record = session.mark_last_invalid(message.reason)
         except (ValueError, RuntimeError) as exc:
+            _log.warning("cannot mark the last trial invalid: %s", exc)
             self.notify(str(exc), severity="error")
             return
         self._amended(record, f"trial {record.idx} marked invalid: {message.reason}")
@@ -384,6 +397,7 @@ class FlingLabApp(App[int]):
         try:
             record = session.correct_last(message.coverage, message.note)
         except (ValueError, RuntimeError) as exc:
+            _log.warning("cannot correct the last trial: %s", exc)
             self.notify(str(exc), severity="error")
             return
         self._amended(record, f"trial {record.idx} coverage corrected to {message.coverage * 100:.1f}%: "
@@ -397,7 +411,9 @@ class FlingLabApp(App[int]):
 
     # -- what the screens watch -------------------------------------------------------------------
     def _note(self, line: str) -> None:
+        """A line of the operator's doing (or the App's) in the event log and the operator's log."""
         self.events = self.events.add(line)
+        _log.info("%s", plain(line))
 
     def _refresh(self) -> None:
         session = self.controller.session
@@ -419,16 +435,18 @@ def create_app(*, robot: str = "twin", host: str | None = None, camera: str | No
                backend_factory: Callable[[BackendOptions, str, int], Backend] = build_backend,
                config_overrides: dict | None = None, twin_overrides: dict | None = None,
                ur5_overrides: dict | None = None, gripper: str | None = None,
-               gripper_overrides: dict | None = None) -> FlingLabApp:
+               gripper_overrides: dict | None = None, log_level: str = "INFO") -> FlingLabApp:
     """The console, for the CLI and the tests alike.  ``config_overrides`` are merged into every new
     session's ``SessionConfig.to_dict()`` (e.g. a low trial cap for tests); ``backend_factory`` lets a
-    test supply its own executor and sensor."""
+    test supply its own executor and sensor.  The operator's log goes to the database's data folder."""
     options = BackendOptions(robot=robot, host=host, camera=camera, gripper=gripper,
                              twin_overrides=dict(twin_overrides or {}),
                              ur5_overrides=dict(ur5_overrides or {}),
                              gripper_overrides=dict(gripper_overrides or {}))
     controller = Controller(options, db, backend_factory=backend_factory, config_overrides=config_overrides,
                             operator=os.environ.get("USER", ""))
+    setup_logging(controller.data_dir, log_level)
+    _log.info("console started: database %s, %s", controller.locations()["database"], options.label)
     return FlingLabApp(controller)
 
 
@@ -444,7 +462,7 @@ def run_app(args) -> int:
     prepare_terminal()
     try:
         app = create_app(robot=args.robot, host=args.host, camera=args.camera, db=args.db,
-                         gripper=getattr(args, "gripper", None))
+                         gripper=getattr(args, "gripper", None), log_level=args.log_level)
     except BackendError as exc:
         print(f"flinglab: {exc}")
         return 2

@@ -20,6 +20,7 @@ import json
 import sys
 from collections.abc import Callable, Sequence
 
+from console.logs import LOG_LEVELS
 from core.names import ALGORITHMS, PRIOR_KINDS
 
 # bench target -> module with ``add_arguments(parser)`` and ``run(args) -> dict``.
@@ -87,6 +88,8 @@ def _add_backend_options(p: argparse.ArgumentParser, *, top: bool = True) -> Non
                         "(default: twin on the twin; ur5 needs one)")
     p.add_argument("--db", default=default(None),
                    help="session database (default: $FLINGLAB_DB, else <data dir>/flinglab.sqlite)")
+    p.add_argument("--log-level", choices=LOG_LEVELS, default=default("INFO"),
+                   help="what goes to the operator's log, <data dir>/logs/flinglab.log (default: INFO)")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -10,6 +10,7 @@ Thread use: called from the UI thread, except ``session.step`` (the App's robot 
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -18,8 +19,12 @@ from typing import Any
 
 from console.backends import Backend, BackendOptions, build_backend
 from console.calibration import CalibrationBench
+from console.events import describe_event
+from console.logs import log_path_for, plain
 from console.session import NoExecutor, NoSensor, OpenSession, ReviewLog
 from console.settings import EXECUTION_RULES, GarmentChoice, SessionSettings, SettingsError
+
+_log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -81,6 +86,11 @@ class Controller:
 
         return data_dir_for(self.store.path if self._store is not None
                             else resolve_db_path(self._db_arg, create_dir=False))
+
+    @property
+    def log_path(self) -> Path:
+        """The operator's log (``console.logs``), in the data folder."""
+        return log_path_for(self.data_dir)
 
     @property
     def backend_label(self) -> str:
@@ -215,6 +225,7 @@ class Controller:
         sid = store.create_session(g.name, config, backend=backend.kind, grasp_point=g.grasp_point,
                                    operator=self.operator, calibration_id=cal.id)
         self._open(sid, config, backend, bench.calibration, bench.region)
+        _log.info("started %s (%s, operator %s)", self.session.title, backend.label, self.operator or "-")
         return sid
 
     def open_session(self, session_id: int, *, take_over: bool = False) -> OpenSession:
@@ -234,6 +245,7 @@ class Controller:
             runner = SessionRunner(config, NoExecutor(), NoSensor(), log)
             self.session = OpenSession(session_id, self._title(session_id), runner, log,
                                        final_status=info.status)
+            _log.info("opened %s for review (%s)", self.session.title, info.status)
             return self.session
         stored = self.store.get_calibration(info.calibration_id) if info.calibration_id else None
         if stored is None:
@@ -242,7 +254,10 @@ class Controller:
         region = TableRegion.from_dict(stored.table_region) if stored.table_region else calibration.region
         self.settings = replace(self.settings, seed=config.seed)
         backend = self.ensure_backend()
-        return self._open(session_id, config, backend, calibration, region, take_over=take_over)
+        session = self._open(session_id, config, backend, calibration, region, take_over=take_over)
+        _log.info("resumed %s%s: %s", session.title, " (stale lock taken over)" if take_over else "",
+                  session.runner.paused_reason or "ready")
+        return session
 
     def _open(self, sid: int, config, backend: Backend, calibration, region,
               take_over: bool = False) -> OpenSession:
@@ -260,6 +275,9 @@ class Controller:
         return session
 
     def _notify(self, event: Any) -> None:
+        line = describe_event(event)
+        if line is not None:
+            _log.info("%s", plain(line))
         for listener in list(self.listeners):
             listener(event)
 
@@ -271,6 +289,7 @@ class Controller:
         """Release the open session's writer lock (a running session is left paused, resumable)."""
         if self.session is not None:
             self.session.close()
+            _log.info("closed %s", self.session.title)
         self.session = None
 
     def abort(self) -> OpenSession | None:
@@ -281,11 +300,13 @@ class Controller:
             return session
         session.stop()
         session.log.set_status("aborted", "aborted by the operator")
+        _log.info("aborted %s by the operator", session.title)
         self.close_session()
         return self.open_session(session.id)
 
     def stop(self) -> None:
         """The stop key: halt the arm now, whether or not a session is open; it stays resumable."""
+        _log.info("stop requested")
         session = self.session
         if session is not None and not session.read_only:
             session.stop()
@@ -297,7 +318,10 @@ class Controller:
         backend = self.backend
         if backend is None or backend.recover is None:
             raise RuntimeError("this backend has no protective-stop recovery")
-        return backend.recover()
+        _log.warning("protective-stop recovery started by the operator")
+        result = backend.recover()
+        _log.info("protective-stop recovery: %s", result)
+        return result
 
     def export(self, fmt: str) -> Path:
         """Write the open session's trials and summary into the data folder's ``exports``."""

@@ -8,6 +8,7 @@ is resumable with ``--session ID``), 2 bad options, 130 interrupted by Ctrl-C (a
 from __future__ import annotations
 
 import json
+import logging
 import time
 from typing import Any
 
@@ -16,7 +17,10 @@ from rich.console import Console
 from console.backends import BackendError, BackendOptions, build_backend
 from console.controller import Controller
 from console.events import describe_event
+from console.logs import setup_logging
 from console.settings import GarmentChoice, SessionSettings, SettingsError
+
+_log = logging.getLogger(__name__)
 
 
 def settings_from_args(args) -> SessionSettings:
@@ -120,10 +124,12 @@ def run_headless(args, *, backend_factory=build_backend, config_overrides: dict 
         return 2
     ctl = Controller(options, args.db, backend_factory=backend_factory, config_overrides=config_overrides)
     ctl.listeners.append(Progress(err))
+    log_path = setup_logging(ctl.data_dir, getattr(args, "log_level", "INFO"))
+    _log.info("headless run started: database %s, %s", ctl.locations()["database"], options.label)
     t0 = time.perf_counter()
     status = "paused"
     try:
-        err.print(f"database {ctl.locations()['database']} · {options.label}")
+        err.print(f"database {ctl.locations()['database']} · {options.label} · log {log_path}")
         if args.session is not None:
             open_for_resume(ctl, args.session, err)
             session = ctl.session
@@ -143,15 +149,21 @@ def run_headless(args, *, backend_factory=build_backend, config_overrides: dict 
             status = "finished" if session.runner.finished else "paused"
         result = summary(ctl, time.perf_counter() - t0, status)
     except KeyboardInterrupt:
+        _log.warning("headless run interrupted (Ctrl-C)")
         ctl.stop()
         sid = ctl.session.id if ctl.session is not None else None
         err.print(f"[yellow]interrupted: session {sid} is paused; resume with --session {sid}[/yellow]")
         ctl.close()
         return 130
     except (SettingsError, BackendError, ValueError, RuntimeError, OSError) as exc:
-        err.print(f"[red]flinglab: {exc}[/red]")
+        _log.exception("headless run stopped")
+        err.print(f"[red]flinglab: {exc}[/red]\n(details in {log_path})")
         ctl.close()
         return 2
+    except Exception:  # a bug: its traceback goes to the log as well as to the terminal
+        _log.exception("headless run failed")
+        ctl.close()
+        raise
     ctl.close()
     if status == "paused":
         err.print(f"[yellow]session {result['session']} paused: {result['paused_reason']}; resume with "

@@ -22,6 +22,7 @@ still streams at 500 Hz.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import time
 
 from core.params import Params
@@ -32,6 +33,8 @@ from robot.gripper import Gripper, GripperError
 from robot.kinematics import UnreachableError
 from robot.primitives import plan_cycle
 from robot.safety import SafetyChecker, SafetyViolation
+
+_log = logging.getLogger(__name__)
 
 
 class ArmFlingExecutor:
@@ -80,6 +83,7 @@ class ArmFlingExecutor:
         try:
             q_now = self.arm.joint_positions_rad()
         except Exception as exc:  # a driver that lost the controller; the protocol says: never raise
+            _log.exception("could not read the joints")
             return self._refused(FailureCode.CONNECTION_LOST, f"could not read the joints, nothing sent: "
                                  f"{type(exc).__name__}: {exc}", t0)
         try:

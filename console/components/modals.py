@@ -3,6 +3,7 @@ guided protective-stop recovery."""
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar, TypeVar
@@ -37,15 +38,18 @@ class ConfirmModal(ModalScreen[bool]):
 
 
 class ErrorModal(ModalScreen[None]):
-    """An error the operator must read (camera or robot lost); names what happened and what is kept."""
+    """An error the operator must read (camera or robot lost); names what happened and what is kept,
+    and where the operator's log (with the details) is."""
 
     BINDINGS: ClassVar[list[BindingType]] = [
         Binding("escape,enter", "dismiss(None)", "Close", id="modal.close"),
     ]
 
-    def __init__(self, title: str, body: str):
+    def __init__(self, title: str, body: str, log_path: str | None = None):
         super().__init__()
         self._title, self._body = title, body
+        if log_path:
+            self._body += f"\n\nDetails in the operator's log: {log_path}"
 
     def compose(self) -> ComposeResult:
         with Vertical(classes="modal-box error"):
@@ -188,6 +192,7 @@ class ProtectiveStopModal(ModalScreen[bool]):
         try:
             result = self._recover()
         except Exception as exc:  # the driver names what failed; show it, allow a retry
+            logging.getLogger(__name__).exception("protective-stop recovery failed")
             self.post_message(self.Recovered(False, f"Recovery failed: {exc}"))
             return
         self.post_message(self.Recovered(True, result or "Recovered."))

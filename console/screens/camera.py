@@ -4,6 +4,7 @@ laid flat, capture of the 100 % reference, and the calibration-quality warning."
 
 from __future__ import annotations
 
+import logging
 from typing import ClassVar
 
 from textual import on, work
@@ -20,6 +21,7 @@ from console.messages import ShowSetupStep
 from console.screens.base import ConsoleScreen
 from console.settings import SettingsError
 
+_log = logging.getLogger(__name__)
 PREVIEW_PERIOD_S = 0.5  # <= 2 Hz: a 4K frame and a half-block repaint are not free over SSH
 
 
@@ -94,6 +96,7 @@ class CameraScreen(ConsoleScreen):
 
     def on_mount(self) -> None:
         self._preview_busy = False
+        self._last_preview_error = ""
         self._show_calibration()
         self.set_interval(PREVIEW_PERIOD_S, self._tick)
         self._tick()
@@ -110,7 +113,12 @@ class CameraScreen(ConsoleScreen):
         try:
             self.post_message(self.PreviewReady(self.controller.calibration.preview()))
         except Exception as exc:  # CameraError and a bad calibration alike: show it, keep trying
+            if str(exc) != self._last_preview_error:  # logged once, not twice a second
+                _log.warning("camera preview failed", exc_info=True)
+            self._last_preview_error = str(exc)
             self.post_message(self.PreviewReady(None, exc))
+            return
+        self._last_preview_error = ""
 
     @on(PreviewReady)
     def _show_preview(self, message: PreviewReady) -> None:
@@ -166,6 +174,7 @@ class CameraScreen(ConsoleScreen):
         try:
             bench.auto_calibrate() if what == "auto" else bench.capture_reference()
         except Exception as exc:
+            _log.exception("calibration (%s) failed", what)
             self.post_message(self.Calibrated(exc))
             return
         self.post_message(self.Calibrated())

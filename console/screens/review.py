@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from typing import ClassVar
 
 from textual import on, work
@@ -70,8 +71,10 @@ class ReviewScreen(ConsoleScreen):
         try:
             path = self.controller.export(fmt)
         except Exception as exc:
+            logging.getLogger(__name__).exception("export of the session as %s failed", fmt)
             self.post_message(self.Exported(f"export failed: {exc}"))
             return
+        logging.getLogger(__name__).info("exported the session to %s", path)
         self.post_message(self.Exported(f"wrote {path}"))
 
     @on(Exported)

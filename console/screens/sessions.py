@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from typing import ClassVar
 
 from textual import on
@@ -44,7 +45,7 @@ class SessionsScreen(ConsoleScreen):
         loc = self.controller.locations()
         self.query_one("#db-location", Static).update(
             f"database {loc['database']}  ·  files {loc['files']}  ·  chosen by {loc['chosen_by']}"
-            f"  ·  backend {self.controller.backend_label}")
+            f"  ·  backend {self.controller.backend_label}\nlog {self.controller.log_path}")
         self.action_refresh()
 
     def on_screen_resume(self) -> None:
@@ -60,6 +61,7 @@ class SessionsScreen(ConsoleScreen):
         try:
             self._sessions = self.controller.list_sessions()
         except Exception as exc:  # a corrupt/newer/locked database: say which and why
+            logging.getLogger(__name__).exception("cannot list the sessions")
             self._sessions = []
             error.update(str(exc))
             return
