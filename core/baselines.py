@@ -20,7 +20,7 @@ Choices the paper leaves open, made here for BO:
   evaluations per proposal, warm-started from the previous proposal's optimum: the optimisation is
   amortised over the trials, which keeps a proposal with 200 observations near 100 ms on two cores (a
   cold full fit takes ~0.3 s) -- with OpenBLAS single-threaded: its default thread pool makes the fits
-  5-10x slower on a loaded machine (scipy/scipy#22438; ``OPENBLAS_NUM_THREADS=1``).
+  5-10x slower on a loaded machine (``OPENBLAS_NUM_THREADS=1``; docs/ARCHITECTURE.md).
 - Warm starts alone can stay in the "everything is noise" optimum that a handful of initial points
   supports (seen on synthetic tests: flat GP, arbitrary incumbent), so while there are at most
   ``restart_until`` observations (where a fit costs a few ms) each fit also starts from the default

@@ -3,15 +3,15 @@
 Paper, section "Fling Parameterization" and "Experiments": seven learnable parameters
 ``(v23_max, v34_max, p3_y, p3_z, theta, v_theta, a_theta)`` with the ranges given in the
 experiments section; the 9-D variant adds ``a23_max`` and ``a34_max``.  The paper writes m/s for the
-joint quantities; they are joint velocities, so rad/s here (DESIGN.md).  ``theta`` keeps the paper's
-unit, degrees; the robot layer converts.
+joint quantities; they are joint velocities, so rad/s here (docs/ARCHITECTURE.md).  ``theta`` keeps
+the paper's unit, degrees; the robot layer converts.
 
 Grid (paper, "Comparison of Learning Methods"): a uniform grid over v23_max, v34_max, p3_y and
 p3_z, two cells per axis, with theta, v_theta and a_theta fixed at their range centres.  Here every
 parameter has a cell count; an axis with one cell is "fixed at its centre" for the bandit and spans
 its whole range inside a cell, which is what CEM refines within.  The paper leaves open the ranges of
 the two 9-D accelerations; we use [10, 30] rad/s^2, centred on the 20 rad/s^2 that the fixed-limit
-7-D fling uses (DESIGN.md).
+7-D fling uses (``robot.config.MotionConfig``).
 """
 
 from __future__ import annotations

@@ -2,9 +2,10 @@
 
 The runner (``core.runner``) never knows whether the arm is a real UR5 or the digital twin, nor
 whether coverage comes from a webcam or a rendered frame: it only sees these interfaces.  Data flows
-one way through a trial (DESIGN.md): the learner proposes parameters -> the ``FlingExecutor`` plans,
-checks and runs one whole fling cycle -> the ``CoverageSensor`` measures coverage -> the ``TrialLog``
-commits the trial together with the learner snapshot -> the learner is updated.
+one way through a trial (docs/ARCHITECTURE.md): the learner proposes parameters -> the
+``FlingExecutor`` plans, checks and runs one whole fling cycle -> the ``CoverageSensor`` measures
+coverage -> the ``TrialLog`` commits the trial together with the learner snapshot -> the learner is
+updated.
 """
 
 from __future__ import annotations

@@ -7,10 +7,11 @@
     whole ``CheckedPlan`` pickled as ``UR5Arm`` sends it; medians over ``--repeat`` crossings.
 (c) Streaming: one whole cycle against the loopback emulator at ``--rate`` Hz (500 = e-Series), with
     the driver in its own process (``UR5Arm``, the product) and in this process (``URDriver``, as
-    before issue 15), each quiet and loaded.  Loaded: this process runs a GIL-holding pure-Python loop
-    in a thread and another process keeps a core busy, for the whole cycle.  The interval between
-    consecutive servoJ commands, as the emulator received them and as the driver sent them, against
-    the control period (the baseline: what a perfect loop would give), and the watchdog expiries.
+    before the driver had its own process), each quiet and loaded.  Loaded: this process runs a
+    GIL-holding pure-Python loop in a thread and another process keeps a core busy, for the whole
+    cycle.  The interval between consecutive servoJ commands, as the emulator received them and as the
+    driver sent them, against the control period (the baseline: what a perfect loop would give), and
+    the watchdog expiries.
 (d) Stop latency: ``--stop-requests`` stops, each at a uniformly random point of a streamed shake;
     the latency is from ``request_stop()`` to the last servoJ sent (0 if none went out after it).
 """

@@ -62,13 +62,13 @@ def _check_joint_tuple(obj: object, name: str, allow_none: bool = False, size: i
 class MotionConfig:
     """How the fling cycle moves (paper, "Motion Primitives and Pipeline").
 
-    What the paper leaves open and is chosen here (DESIGN.md's probes): P1 (0.30, 0.62) tool down, P2
-    fixed in joint space (the probe's planar angles; its tool point differs from the probe's because
-    the real wrist has the d5/d6 offsets), 20 rad/s^2 and 200 rad/s^3 on the streamed segments,
-    P1->P2 at ``v12_rad_s``, shoulder and elbow at rest at P3, and a reset that ends at P1 so that the
-    shakes and the fling start where it ends.
+    What the paper leaves open and is chosen here (planar probes: docs/ARCHITECTURE.md, "Choices"):
+    P1 (0.30, 0.62) tool down, P2 fixed in joint space (the probe's planar angles; its tool point
+    differs from the probe's because the real wrist has the d5/d6 offsets), 20 rad/s^2 and 200 rad/s^3
+    on the streamed segments, P1->P2 at ``v12_rad_s``, shoulder and elbow at rest at P3, and a reset
+    that ends at P1 so that the shakes and the fling start where it ends.
 
-    P4 is "pulled back" as in DESIGN.md's third probe, 8 cm above the table, but at (0.20, -0.17) with
+    P4 is "pulled back" as in those probes, 8 cm above the table, but at (0.20, -0.17) with
     the tool down rather than (0.15, -0.17) at pitch -60 deg: with the UR5's real wrist (0.25 m from
     wrist 1 to the grasp point, not the probe's 0.15 m) that P4 folds the elbow to 164 deg and the
     joint-space P3 -> P4 stroke swings the tool point through the table (down to 0.15 m below its

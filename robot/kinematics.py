@@ -42,7 +42,7 @@ class DH:
 
 _ALPHA = (math.pi / 2, 0.0, 0.0, math.pi / 2, -math.pi / 2, 0.0)
 MODELS: dict[str, DH] = {
-    # Universal Robots' published DH tables (DESIGN.md for the UR5; UR5e from the same UR page).
+    # Universal Robots' published DH tables (the UR5's and the UR5e's, from the same UR page).
     "ur5": DH(d=(0.089159, 0.0, 0.0, 0.10915, 0.09465, 0.0823), a=(0.0, -0.425, -0.39225, 0.0, 0.0, 0.0),
               alpha=_ALPHA),
     "ur5e": DH(d=(0.1625, 0.0, 0.0, 0.1333, 0.0997, 0.0996), a=(0.0, -0.425, -0.3922, 0.0, 0.0, 0.0),

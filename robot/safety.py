@@ -1,4 +1,4 @@
-"""The one check every command passes before it leaves for an arm (issue 3, "robot/safety").
+"""The one check every command passes before it leaves for an arm.
 
 A plan is approved only if, over all its samples concatenated (the command stream, ``robot.arm``):
 every value is finite; it starts at the arm's current joints and at rest and ends at rest; joints stay

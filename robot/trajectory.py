@@ -4,11 +4,11 @@ period.
 Paper, "Fling Parameterization": Ruckig computes a time-optimal trajectory through the four points with
 the requested velocities and accelerations, limiting velocity, acceleration and jerk.  Ruckig's
 community edition calls a cloud service for intermediate waypoints, so the fling is three chained
-state-to-state segments, each starting from the previous one's end state (DESIGN.md); Ruckig ignores
+state-to-state segments, each starting from the previous one's end state; Ruckig ignores
 position limits, which ``robot.safety`` enforces on the samples.
 
 Choices the paper leaves open: the arm is at rest at P1, P2 and P4; at P3 wrist 1 has theta, v_theta,
-a_theta and the other joints are at rest (DESIGN.md's probe); P1 -> P2 is limited by
+a_theta and the other joints are at rest (docs/ARCHITECTURE.md, "Choices"); P1 -> P2 is limited by
 ``MotionConfig.v12_rad_s``; the 7-D fling uses ``MotionConfig.accel_rad_s2`` on P2 -> P3 and P3 -> P4.
 Where (v_theta, a_theta) cannot be reached within the segment's limits, wrist 1's own limit on that
 segment is raised just enough (see :func:`_wrist_limits`; over the paper's ranges to at most 2 rad/s and

@@ -7,7 +7,7 @@ not FlingLab's, damaged (``PRAGMA quick_check``) or written by a newer FlingLab 
 byte-for-byte untouched.  Migrations only ever go forward.
 
 Every connection runs in WAL mode with ``synchronous=FULL``: a commit returns only after the WAL is on
-disk, so a kill -9 or a power cut after ``commit`` returns loses nothing (DESIGN.md).
+disk, so a kill -9 or a power cut after ``commit`` returns loses nothing (tests/test_sessions_resume.py).
 """
 
 from __future__ import annotations

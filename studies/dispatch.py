@@ -21,7 +21,7 @@ OnTrial = Callable[[int], None]  # trials finished since the last call
 OnRun = Callable[[dict, dict], None]  # (spec, result) of a finished run
 POLL_S = 0.25
 # Children of the pool and Ray workers: one BLAS thread each (scipy's small solves in the GP baseline
-# are 7x slower with OpenBLAS's threads on two cores, scipy#22438), set before numpy loads there.
+# are 7x slower with OpenBLAS's threads on two cores: docs/ARCHITECTURE.md), set before numpy loads.
 LOCAL_ONLY_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"  # "0": Ray's node address is 127.0.0.1
 WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 

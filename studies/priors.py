@@ -157,8 +157,9 @@ def analyse(ctx: StudyContext, results: Results) -> StudyReport:
         f"tests: MAB to EI < 1.5 % capped at {p.test_mab_cap} (paper 50), CEM {p.test_cem_iterations} "
         f"iteration(s) x {p.cem_samples} samples x {p.test_cem_repeats} repeat(s) (paper 2 x 5 x 3), "
         f"{p.evaluations} evaluation flings per action (paper 20)",
-        "evaluations through today's runner API (issue #11's evaluation runs not on main yet): the MAB-best "
-        "action in a `mab` session and the MAB+CEM action in a `mab+cem` session, same seed and prior; "
+        "evaluations through today's runner API (the runner's own evaluation runs are not in yet): the "
+        "MAB-best action in a `mab` session and the MAB+CEM action in a `mab+cem` session, same seed and "
+        "prior; "
         f"their MAB phases were identical trial for trial in {replay[0]} of {replay[1]} pairs"])
     report.sections.append(("Training (Fig. 6)", [fig6_plot, fig6_table]))
     report.sections.append(("Test garments (Table 1)", [table1]))

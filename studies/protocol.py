@@ -1,7 +1,7 @@
 """The paper's protocols as session configurations, on today's ``core.runner`` API.
 
-Issue #11 (learning protocol: training runs, evaluation runs) is being built beside this one.  Until it
-lands, the protocols are expressed with what ``SessionConfig`` offers, each in one function named for
+The runner's own learning protocol (training runs, evaluation runs) is being built beside this one.
+Until it lands, the protocols are expressed with what ``SessionConfig`` offers, each in one function named for
 the protocol, so that switching a study over is a change here only:
 
 - :func:`training_config` — paper, "Training and Testing Across Different Garments": MAB with 16

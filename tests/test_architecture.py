@@ -1,5 +1,7 @@
-"""DESIGN.md's package table, enforced: the import-linter contracts in pyproject.toml, and ruff."""
+"""docs/ARCHITECTURE.md's package table and import layers, enforced: the import-linter contracts in
+pyproject.toml, and ruff."""
 
+import re
 import shutil
 import subprocess
 import sys
@@ -31,3 +33,14 @@ def test_ruff_is_clean():
     if "No module named ruff" in result.stderr:
         pytest.fail("ruff is a test dependency: pip install -e '.[test]'")
     assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_the_readme_points_at_files_that_exist_and_keeps_its_quick_start():
+    readme = (ROOT / "README.md").read_text()
+    targets = re.findall(r"\]\(([^)\s]+)\)", readme)  # markdown links and images
+    local = [t for t in targets if "://" not in t and not t.startswith("#")]
+    assert "docs/ARCHITECTURE.md" in local
+    assert any(t.endswith("test_learning_screen_mid_session.svg") for t in local)  # the screenshot
+    assert [t for t in local if not (ROOT / t).is_file()] == []
+    assert "pip install -e . && flinglab\n" in readme
+    assert "pip install -e '.[test]' && python -m pytest -q\n" in readme

@@ -5,7 +5,7 @@ Thompson bandit.
 Synthetic objective, plainly: a smooth bump over four of the seven unit coordinates, no garment.
 
 The GP fits run with OpenBLAS limited to one thread (threadpoolctl, a scikit-learn dependency): on this
-loaded two-core machine the default thread pool makes them 5-10x slower (scipy/scipy#22438), and the
+loaded two-core machine the default thread pool makes them 5-10x slower, and the
 figures under test do not depend on the thread count.
 """
 

@@ -126,9 +126,9 @@ def test_a_theta_at_the_acceleration_limit_is_planned_with_the_wrist_limit_raise
 
 
 def test_v23_max_is_actually_reached():
-    """DESIGN.md: P2 must be far enough from P3 that v23_max is reached.  Measured: >= 98 % at the 16
-    arm centres, >= 93 % over every 7-D corner (theta = -40 deg with v23 = 3 is the shortest stroke),
-    >= 87 % in 9-D (a23_max = 10 rad/s^2 needs longer to get there)."""
+    """P2 must be far enough from P3 that v23_max is reached (docs/ARCHITECTURE.md, "Choices").
+    Measured: >= 98 % at the 16 arm centres, >= 93 % over every 7-D corner (theta = -40 deg with
+    v23 = 3 is the shortest stroke), >= 87 % in 9-D (a23_max = 10 rad/s^2 needs longer to get there)."""
     for arm in SPACE7.arms():
         p = arm.centre
         peak = plan_fling(p, CFG).peak_speed_rad_s["fling_p2_p3"].max()

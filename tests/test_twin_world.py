@@ -48,13 +48,6 @@ def test_sim_arm_is_an_arm_with_the_config_period():
     np.testing.assert_allclose(world.arm.joint_positions_rad(), reset_configurations(CONFIG)[0])
 
 
-def test_contract_argument_order_is_accepted():
-    world = TwinWorld("towel-test", CONFIG, 3, sim_config=SMALL)
-    assert world.motion_config is CONFIG
-    again = TwinWorld("towel-test", 3, CONFIG, SMALL)
-    np.testing.assert_array_equal(world.cloth.x_m, again.cloth.x_m)
-
-
 def test_unknown_grasp_is_named():
     with pytest.raises(ValueError, match="sleeve_hem"):
         TwinWorld("towel-test", 0, CONFIG, TwinConfig(grasp="sleeve_hem"))

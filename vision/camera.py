@@ -6,8 +6,9 @@ missing, the grab blocked past the timeout, the stream froze (the same frame aga
 frame is black.  The grab itself runs in a worker thread, so a driver call that never returns cannot
 hang the caller: ``read`` gives up after ``timeout_s``.
 
-The digital twin's camera lives in ``robot.sim`` and vision may not import robot (DESIGN.md), so the
-console plugs it in as ``CallableSource(camera_render_fn)``; ``open_source("twin")`` says so.
+The digital twin's camera lives in ``robot.sim`` and vision may not import robot
+(docs/ARCHITECTURE.md), so the console plugs it in as ``CallableSource(camera_render_fn)``;
+``open_source("twin")`` says so.
 """
 
 from __future__ import annotations

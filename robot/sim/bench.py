@@ -7,7 +7,7 @@ process); and the same step through :func:`numpy_step`, a plain-numpy reference 
 (the Gauss–Seidel sweep vectorised over each colour batch, which is the same sweep since constraints of
 one colour share no vertex), over a short segment of the same episode, scaled per step (said so).
 
-Fidelity (issue 7 item 5): the 16 bandit arms x ``--seeds`` seeds on a towel and a T-shirt, per arm
+Fidelity (``--fidelity``): the 16 bandit arms x ``--seeds`` seeds on a towel and a T-shirt, per arm
 mean and std of ground-truth coverage, and the landscape's statistics: permutation test on the
 best-worst gap (arm labels shuffled), eta squared, best minus median, the best arm's per-trial std; then
 the same at half the step and on a 1.5x finer mesh (``--convergence-seeds``): permutation p, Spearman

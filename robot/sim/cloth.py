@@ -11,9 +11,9 @@ Model (one Gauss–Seidel pass per step by default, "small steps" XPBD, Macklin 
   rigidity ``B`` (N m).  The rest shape is the flat pattern.
 - **Damping**: stiffness-proportional (Rayleigh) constraint damping with time constants ``tau``
   (s; one for stretch, one for bending), Macklin et al. 2016 eq. 26: ``gamma = tau / h``.  It is
-  specified per second, so halving the step changes nothing physical (tested).  DESIGN.md's third
-  probe: the near-rigid stretch of the first probes made the effective stiffness scale with 1/h**2; a
-  resolvable compliance plus this damping gave a step-independent outcome.
+  specified per second, so halving the step changes nothing physical (tested).  Why
+  (docs/ARCHITECTURE.md, "Choices"): the near-rigid stretch of the first probes made the effective
+  stiffness scale with 1/h**2; a resolvable compliance plus this damping gave a step-independent outcome.
 - **Air drag** per triangle, relative to still air: ``F = -0.5 rho A (Cd_n |v_n| v_n + Cd_t |v_t| v_t)``
   at the triangle's mean velocity, split over its vertices, limited so that one step never reverses
   the relative velocity (the explicit step would otherwise overshoot on the lightest vertices).
@@ -77,7 +77,7 @@ class ClothConfig:
 
     The stretch rigidity of real woven cloth (~1e3–1e4 N/m) is far above what one Gauss–Seidel pass
     resolves at a millisecond step; the garments use 60–150 N/m, the range of loose knits at small
-    strain, so that the simulated stiffness is the specified one at every step tested (DESIGN.md).
+    strain, so that the simulated stiffness is the specified one at every step tested.
     """
 
     # 4/3 ms: six steps per 8 ms UR5 control period.  At this step the fidelity bench's landscape keeps

@@ -1,8 +1,8 @@
 """What the twin's overhead camera sees: the garment mesh and the arm's links as capsules.
 
-World frame (CONTRACTS.md): metres, table surface z = 0, robot base at (0, 0, 0.25), y forward towards
-where the garment lands, z up.  The twin's world builds a ``TwinScene`` after each fling; the camera
-(``robot.sim.camera``) renders it.
+World frame (docs/ARCHITECTURE.md, "Conventions"): metres, table surface z = 0, robot base at
+(0, 0, 0.25), y forward towards where the garment lands, z up.  The twin's world builds a
+``TwinScene`` after each fling; the camera (``robot.sim.camera``) renders it.
 """
 
 from __future__ import annotations

@@ -28,7 +28,8 @@ only: the garment's state there is about to be replaced.  The camera's sensor no
 frames is drawn from the same seed (``frame_rng``).
 
 Frames: the kinematics work in the UR's base frame (table at z = -0.25 m); the cloth lives in the
-world frame of CONTRACTS.md (table at z = 0, base at (0, 0, 0.25)), one translation apart.
+twin's world frame (docs/ARCHITECTURE.md, "Conventions": table at z = 0, base at (0, 0, 0.25)),
+one translation apart.
 
 The jaw frame (the paper leaves the gripper open): the fingers close across the tool axis, and the
 pad width runs along the wrist-2 axis turned by wrist 3 — with wrist 3 at 0 that is the fling plane's
@@ -185,9 +186,6 @@ class TwinWorld:
 
     def __init__(self, garment: GarmentSpec | str, seed: int = 0, motion_config: MotionConfig | None = None,
                  sim_config: TwinConfig | None = None, *, limits: SafetyLimits | None = None) -> None:
-        # CONTRACTS.md once wrote TwinWorld(garment, config, seed): accept that order too.
-        if isinstance(seed, MotionConfig) and not isinstance(motion_config, MotionConfig):
-            seed, motion_config = (0 if motion_config is None else motion_config), seed
         self.garment = get_garment(garment) if isinstance(garment, str) else garment
         self.motion_config = motion_config or MotionConfig()
         self.config = sim_config or TwinConfig()
