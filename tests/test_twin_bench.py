@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 
 from robot.sim.bench import (
+    PAPER_BEST_MAB,
     _step_s,
+    _summary,
     add_arguments,
     convergence_intervals,
     landscape_stats,
@@ -112,3 +114,30 @@ def test_step_option_is_checked():
     for bad in ("0", "-1", "nan", "9"):
         with pytest.raises(ValueError, match="--dt-ms must lie in"):
             _step_s(_args("--dt-ms", bad))
+
+
+def test_default_fidelity_covers_the_six_test_garments_and_quick_is_a_subset():
+    from robot.sim.garments import CATEGORIES
+
+    args = _args()
+    assert args.garments.split(",") == [f"{c}-test" for c in CATEGORIES]
+    assert set(PAPER_BEST_MAB) == set(CATEGORIES)
+    assert (args.seeds, args.in_session) == (20, 20) and args.grasp_seeds > 0
+    assert _args("--quick").quick
+
+
+def _out(best: dict[str, tuple[float, int]]) -> dict:
+    return {"garments": {f"{c}-test": {"default": {"best_mean": m, "best_arm": a}, "checks": {}}
+                         for c, (m, a) in best.items()}}
+
+
+def test_summary_checks_the_group_order_and_how_many_best_arms_differ():
+    paper_like = {"jeans": (0.9, 3), "towel": (0.88, 3), "dress": (0.8, 5), "sweatpants": (0.75, 3),
+                  "tshirt": (0.7, 9), "longsleeve": (0.5, 9)}
+    ok = _summary(_out(paper_like))["checks"]
+    assert ok["group_order_jeans,towel>dress,sweatpants>tshirt>longsleeve"]
+    assert ok["best_arm_differs_in_>=3_categories"]
+    swapped = {**paper_like, "dress": (0.89, 3), "tshirt": (0.7, 3), "longsleeve": (0.5, 3)}
+    bad = _summary(_out(swapped))["checks"]
+    assert not bad["group_order_jeans,towel>dress,sweatpants>tshirt>longsleeve"]
+    assert not bad["best_arm_differs_in_>=3_categories"]  # arms 3 and 5 only

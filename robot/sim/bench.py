@@ -7,18 +7,25 @@ process); and the same step through :func:`numpy_step`, a plain-numpy reference 
 (the Gauss–Seidel sweep vectorised over each colour batch, which is the same sweep since constraints of
 one colour share no vertex), over a short segment of the same episode, scaled per step (said so).
 
-Fidelity (issue 7 item 5): the 16 bandit arms x ``--seeds`` seeds on a towel and a T-shirt, per arm
-mean and std of ground-truth coverage, and the landscape's statistics: permutation test on the
-best-worst gap (arm labels shuffled), eta squared, best minus median, the best arm's per-trial std; then
-the same at half the step and on a 1.5x finer mesh (``--convergence-seeds``): permutation p, Spearman
-correlation of the 16 arm means with the default run, and the ratio of the best-median gaps, with the
-correlation that sampling noise alone would leave between two runs of one model at those seed counts
-(:func:`rank_noise_ceiling`).  Trials run in ``--processes`` worker processes.
+Fidelity (issues 7 and 12): for each test garment (all six categories by default) the 16 bandit arms x
+``--seeds`` trial seeds, per arm mean and std of ground-truth coverage, and the landscape's statistics:
+permutation test on the best-worst gap (arm labels shuffled), eta squared, best minus median, the best
+arm's per-trial std; the best arm's mean beside the paper's Table 1 (MAB column); the spread of
+``--in-session`` repeated flings of the best arm on one world, as a session's execution phase sees
+them; the T-shirt's eight grasp points (best and median arm over ``--grasp-seeds`` seeds, the paper's
+Table 2 beside them); then for the towel and the T-shirt the same landscape at half the step and on a
+1.5x finer mesh (``--convergence-seeds``): permutation p, Spearman correlation of the 16 arm means with
+the default run, and the ratio of the best-median gaps, with the correlation that sampling noise alone
+would leave between two runs of one model at those seed counts (:func:`rank_noise_ceiling`).  Every
+trial is a fling cycle through ``TwinFlingExecutor`` with its own trial seed, which draws the garment's
+state at the reset exactly as in a session.  ``--quick``: fewer seeds, no convergence runs.  Trials run
+in ``--processes`` worker processes.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import statistics
 import subprocess
@@ -33,14 +40,24 @@ from core.params import ParamSpace
 from robot.sim.cloth import Cloth, ClothConfig
 from robot.sim.garments import CATEGORIES
 
-TARGETS = {
+TARGETS = {  # issue 12's table (landscape, spread, grasp points, categories) and issue 7's convergence
     "perm_p_max": 0.01,
-    "eta2_min": 0.30,
-    "best_minus_median_min": 0.05,
-    "best_std_range": (0.02, 0.10),
+    "eta2_min": 0.20,
+    "best_minus_median_min": 0.04,
+    "paper_best_within": 0.12,
+    "in_session_std_range": (0.01, 0.08),
+    "categories_with_distinct_best_arm_min": 3,
     "spearman_min": 0.7,
     "gap_ratio_min": 2 / 3,
 }
+# The paper's Table 1, MAB column (best MAB action, 20 executions each), as issue 12's targets quote it.
+PAPER_BEST_MAB = {"jeans": 0.94, "towel": 0.93, "dress": 0.79, "sweatpants": 0.76, "tshirt": 0.73,
+                  "longsleeve": 0.56}
+# The paper's Table 2: T-shirt grasp points, (median, best) arm coverage over the 16 bandit actions.
+PAPER_GRASP = {"back_collar": (0.61, 0.74), "sleeve_hem": (0.55, 0.70), "sleeve_joint": (0.50, 0.65),
+               "shoulder": (0.52, 0.66), "side_seam": (0.47, 0.57), "bottom_centre_1layer": (0.44, 0.54),
+               "bottom_centre_2layer": (0.55, 0.74), "bottom_corner": (0.49, 0.66)}
+CONVERGENCE_GARMENTS = ("towel-test", "tshirt-test")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -51,8 +68,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--no-convergence", action="store_true", help="skip the h/2 and finer-mesh runs")
     parser.add_argument(
-        "--garments", default="towel-test,tshirt-test", help="fidelity garments, comma-separated"
+        "--garments", default=",".join(f"{c}-test" for c in CATEGORIES),
+        help="fidelity garments, comma-separated (default: the six test garments)",
     )
+    parser.add_argument("--in-session", type=int, default=20,
+                        help="repeated flings of each garment's best arm on one world (fidelity)")
+    parser.add_argument("--grasp-seeds", type=int, default=5,
+                        help="seeds per arm at each of the T-shirt's 8 grasp points (0: skip)")
+    parser.add_argument("--quick", action="store_true",
+                        help="a subset: 3 seeds, 10 in-session flings, 1 grasp seed, no convergence runs")
     parser.add_argument("--permutations", type=int, default=2000)
     parser.add_argument("--processes", type=int, default=2, help="worker processes for fidelity trials")
     parser.add_argument(
@@ -86,6 +110,7 @@ def trial(
     seed: int,
     dt_s: float | None = None,
     refine: float = 1.0,
+    grasp: str | None = None,
 ) -> float:
     """Coverage of one fling cycle of bandit arm ``arm`` whose trial seed is ``seed`` (NaN: failed).
     The cycle's garment state is drawn from the seed at its reset, as in a session
@@ -94,7 +119,7 @@ def trial(
     from robot.sim.world import TwinConfig, TwinFlingExecutor, TwinWorld
 
     cloth = ClothConfig() if dt_s is None else ClothConfig(dt_s=dt_s)
-    world = TwinWorld(garment, seed, sim_config=TwinConfig(cloth=cloth, refine=refine))
+    world = TwinWorld(garment, seed, sim_config=TwinConfig(cloth=cloth, refine=refine, grasp=grasp))
     executor = TwinFlingExecutor(world)
     executor.begin_trial(seed)
     outcome = executor.execute(ParamSpace.paper().arms()[arm].centre)
@@ -104,8 +129,15 @@ def trial(
 
 
 def _trial_job(job: tuple) -> tuple[int, int, float]:
-    garment, arm, seed, dt_s, refine = job
-    return arm, seed, trial(garment, arm, seed, dt_s, refine)
+    garment, arm, seed, dt_s, refine, grasp = job
+    return arm, seed, trial(garment, arm, seed, dt_s, refine, grasp)
+
+
+def _map(fn, jobs: list, processes: int) -> list:
+    if processes > 1 and len(jobs) > 1:
+        with get_context("spawn").Pool(min(processes, len(jobs))) as pool:
+            return pool.map(fn, jobs, chunksize=1)
+    return [fn(j) for j in jobs]
 
 
 def landscape(
@@ -114,19 +146,34 @@ def landscape(
     processes: int,
     dt_s: float | None = None,
     refine: float = 1.0,
+    grasp: str | None = None,
 ) -> np.ndarray:
     """(16, seeds) coverages; trial seeds are 1000 + k so that every run pairs the same reset states."""
     n_arms = ParamSpace.paper().n_arms
-    jobs = [(garment, a, 1000 + s, dt_s, refine) for a in range(n_arms) for s in range(seeds)]
+    jobs = [(garment, a, 1000 + s, dt_s, refine, grasp) for s in range(seeds) for a in range(n_arms)]
     cov = np.full((n_arms, seeds), np.nan)
-    if processes > 1:
-        with get_context("spawn").Pool(processes) as pool:
-            results = pool.map(_trial_job, jobs, chunksize=2)
-    else:
-        results = [_trial_job(j) for j in jobs]
-    for arm, seed, c in results:
+    for arm, seed, c in _map(_trial_job, jobs, processes):
         cov[arm, seed - 1000] = c
     return cov
+
+
+def in_session(job: tuple) -> list[float]:
+    """Coverages of ``n`` flings of bandit arm ``arm`` in a row on one world, each cycle with the trial
+    seed a session would give it (``core.runner.trial_seed``), as an execution phase repeats one action."""
+    from core.runner import trial_seed
+    from robot.sim.camera import ground_truth_coverage
+    from robot.sim.world import TwinFlingExecutor, TwinWorld
+
+    garment, arm, n, session_seed = job
+    world = TwinWorld(garment, session_seed)
+    executor = TwinFlingExecutor(world)
+    params = ParamSpace.paper().arms()[arm].centre
+    out = []
+    for k in range(n):
+        executor.begin_trial(trial_seed(session_seed, k))
+        ok = executor.execute(params).ok
+        out.append(ground_truth_coverage(world.scene(), resolution_m=0.002) if ok else float("nan"))
+    return out
 
 
 # -- statistics ---------------------------------------------------------------------------------------
@@ -223,40 +270,81 @@ def spearman(a, b) -> float:
     return float(_rank_correlation(np.asarray(a, dtype=float)[None], np.asarray(b, dtype=float)[None])[0])
 
 
+def _category(garment: str) -> str:
+    return garment.split("-")[0]
+
+
 def fidelity(args: argparse.Namespace) -> dict:
     dt_s = _step_s(args)
+    if args.quick:
+        args.seeds, args.in_session, args.grasp_seeds, args.no_convergence = 3, 10, 1, True
     rng = np.random.default_rng(0)
     space = ParamSpace.paper()
     labels = [a.label(space) for a in space.arms()]
+    garments = args.garments.split(",")
     out: dict = {
         "targets": TARGETS,
+        "quick": bool(args.quick),
         "seeds": args.seeds,
+        "in_session_flings": args.in_session,
+        "grasp_seeds": args.grasp_seeds,
         "convergence_seeds": args.convergence_seeds,
         "dt_s": dt_s,
         "garments": {},
     }
     t_start = time.perf_counter()
-    for garment in args.garments.split(","):
+    covs: dict[str, np.ndarray] = {}
+    for garment in garments:
         t0 = time.perf_counter()
-        cov = landscape(garment, args.seeds, args.processes, dt_s)
+        cov = covs[garment] = landscape(garment, args.seeds, args.processes, dt_s)
         st = landscape_stats(cov, args.permutations, rng)
+        paper = PAPER_BEST_MAB.get(_category(garment))
         g = {
             "default": st,
             "arms": [
                 {"arm": k, "label": labels[k], "mean": st["arm_means"][k], "std": round(st["arm_stds"][k], 4)}
                 for k in range(len(labels))
             ],
+            "best_arm_label": labels[st["best_arm"]],
+            "paper_best_mab": paper,
+            "best_minus_paper": None if paper is None else st["best_mean"] - paper,
             "wall_s": {"default": time.perf_counter() - t0},
         }
         g["checks"] = {
             "perm_p<0.01": bool(st["perm_p"] < TARGETS["perm_p_max"]),
-            "eta2>=0.30": bool(st["eta2"] >= TARGETS["eta2_min"]),
-            "best-median>=0.05": bool(st["best_minus_median"] >= TARGETS["best_minus_median_min"]),
-            "best_std_in_[0.02,0.10]": bool(
-                TARGETS["best_std_range"][0] <= st["best_arm_std"] <= TARGETS["best_std_range"][1]
-            ),
+            "eta2>=0.20": bool(st["eta2"] >= TARGETS["eta2_min"]),
+            "best-median>=0.04": bool(st["best_minus_median"] >= TARGETS["best_minus_median_min"]),
         }
-        if not args.no_convergence:
+        if paper is not None:
+            g["checks"]["best_within_0.12_of_paper"] = bool(abs(st["best_mean"] - paper)
+                                                            <= TARGETS["paper_best_within"])
+        out["garments"][garment] = g
+        _progress(f"{garment}: best arm {st['best_arm']} {st['best_mean']:.3f} (paper {paper}), median "
+                  f"{st['median_arm_mean']:.3f}, p {st['perm_p']:.4f}, eta2 {st['eta2']:.2f}", t_start)
+    # Repeated flings of each garment's best arm on one world, as a session's execution phase.
+    if args.in_session > 0:
+        t0 = time.perf_counter()
+        jobs = [(gname, out["garments"][gname]["default"]["best_arm"], args.in_session, 7)
+                for gname in garments]
+        for gname, covs in zip(garments, _map(in_session, jobs, args.processes), strict=True):
+            c = np.asarray(covs)
+            std = float(np.nanstd(c, ddof=1))
+            lo, hi = TARGETS["in_session_std_range"]
+            g = out["garments"][gname]
+            g["in_session"] = {"arm": g["default"]["best_arm"], "coverages": np.round(c, 4).tolist(),
+                               "mean": float(np.nanmean(c)), "std": std,
+                               "failed": int(np.isnan(c).sum())}
+            g["checks"]["in_session_std_in_[0.01,0.08]"] = bool(lo <= std <= hi)
+            _progress(f"{gname}: {len(c)} in-session flings of arm {g['default']['best_arm']}: mean "
+                      f"{np.nanmean(c):.3f}, std {std:.3f}", t_start)
+        out["in_session_wall_s"] = time.perf_counter() - t0
+    shirt = next((gname for gname in garments if _category(gname) == "tshirt"), None)
+    if args.grasp_seeds > 0 and shirt is not None:
+        out["tshirt_grasp_points"] = _grasp_study(shirt, out["garments"][shirt]["default"], args, dt_s, rng)
+    if not args.no_convergence:
+        for garment in (gname for gname in garments if gname in CONVERGENCE_GARMENTS):
+            g = out["garments"][garment]
+            st, cov = g["default"], covs[garment]
             variants = {"half_step": {"dt_s": dt_s / 2}, "mesh_1.5x": {"dt_s": dt_s, "refine": 1.5}}
             for name, kw in variants.items():
                 t0 = time.perf_counter()
@@ -275,14 +363,66 @@ def fidelity(args: argparse.Namespace) -> dict:
                 g["checks"][f"{name}: gap_ratio>=2/3"] = bool(
                     sv["gap_ratio_vs_default"] >= TARGETS["gap_ratio_min"]
                 )
-        out["garments"][garment] = g
-    names = list(out["garments"])
-    if "towel-test" in names and "tshirt-test" in names:
-        towel = out["garments"]["towel-test"]["default"]["best_mean"]
-        shirt = out["garments"]["tshirt-test"]["default"]["best_mean"]
-        out["towel_best_above_tshirt_best"] = bool(towel > shirt)
+    out["summary"] = _summary(out)
     out["wall_s"] = time.perf_counter() - t_start
     return out
+
+
+def _progress(text: str, t_start: float) -> None:
+    """A line on stderr as each part of a long fidelity run ends (the figures come at the end)."""
+    print(f"[{time.perf_counter() - t_start:7.0f} s] {text}", file=sys.stderr, flush=True)
+
+
+def _grasp_study(garment: str, default: dict, args: argparse.Namespace, dt_s: float,
+                 rng: np.random.Generator) -> dict:
+    """Best and median arm at each of the T-shirt's grasp points (the default grasp reuses its
+    landscape), the paper's Table 2 beside them, and the two rank checks of issue 12."""
+    from robot.sim.garments import DEFAULT_GRASP, TSHIRT_GRASP_STUDY
+
+    t0 = time.perf_counter()
+    rows = {}
+    for grasp in TSHIRT_GRASP_STUDY:
+        if grasp == DEFAULT_GRASP["tshirt"]:
+            means = np.asarray(default["arm_means"])
+        else:
+            cov = landscape(garment, args.grasp_seeds, args.processes, dt_s, grasp=grasp)
+            means = np.nanmean(cov, axis=1)
+        paper_median, paper_best = PAPER_GRASP[grasp]
+        rows[grasp] = {"best": float(means.max()), "median": float(np.median(means)),
+                       "best_arm": int(np.argmax(means)), "paper_best": paper_best,
+                       "paper_median": paper_median}
+        _progress(f"{garment} at {grasp}: best {means.max():.3f} (paper {paper_best}), median "
+                  f"{np.median(means):.3f} (paper {paper_median})", t0)
+    by_best = sorted(rows, key=lambda k: -rows[k]["best"])
+    return {
+        "rows": rows,
+        "rank_by_best": by_best,
+        "checks": {
+            "back_collar_in_top_2": "back_collar" in by_best[:2],
+            "bottom_centre_1layer_in_bottom_3": "bottom_centre_1layer" in by_best[-3:],
+        },
+        "note": (f"default grasp from the {args.seeds}-seed landscape, the others from "
+                 f"{args.grasp_seeds} seed(s) per arm (a noisier best arm)"),
+        "wall_s": time.perf_counter() - t0,
+    }
+
+
+def _summary(out: dict) -> dict:
+    """The cross-category checks: group order of the best arms, and how many categories' best arms
+    differ (the paper's Fig. 6: the best actions differ between categories)."""
+    best = {_category(gname): g["default"]["best_mean"] for gname, g in out["garments"].items()}
+    arms = {_category(gname): g["default"]["best_arm"] for gname, g in out["garments"].items()}
+    summary: dict = {"best_mean": best, "best_arm": arms, "distinct_best_arms": len(set(arms.values()))}
+    summary["checks"] = {"best_arm_differs_in_>=3_categories": summary["distinct_best_arms"]
+                         >= TARGETS["categories_with_distinct_best_arm_min"]}
+    if set(best) == set(PAPER_BEST_MAB):
+        groups = [("jeans", "towel"), ("dress", "sweatpants"), ("tshirt",), ("longsleeve",)]
+        summary["checks"]["group_order_jeans,towel>dress,sweatpants>tshirt>longsleeve"] = all(
+            min(best[c] for c in hi) > max(best[c] for c in lo) for hi, lo in itertools.pairwise(groups))
+    summary["all_checks"] = {gname: g["checks"] for gname, g in out["garments"].items()}
+    if "tshirt_grasp_points" in out:
+        summary["all_checks"]["tshirt_grasp_points"] = out["tshirt_grasp_points"]["checks"]
+    return summary
 
 
 # -- speed --------------------------------------------------------------------------------------------
