@@ -77,7 +77,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="seeds per arm at each of the T-shirt's 8 grasp points (0: skip)")
     parser.add_argument("--quick", action="store_true",
                         help="a subset: 3 seeds, 10 in-session flings, 1 grasp seed, no convergence runs")
-    parser.add_argument("--permutations", type=int, default=2000)
+    parser.add_argument("--permutations", type=int, default=2000,
+                        help="shuffles in the landscape's permutation test (fidelity)")
     parser.add_argument("--processes", type=int, default=2, help="worker processes for fidelity trials")
     parser.add_argument(
         "--dt-ms", type=float, default=None,
