@@ -2,9 +2,10 @@
 
 The runner (``core.runner``) never knows whether the arm is a real UR5 or the digital twin, nor
 whether coverage comes from a webcam or a rendered frame: it only sees these interfaces.  Data flows
-one way through a trial (DESIGN.md): the learner proposes parameters -> the ``FlingExecutor`` plans,
-checks and runs one whole fling cycle -> the ``CoverageSensor`` measures coverage -> the ``TrialLog``
-commits the trial together with the learner snapshot -> the learner is updated.
+one way through a trial (docs/ARCHITECTURE.md): the learner proposes parameters -> the
+``FlingExecutor`` plans, checks and runs one whole fling cycle -> the ``CoverageSensor`` measures
+coverage -> the ``TrialLog`` commits the trial together with the learner snapshot -> the learner is
+updated.
 """
 
 from __future__ import annotations
@@ -37,8 +38,10 @@ class FailureCode(enum.StrEnum):
 class Phase(enum.StrEnum):
     MAB = "mab"
     CEM = "cem"
+    MODEL = "model"  # flings of CEM's final action that estimate its coverage distribution
     BASELINE = "baseline"
     EXECUTION = "execution"
+    EVALUATION = "evaluation"  # a finished session's flings of its MAB-best and final actions (Table 1)
     DONE = "done"
 
 

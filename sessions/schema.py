@@ -7,7 +7,7 @@ not FlingLab's, damaged (``PRAGMA quick_check``) or written by a newer FlingLab 
 byte-for-byte untouched.  Migrations only ever go forward.
 
 Every connection runs in WAL mode with ``synchronous=FULL``: a commit returns only after the WAL is on
-disk, so a kill -9 or a power cut after ``commit`` returns loses nothing (DESIGN.md).
+disk, so a kill -9 or a power cut after ``commit`` returns loses nothing (tests/test_sessions_resume.py).
 """
 
 from __future__ import annotations
@@ -117,6 +117,13 @@ MIGRATIONS: tuple[tuple[int, str, tuple[str, ...]], ...] = (
             created_at REAL NOT NULL,
             PRIMARY KEY (study, run_key)
         ) STRICT""",
+    )),
+    # Trials may now be in the phases 'model' and 'evaluation' and session configurations carry more
+    # settings (core.runner.SessionConfig.from_dict reads the older ones); a FlingLab of version 2
+    # would misread both, so it is refused by the version check.  The index serves evaluation rows and
+    # the prior library, which read trials by phase.
+    (3, "trials by phase; model and evaluation phases", (
+        "CREATE INDEX IF NOT EXISTS trials_phase ON trials(session_id, phase)",
     )),
 )
 SCHEMA_VERSION = MIGRATIONS[-1][0]

@@ -246,7 +246,7 @@ def test_run_spec_refuses_a_bad_config_and_counts_its_trials():
     assert spec.expected_trials() == 50
     configs = evaluation_configs(space, None, 50, TINY.cem(2), 3, 20, 0)
     cem_run = RunSpec("priors", "k", "towel-test", configs["+CEM"].to_dict())
-    assert cem_run.expected_trials() == 50 + 2 * 2 * 3 + 20
+    assert cem_run.expected_trials() == 50 + 2 * 2 * 3 + 1 + 20  # MAB, CEM, one model fling, executions
     with pytest.raises(ValueError, match="algorithm"):
         RunSpec("x", "k", "towel-test", {**spec.config, "algorithm": "magic"})
     with pytest.raises(ValueError, match="end must be"):
