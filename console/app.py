@@ -21,7 +21,7 @@ from textual.binding import Binding, BindingType
 from textual.worker import get_current_worker
 
 from console.backends import Backend, BackendError, BackendOptions, build_backend
-from console.components.modals import ConfirmModal, ErrorModal, ProtectiveStopModal
+from console.components.modals import ConfirmModal, ConnectionLostModal, ErrorModal, ProtectiveStopModal
 from console.controller import Controller
 from console.messages import LoopEnded, LoopFailed, RunnerEvent
 from console.screens.execution import ExecutionScreen
@@ -251,6 +251,8 @@ class FlingLabApp(App[int]):
                 "Camera lost", f"{record.message}\n\nThe trial was recorded as failed and the session "
                 "paused; every committed trial is kept. Reconnect the camera, then resume (p) or resume "
                 "later from Sessions."))
+        elif record.failure is FailureCode.CONNECTION_LOST and self.ctl.can_reconnect():
+            self._open_connection_lost(record.message)
         elif record.failure in (FailureCode.CONNECTION_LOST, FailureCode.EMERGENCY_STOP):
             self.push_screen(ErrorModal("Robot lost" if record.failure is FailureCode.CONNECTION_LOST
                                         else "Emergency stop",
@@ -265,6 +267,13 @@ class FlingLabApp(App[int]):
 
         recover: Callable[[], str] = self.ctl.recover
         self.push_screen(ProtectiveStopModal(message, recover), answered)
+
+    def _open_connection_lost(self, message: str) -> None:
+        def answered(resume: bool | None) -> None:
+            if resume:
+                self._resume()
+
+        self.push_screen(ConnectionLostModal(message, self.ctl.lost_cause(), self.ctl.reconnect), answered)
 
     @on(LoopEnded)
     def _loop_ended(self, message: LoopEnded) -> None:

@@ -84,6 +84,8 @@ class Backend:
     # out of view; None on the UR5, where a person lays it flat and the next camera frame is used.
     flat_frame: Callable[[], np.ndarray] | None = None
     recover: Callable[[], str] | None = None  # guided protective-stop recovery (operator confirmed)
+    reconnect: Callable[[], str] | None = None  # after CONNECTION_LOST: reconnect, script, watchdog
+    lost_cause: Callable[[], Any] | None = None  # why it was lost (robot.ur5_driver.LostCause)
     limits_text: str = ""
     closers: list[Callable[[], None]] = field(default_factory=list)
     gripper: Any = field(default_factory=lambda: _manual_gripper())  # robot.gripper.Gripper
@@ -244,8 +246,14 @@ def build_ur5(options: BackendOptions, garment: str, seed: int) -> Backend:
         kind="ur5", label=options.label, executor=executor, source=source,
         make_sensor=_sensor_factory(source), default_region=TableRegion.whole_frame,
         flat_frame=None, recover=lambda: arm.recover_protective_stop(confirm=None),
+        reconnect=lambda: _reconnect(arm), lost_cause=lambda: arm.lost_cause,
         limits_text=limits_text, closers=[arm.close, gripper.disconnect, source.close], gripper=gripper,
     )
+
+
+def _reconnect(arm) -> str:
+    arm.reconnect()
+    return "reconnected: control script reloaded and watchdog armed; the arm is ready"
 
 
 def build_backend(options: BackendOptions, garment: str, seed: int = 0) -> Backend:

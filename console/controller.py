@@ -575,6 +575,21 @@ class Controller:
             raise RuntimeError("this backend has no protective-stop recovery")
         return backend.recover()
 
+    def can_reconnect(self) -> bool:
+        return self.backend is not None and self.backend.reconnect is not None
+
+    def reconnect(self) -> str:
+        """After a lost robot connection (the operator's Reconnect)."""
+        backend = self.backend
+        if backend is None or backend.reconnect is None:
+            raise RuntimeError("this backend cannot reconnect")
+        return backend.reconnect()
+
+    def lost_cause(self):
+        """Why the robot connection was lost last (``robot.ur5_driver.LostCause``), None if unknown."""
+        backend = self.backend
+        return backend.lost_cause() if backend is not None and backend.lost_cause is not None else None
+
     def export(self, fmt: str) -> str:
         """Write the open session's trials and summary beside the database; returns the file's path."""
         from sessions.export import export_session

@@ -214,7 +214,11 @@ class UR5Arm:
 
     def joint_positions_rad(self) -> np.ndarray:
         """The joints the driver reads (waits for a running cycle to end)."""
-        return np.asarray(self._call("joints"), dtype=float)
+        try:
+            return np.asarray(self._call("joints"), dtype=float)
+        except URConnectionError:
+            self.lost_cause = LostCause.NETWORK if self._proc is not None else LostCause.DRIVER_EXITED
+            raise
 
     def request_stop(self) -> None:
         self._stop.request()

@@ -294,6 +294,7 @@ class URDriver:
         # No client in a local of a frame that raises: a caller keeping the traceback would keep the
         # client, and its destructor (0.5 s, holding the GIL) would run whenever the caller lets go.
         if self._receive is None or not self._receive.isConnected():
+            self.lost_cause = LostCause.NETWORK
             raise URConnectionError(f"no RTDE connection to {self.host}; reconnect first")
         return np.asarray(self._receive.getActualQ(), dtype=float)
 

@@ -1,5 +1,5 @@
-"""Modal dialogs: confirm, an error that needs reading, a coverage correction with a note, and the
-guided protective-stop recovery."""
+"""Modal dialogs: confirm, an error that needs reading, a coverage correction with a note, the guided
+protective-stop recovery and the reconnect after a lost robot connection."""
 
 from __future__ import annotations
 
@@ -13,6 +13,8 @@ from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, Vertical
 from textual.screen import ModalScreen
 from textual.widgets import Button, Input, Label, Static
+
+from robot.ur5_driver import LostCause
 
 
 class ConfirmModal(ModalScreen[bool]):
@@ -131,26 +133,34 @@ RECOVERY_STEPS = (
 )
 
 
-class ProtectiveStopModal(ModalScreen[bool]):
-    """Guided recovery from a protective stop.  ``recover`` is the backend's recovery (blocking; it runs
-    in a thread worker here); dismisses True to resume, False to stay paused."""
+class _RecoveryModal(ModalScreen[bool]):
+    """A fault the operator clears with one action that the backend runs (blocking, in a thread worker
+    here), then Resume; dismisses True to resume, False to stay paused.  Subclasses name the parts."""
 
     BINDINGS: ClassVar[list[BindingType]] = [
         Binding("escape", "dismiss(False)", "Keep paused", id="modal.keep_paused"),
     ]
+    PREFIX = ""  # of the widget ids
+    TITLE = ""
+    ACTION = ("", "")  # button id, label
+    RUNNING = ""  # status while the action runs
 
-    def __init__(self, message: str, recover: Callable[[], str]):
+    def __init__(self, message: str, action: Callable[[], str], steps: tuple[str, ...]):
         super().__init__()
-        self._message, self._recover = message, recover
+        self._message, self._action, self._steps = message, action, steps
+
+    def _what_happened(self) -> ComposeResult:
+        yield Static(self._message, classes="modal-body")
 
     def compose(self) -> ComposeResult:
-        with Vertical(classes="modal-box error", id="pstop-box"):
-            yield Label("PROTECTIVE STOP", classes="modal-title", id="pstop-title")
-            yield Static(self._message or "The controller stopped the arm.", classes="modal-body")
-            yield Static("\n".join(RECOVERY_STEPS), classes="modal-body", id="pstop-steps")
-            yield Label("The session is paused; every committed trial is kept.", id="pstop-status")
+        p, (action_id, action_label) = self.PREFIX, self.ACTION
+        with Vertical(classes="modal-box error", id=f"{p}-box"):
+            yield Label(self.TITLE, classes="modal-title", id=f"{p}-title")
+            yield from self._what_happened()
+            yield Static("\n".join(self._steps), classes="modal-body", id=f"{p}-steps")
+            yield Label("The session is paused; every committed trial is kept.", id=f"{p}-status")
             with Horizontal(classes="modal-buttons"):
-                yield Button("Recover", id="recover", variant="warning", compact=True)
+                yield Button(action_label, id=action_id, variant="warning", compact=True)
                 yield Button("Resume", id="resume", variant="primary", disabled=True, compact=True)
                 yield Button("Keep paused", id="keep", compact=True)
 
@@ -162,25 +172,83 @@ class ProtectiveStopModal(ModalScreen[bool]):
     def _resume(self) -> None:
         self.dismiss(True)
 
-    @on(Button.Pressed, "#recover")
-    def _start_recovery(self) -> None:
-        self.query_one("#recover", Button).disabled = True
-        self.query_one("#pstop-status", Label).update("Recovering… (wait ≥ 5 s, unlock, reload script)")
-        self._run_recovery()
+    def on_button_pressed(self, event: Button.Pressed) -> None:
+        if event.button.id == self.ACTION[0]:
+            event.button.disabled = True
+            self.query_one(f"#{self.PREFIX}-status", Label).update(self.RUNNING)
+            self._run_action()
 
     @work(thread=True, exclusive=True, group="recovery", exit_on_error=False)
-    def _run_recovery(self) -> None:
+    def _run_action(self) -> None:
         try:
-            result = self._recover()
+            result = self._action()
         except Exception as exc:  # the driver names what failed; show it, allow a retry
-            self.app.call_from_thread(self._recovered, False, f"Recovery failed: {exc}")
+            self.app.call_from_thread(self._done, False, f"{self.ACTION[1]} failed: {exc}")
             return
-        self.app.call_from_thread(self._recovered, True, result or "Recovered.")
+        self.app.call_from_thread(self._done, True, result or "Done.")
 
-    def _recovered(self, ok: bool, text: str) -> None:
-        self.query_one("#pstop-status", Label).update(text)
-        self.query_one("#recover", Button).disabled = ok
+    def _done(self, ok: bool, text: str) -> None:
+        self.query_one(f"#{self.PREFIX}-status", Label).update(text)
+        self.query_one(f"#{self.ACTION[0]}", Button).disabled = ok
         self.query_one("#resume", Button).disabled = not ok
+
+
+class ProtectiveStopModal(_RecoveryModal):
+    """Guided recovery from a protective stop; ``recover`` is the backend's recovery."""
+
+    PREFIX, TITLE, ACTION = "pstop", "PROTECTIVE STOP", ("recover", "Recover")
+    RUNNING = "Recovering… (wait ≥ 5 s, unlock, reload script)"
+
+    def __init__(self, message: str, recover: Callable[[], str]):
+        super().__init__(message or "The controller stopped the arm.", recover, RECOVERY_STEPS)
+
+
+# What a lost connection means, in an operator's words, by robot.ur5_driver.LostCause.
+CONNECTION_LOST_WORDS = {
+    LostCause.WATCHDOG: (
+        "The robot stopped its control program because this PC went quiet for too long: its watchdog "
+        "expired. The arm stopped where it was.",
+        "Usually the PC was overloaded for a moment. Close heavy programs if any run beside the console."),
+    LostCause.PROGRAM_STOPPED: (
+        "The control program on the robot was stopped from outside: someone pressed Stop on the teach "
+        "pendant, or another program was started on the controller. The arm stopped where it was.",
+        "Ask whoever is at the pendant to leave the robot in Remote Control and not to start programs."),
+    LostCause.NETWORK: (
+        "The network connection to the robot dropped (cable, switch, or the controller restarted). "
+        "The arm stops on its own when the link is gone.",
+        "Check the Ethernet cable and that the controller is on and reachable."),
+    LostCause.DRIVER_EXITED: (
+        "The console's robot driver stopped unexpectedly. The robot stops its control program on its own "
+        "when the driver is gone.",
+        "If it happens again, note the time and report it with the console's log."),
+    LostCause.UNRESPONSIVE: (
+        "The robot did not carry out a command (a move did not finish, or a command was refused).",
+        "Look at the pendant for a message; clear it there."),
+}
+
+
+class ConnectionLostModal(_RecoveryModal):
+    """The arm's connection is lost: what happened (``cause``) in an operator's words, the driver's own
+    message below it, and Reconnect (``reconnect``: reconnect, re-upload the control script, re-arm the
+    watchdog), then Resume, which redoes the failed trial's action."""
+
+    PREFIX, TITLE, ACTION = "lost", "ROBOT CONNECTION LOST", ("reconnect", "Reconnect")
+    RUNNING = "Reconnecting… (control script upload, watchdog)"
+
+    def __init__(self, message: str, cause: LostCause | None, reconnect: Callable[[], str]):
+        said, advice = CONNECTION_LOST_WORDS.get(cause, (
+            "The connection to the robot was lost.", "Check the robot and its network."))
+        steps = (f"1. {advice}",
+                 "2. Look at the robot: nobody inside the workspace, the garment still held.",
+                 "3. Press Reconnect: the console connects again, reloads the control script and arms the "
+                 "watchdog.",
+                 "4. When it reports success, press Resume: the failed trial's action is redone.")
+        super().__init__(message, reconnect, steps)
+        self.said = said
+
+    def _what_happened(self) -> ComposeResult:
+        yield Static(self.said, classes="modal-body", id="lost-said")
+        yield Static(f"Driver: {self._message}", classes="modal-body", id="lost-detail")
 
 
 class ReasonModal(_FormModal[str]):
