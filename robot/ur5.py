@@ -32,8 +32,10 @@ import multiprocessing
 import os
 import pickle
 import signal
+import sys
 import threading
 import time
+import types
 from collections.abc import Callable
 
 import numpy as np
@@ -101,10 +103,21 @@ class UR5Arm:
         if self._proc is not None and self._proc.is_alive():
             return
         parent_conn, child_conn = _CTX.Pipe()
+        tui = not _has_real_fd(sys.stderr)  # a terminal UI (Textual) owns the screen
         proc = _CTX.Process(target=_driver_main, name=f"ur5-driver-{self.host}", daemon=True,
                             args=(child_conn, self.settings, self.checker.limits, self._stop.shared,
-                                  os.getpid()))
-        proc.start()
+                                  os.getpid(), tui))
+        stderr, main = sys.stderr, sys.modules["__main__"]
+        try:
+            # spawn starts multiprocessing's resource tracker with sys.stderr's descriptor, which a
+            # Textual app replaces by an object without one ("bad value(s) in fds_to_keep")
+            sys.stderr = sys.__stderr__ if tui else stderr
+            # spawn would run the caller's main script again in the driver process (a script without a
+            # __main__ guard would start a second console there); the driver needs nothing from it
+            sys.modules["__main__"] = types.ModuleType("__main__")
+            proc.start()
+        finally:
+            sys.stderr, sys.modules["__main__"] = stderr, main
         child_conn.close()  # so that the driver's death closes the pipe here
         self._proc, self._conn = proc, parent_conn
         try:
@@ -288,9 +301,23 @@ def ask_for_realtime(enabled: bool = True) -> str:
     return ", ".join(parts)
 
 
-def _driver_main(conn, settings: URSettings, limits: SafetyLimits, stop_shared, parent_pid: int) -> None:
+def _has_real_fd(stream) -> bool:
+    try:
+        return stream.fileno() >= 0
+    except (AttributeError, OSError, ValueError):
+        return False
+
+
+def _driver_main(conn, settings: URSettings, limits: SafetyLimits, stop_shared, parent_pid: int,
+                 quiet: bool) -> None:
     """The driver process: connect, then answer requests until ``close``, a closed pipe or the death of
-    ``parent_pid``."""
+    ``parent_pid``.  ``quiet``: the terminal belongs to a UI, so ur_rtde's own messages on stdout and
+    stderr must not reach it (what matters comes back in the replies)."""
+    if quiet:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, 1)
+        os.dup2(devnull, 2)
+        os.close(devnull)
     # Ctrl-C in a terminal reaches the whole process group: the parent decides, the driver ignores it.
     # SIGTERM (the parent's exit, or an operator's kill) halts the arm before the driver exits.
     signal.signal(signal.SIGINT, signal.SIG_IGN)

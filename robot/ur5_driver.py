@@ -165,6 +165,7 @@ class URDriver:
         self._dashboard = None
         self._period_s: float | None = None
         self._lock = threading.Lock()  # one user of the ur_rtde clients at a time
+        self._cycle = threading.Lock()  # one cycle at a time (a second is refused, not queued)
         self._closed = threading.Event()
         self._keepalive: threading.Thread | None = None
         self._protective_since: float | None = None
@@ -305,9 +306,10 @@ class URDriver:
         if not isinstance(checked, CheckedPlan):
             return ArmResult(FailureCode.SAFETY_REJECTED, f"the UR5 driver runs only plans approved by the "
                              f"safety checker (CheckedPlan), got {type(checked).__name__}; nothing was sent")
-        if not self._lock.acquire(blocking=False):
+        if not self._cycle.acquire(blocking=False):
             return ArmResult(FailureCode.SAFETY_REJECTED,
                              "another cycle is running on this arm; nothing was sent")
+        self._lock.acquire()  # the keep-alive holds it for a kick at most (or a recovery, seconds)
         durations: dict[str, float] = {}
         done = 0
         switch = sys.getswitchinterval()
@@ -344,6 +346,7 @@ class URDriver:
                 gc.enable()
             sys.setswitchinterval(switch)
             self._lock.release()
+            self._cycle.release()
         return ArmResult(None, "", done, durations)
 
     def _preflight(self, checked: CheckedPlan) -> None:

@@ -70,7 +70,8 @@ async def console_on_the_safety_screen(tmp_path, emu: EmulatorProcess):
         await pilot.press("ctrl+n")
         await wait_until(pilot, lambda: type(app.screen).__name__ == "CameraScreen", what="Camera & HSV")
         await pilot.press("ctrl+t")  # the replayed frame shows the garment laid flat
-        await wait_until(pilot, lambda: app.ctl.calibration_problem() == "", what="auto-calibration")
+        # (the first grab also starts the driver process and connects it: seconds on a loaded machine)
+        await wait_until(pilot, lambda: app.ctl.calibration_problem() == "", 90, "auto-calibration")
         await pilot.press("ctrl+n")
         for cid in ("check-clear", "check-grasp", "check-speed"):
             app.screen.query_one(f"#{cid}", Checkbox).value = True
