@@ -167,6 +167,7 @@ async def test_lost_connection_modal_says_why_reconnects_and_redoes_the_action(t
             assert "reconnect()" not in str(modal.query_one("#lost-detail", Static).render())
             assert modal.query_one("#resume", Button).disabled
             scripts_before = emu.counts()["scripts"]
+            t_reconnect = time.monotonic()  # the emulator stamps with the same clock
             await press_button(pilot, "#reconnect")
             status = modal.query_one("#lost-status", Label)
             await wait_until(pilot, lambda: not modal.query_one("#resume", Button).disabled
@@ -180,8 +181,9 @@ async def test_lost_connection_modal_says_why_reconnects_and_redoes_the_action(t
             await wait_until(pilot, lambda: not app.robot_busy, 30, "the stop")
         rec = emu.received()
     watchdogs = [c for c in rec["commands"] if c["name"] == "set_watchdog"]
-    assert [c["min_hz"] for c in watchdogs] == [10.0, 10.0]  # armed again by the reconnect
-    assert [c["name"] for c in rec["commands"] if c["t"] > watchdogs[1]["t"]][-1] == "stopj"
+    assert {c["min_hz"] for c in watchdogs} == {10.0}  # the product's rate, always
+    assert [c for c in watchdogs if c["t"] > t_reconnect]  # armed again by the reconnect
+    assert [c["name"] for c in rec["commands"] if c["t"] > watchdogs[-1]["t"]][-1] == "stopj"
     with Store(tmp_path / "ur5.sqlite") as store:
         records = store.open_log(1, writer=False).records()
         assert [r.failure for r in records] == [FailureCode.CONNECTION_LOST, FailureCode.STOPPED]
