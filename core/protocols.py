@@ -2,9 +2,10 @@
 
 The runner (``core.runner``) never knows whether the arm is a real UR5 or the digital twin, nor
 whether coverage comes from a webcam or a rendered frame: it only sees these interfaces.  Data flows
-one way through a trial (DESIGN.md): the learner proposes parameters -> the ``FlingExecutor`` plans,
-checks and runs one whole fling cycle -> the ``CoverageSensor`` measures coverage -> the ``TrialLog``
-commits the trial together with the learner snapshot -> the learner is updated.
+one way through a trial (docs/ARCHITECTURE.md): the learner proposes parameters -> the
+``FlingExecutor`` plans, checks and runs one whole fling cycle -> the ``CoverageSensor`` measures
+coverage -> the ``TrialLog`` commits the trial together with the learner snapshot -> the learner is
+updated.
 """
 
 from __future__ import annotations
@@ -83,6 +84,18 @@ class FlingExecutor(Protocol):
 
     def request_stop(self) -> None:
         """Ask a running cycle to halt as soon as possible (thread-safe; within one control period)."""
+        ...
+
+
+@runtime_checkable
+class SeededExecutor(Protocol):
+    """A ``FlingExecutor`` whose cycles draw physical randomness (the digital twin: how the garment
+    hangs when the reset begins).  The runner hands it each trial's seed (``core.runner.trial_seed``)
+    just before ``execute``, so that a trial's outcome depends on its action and its place in the
+    session only, and a resumed session redoes exactly what the uninterrupted one did.  A real arm
+    has no such method: its randomness is the world's."""
+
+    def begin_trial(self, seed: int) -> None:
         ...
 
 

@@ -71,7 +71,7 @@ async def console_on_the_safety_screen(tmp_path, emu: EmulatorProcess):
         await wait_until(pilot, lambda: type(app.screen).__name__ == "CameraScreen", what="Camera & HSV")
         await pilot.press("ctrl+t")  # the replayed frame shows the garment laid flat
         # (the first grab also starts the driver process and connects it: seconds on a loaded machine)
-        await wait_until(pilot, lambda: app.ctl.calibration_problem() == "", 90, "auto-calibration")
+        await wait_until(pilot, lambda: app.controller.calibration.problem() == "", 90, "auto-calibration")
         await pilot.press("ctrl+n")
         for cid in ("check-clear", "check-grasp", "check-speed"):
             app.screen.query_one(f"#{cid}", Checkbox).value = True
@@ -155,7 +155,7 @@ def wait_for(condition, timeout_s: float = 20.0) -> None:
 async def test_lost_connection_modal_says_why_reconnects_and_redoes_the_action(tmp_path, fault, words, cause):
     with resting_emulator() as emu:
         async with console_on_the_safety_screen(tmp_path, emu) as (app, pilot):
-            arm = app.ctl.backend.executor.arm
+            arm = app.controller.backend.executor.arm
             fault(emu, arm)  # while the console sits on the Safety screen
             await pilot.press("ctrl+g")
             await wait_until(pilot, lambda: isinstance(app.screen, ConnectionLostModal), 60,

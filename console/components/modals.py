@@ -3,6 +3,7 @@ protective-stop recovery and the reconnect after a lost robot connection."""
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar, TypeVar
@@ -11,6 +12,7 @@ from textual import on, work
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, Vertical
+from textual.message import Message
 from textual.screen import ModalScreen
 from textual.widgets import Button, Input, Label, Static
 
@@ -38,15 +40,18 @@ class ConfirmModal(ModalScreen[bool]):
 
 
 class ErrorModal(ModalScreen[None]):
-    """An error the operator must read (camera or robot lost); names what happened and what is kept."""
+    """An error the operator must read (camera or robot lost); names what happened and what is kept,
+    and where the operator's log (with the details) is."""
 
     BINDINGS: ClassVar[list[BindingType]] = [
         Binding("escape,enter", "dismiss(None)", "Close", id="modal.close"),
     ]
 
-    def __init__(self, title: str, body: str):
+    def __init__(self, title: str, body: str, log_path: str | None = None):
         super().__init__()
         self._title, self._body = title, body
+        if log_path:
+            self._body += f"\n\nDetails in the operator's log: {log_path}"
 
     def compose(self) -> ComposeResult:
         with Vertical(classes="modal-box error"):
@@ -134,20 +139,30 @@ RECOVERY_STEPS = (
 
 
 class _RecoveryModal(ModalScreen[bool]):
-    """A fault the operator clears with one action that the backend runs (blocking, in a thread worker
-    here), then Resume; dismisses True to resume, False to stay paused.  Subclasses name the parts."""
+    """A fault the operator clears with one action that the backend runs (blocking; it runs in a thread
+    worker here), then Resume; dismisses True to resume, False to stay paused.  While the action runs
+    the dialog stays: the controller is being worked on, and nobody should think the arm is settled.
+    Subclasses name the parts."""
 
     BINDINGS: ClassVar[list[BindingType]] = [
-        Binding("escape", "dismiss(False)", "Keep paused", id="modal.keep_paused"),
+        Binding("escape", "keep_paused", "Keep paused", id="modal.keep_paused"),
     ]
     PREFIX = ""  # of the widget ids
     TITLE = ""
     ACTION = ("", "")  # button id, label
     RUNNING = ""  # status while the action runs
 
+    class Recovered(Message):
+        """The action's worker finished: ``ok`` and what to tell the operator."""
+
+        def __init__(self, ok: bool, text: str) -> None:
+            super().__init__()
+            self.ok, self.text = ok, text
+
     def __init__(self, message: str, action: Callable[[], str], steps: tuple[str, ...]):
         super().__init__()
         self._message, self._action, self._steps = message, action, steps
+        self.recovering = False
 
     def _what_happened(self) -> ComposeResult:
         yield Static(self._message, classes="modal-body")
@@ -165,7 +180,10 @@ class _RecoveryModal(ModalScreen[bool]):
                 yield Button("Keep paused", id="keep", compact=True)
 
     @on(Button.Pressed, "#keep")
-    def _keep(self) -> None:
+    def action_keep_paused(self) -> None:
+        if self.recovering:
+            self.notify(f"{self.ACTION[1]} is running: wait until it reports back", severity="warning")
+            return
         self.dismiss(False)
 
     @on(Button.Pressed, "#resume")
@@ -173,24 +191,31 @@ class _RecoveryModal(ModalScreen[bool]):
         self.dismiss(True)
 
     def on_button_pressed(self, event: Button.Pressed) -> None:
-        if event.button.id == self.ACTION[0]:
-            event.button.disabled = True
-            self.query_one(f"#{self.PREFIX}-status", Label).update(self.RUNNING)
-            self._run_action()
+        if event.button.id != self.ACTION[0]:
+            return
+        self.recovering = True
+        for button in (f"#{self.ACTION[0]}", "#keep"):
+            self.query_one(button, Button).disabled = True
+        self.query_one(f"#{self.PREFIX}-status", Label).update(self.RUNNING)
+        self._run_action()
 
     @work(thread=True, exclusive=True, group="recovery", exit_on_error=False)
     def _run_action(self) -> None:
         try:
             result = self._action()
         except Exception as exc:  # the driver names what failed; show it, allow a retry
-            self.app.call_from_thread(self._done, False, f"{self.ACTION[1]} failed: {exc}")
+            logging.getLogger(__name__).exception("%s failed", self.ACTION[1])
+            self.post_message(self.Recovered(False, f"{self.ACTION[1]} failed: {exc}"))
             return
-        self.app.call_from_thread(self._done, True, result or "Done.")
+        self.post_message(self.Recovered(True, result or "Done."))
 
-    def _done(self, ok: bool, text: str) -> None:
-        self.query_one(f"#{self.PREFIX}-status", Label).update(text)
-        self.query_one(f"#{self.ACTION[0]}", Button).disabled = ok
-        self.query_one("#resume", Button).disabled = not ok
+    @on(Recovered)
+    def _recovered(self, message: Recovered) -> None:
+        self.recovering = False
+        self.query_one(f"#{self.PREFIX}-status", Label).update(message.text)
+        self.query_one(f"#{self.ACTION[0]}", Button).disabled = message.ok
+        self.query_one("#keep", Button).disabled = False
+        self.query_one("#resume", Button).disabled = not message.ok
 
 
 class ProtectiveStopModal(_RecoveryModal):
