@@ -21,8 +21,10 @@ from textual.binding import Binding, BindingType
 from textual.worker import get_current_worker
 
 from console.backends import Backend, BackendError, BackendOptions, build_backend
+from console.components.grasp import RegraspModal
 from console.components.modals import ConfirmModal, ErrorModal, ProtectiveStopModal
 from console.controller import Controller
+from console.grasp import REGRASP_TITLES
 from console.messages import LoopEnded, LoopFailed, RunnerEvent
 from console.screens.execution import ExecutionScreen
 from console.screens.learning import LearningScreen
@@ -244,7 +246,9 @@ class FlingLabApp(App[int]):
         self._refresh()
 
     def _on_failure(self, record) -> None:
-        if record.failure is FailureCode.PROTECTIVE_STOP:
+        if record.failure in REGRASP_TITLES:
+            self._open_regrasp(record)
+        elif record.failure is FailureCode.PROTECTIVE_STOP:
             self._open_protective_stop(record.message)
         elif record.failure is FailureCode.CAMERA_FAILED:
             self.push_screen(ErrorModal(
@@ -257,6 +261,15 @@ class FlingLabApp(App[int]):
                                         f"{record.message}\n\nThe session is paused and resumable; every "
                                         "committed trial is kept. Fix the robot, then resume (p) or resume "
                                         "later from Sessions."))
+
+    def _open_regrasp(self, record) -> None:
+        def answered(resume: bool | None) -> None:
+            if resume:
+                self._resume()
+
+        garment = self.ctl.garment
+        self.push_screen(RegraspModal(record.failure, f"Trial {record.idx}: {record.message}",
+                                      self.ctl.gripper(), garment.grasp_point if garment else ""), answered)
 
     def _open_protective_stop(self, message: str) -> None:
         def answered(resume: bool | None) -> None:

@@ -239,6 +239,10 @@ class Controller:
             self._backend_key = key
         return self.backend
 
+    def gripper(self):
+        """The backend's ``robot.gripper.Gripper`` (built with the backend)."""
+        return self.ensure_backend().gripper
+
     @property
     def camera_label(self) -> str:
         return self.options.camera or ("twin overhead camera" if self.options.robot == "twin" else "camera")

@@ -134,8 +134,9 @@ async def press_button(pilot, selector: str) -> None:
 
 
 async def drive_new_session(pilot, garment: str, *, settle_s: float = 30.0) -> None:
-    """From the Sessions screen through Garment, Camera & HSV (auto-calibration) and the Safety check
-    to the start of learning, with the keys and fields an operator uses."""
+    """From the Sessions screen through Garment, Camera & HSV (auto-calibration), Grasp (the gripper
+    must report the garment held) and the Safety check to the start of learning, with the keys and
+    fields an operator uses."""
     from textual.widgets import Checkbox, Input
 
     app = pilot.app
@@ -146,6 +147,9 @@ async def drive_new_session(pilot, garment: str, *, settle_s: float = 30.0) -> N
     await wait_until(pilot, lambda: type(app.screen).__name__ == "CameraScreen", what="the Camera screen")
     await pilot.press("ctrl+t")
     await wait_until(pilot, lambda: app.ctl.calibration_problem() == "", settle_s, "auto-calibration")
+    await pilot.press("ctrl+n")
+    await wait_until(pilot, lambda: type(app.screen).__name__ == "GraspScreen", what="the Grasp screen")
+    await wait_until(pilot, lambda: app.screen.query_one("GripperPanel").grasp_ok, what="the grasp reading")
     await pilot.press("ctrl+n")
     await wait_until(pilot, lambda: type(app.screen).__name__ == "SafetyScreen", what="the Safety screen")
     for cid in ("check-clear", "check-grasp", "check-speed"):

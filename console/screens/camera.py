@@ -48,12 +48,12 @@ class CameraScreen(Screen):
         Binding("escape", "back", "Back", id="camera.back"),
         Binding("ctrl+t", "auto_calibrate", "Auto-calibrate", id="camera.auto"),
         Binding("ctrl+r", "capture_reference", "Capture 100%", id="camera.reference"),
-        Binding("ctrl+n", "next", "Next: safety", id="camera.next"),
+        Binding("ctrl+n", "next", "Next: grasp", id="camera.next"),
     ]
 
     def compose(self) -> ComposeResult:
         ctl = self.app.ctl
-        yield TitleBar("New session · 2/3 Camera & HSV")
+        yield TitleBar("New session · 2/4 Camera & HSV")
         yield Label("starting the camera…", id="camera-status", classes="status-line")
         yield Label("", id="preview-warning", classes="warn-text")
         with Horizontal(id="camera-images"):
@@ -72,7 +72,7 @@ class CameraScreen(Screen):
             with Horizontal(classes="buttons"):
                 yield Button("Auto-calibrate (garment flat)", id="auto", variant="primary", compact=True)
                 yield Button("Capture 100 % reference", id="reference", compact=True)
-                yield Button("Next: safety", id="next", variant="success", compact=True)
+                yield Button("Next: grasp", id="next", variant="success", compact=True)
         yield Footer()
 
     def on_mount(self) -> None:
@@ -166,9 +166,9 @@ class CameraScreen(Screen):
         if problem:
             self.query_one("#camera-warning", Label).update(problem)
             return
-        from console.screens.safety import SafetyScreen
+        from console.screens.grasp import GraspScreen
 
-        self.app.push_screen(SafetyScreen())
+        self.app.push_screen(GraspScreen())
 
     def action_back(self) -> None:
         self.app.pop_screen()

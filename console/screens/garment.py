@@ -26,7 +26,7 @@ class GarmentScreen(Screen):
     def compose(self) -> ComposeResult:
         ctl = self.app.ctl
         defaults = ctl.default_settings()
-        yield TitleBar("New session · 1/3 Garment")
+        yield TitleBar("New session · 1/4 Garment")
         with VerticalScroll(id="garment-form"):
             library = ctl.garment_library()
             if library:

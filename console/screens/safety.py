@@ -1,5 +1,7 @@
 """Safety check: before any motion the operator confirms that the workspace is clear, the grasp is set
-and the speed limits are the ones shown.  Nothing moves until all three are ticked."""
+and the speed limits are the ones shown.  Nothing moves until all three are ticked.  Where the gripper
+senses the grasp, its reading ticks "Grasp set" (or refuses it), not the operator; the executor checks
+it again before every cycle."""
 
 from __future__ import annotations
 
@@ -12,6 +14,7 @@ from textual.containers import Horizontal, Vertical
 from textual.screen import Screen
 from textual.widgets import Button, Checkbox, Footer, Label, Static
 
+from console import grasp
 from console.components.title import TitleBar
 
 CHECKS = (
@@ -29,7 +32,7 @@ class SafetyScreen(Screen):
 
     def compose(self) -> ComposeResult:
         ctl = self.app.ctl
-        yield TitleBar("New session · 3/3 Safety check")
+        yield TitleBar("New session · 4/4 Safety check")
         yield Static(ctl.setup_summary(), classes="hint", id="safety-summary")
         with Vertical(id="safety-list"):
             for cid, text in CHECKS:
@@ -40,6 +43,17 @@ class SafetyScreen(Screen):
             yield Button("Start learning", id="start", variant="warning", disabled=True, compact=True)
             yield Button("Back", id="back", compact=True)
         yield Footer()
+
+    def on_mount(self) -> None:
+        gripper = self.app.ctl.gripper()
+        if not grasp.senses(gripper):
+            return  # --gripper none: the operator confirms the grasp by hand, as the box says
+        reading = grasp.read(gripper)
+        box = self.query_one("#check-grasp", Checkbox)
+        box.value = reading.held is True
+        box.disabled = True
+        box.label = (f"Grasp set: {gripper.name} reports the garment held ({reading.text})" if box.value
+                     else f"Grasp NOT set: {gripper.name}: {reading.text}. Go back (Esc) to the Grasp step")
 
     @property
     def all_confirmed(self) -> bool:

@@ -1,0 +1,155 @@
+"""The gripper in the console's loop, against the loopback emulator's Robotiq URCap socket and the
+real ur_rtde driver: connect, open, place, close, verify, learn, lose the grasp during a fling,
+re-grasp in the modal, resume (the same action redone).  And on the twin: jaws opened at the Grasp
+step keep the setup from going on."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+from test_console_ur5 import replay_folder
+from textual.widgets import Button, Checkbox, Input, Label, Select
+
+from console.app import create_app
+from console.components.grasp import GripperPanel, RegraspModal
+from console.testing import press_button, sync, wait_until
+from core.protocols import FailureCode
+from robot.config import MotionConfig
+from robot.emulator.testing import EmulatorProcess
+from robot.primitives import reset_configurations
+from sessions.store import Store
+
+pytestmark = pytest.mark.timeout(240)
+
+
+def panel_text(app) -> str:
+    panel = app.screen.query_one(GripperPanel)
+    return " ".join(str(panel.query_one(f"#{i}").render()) for i in ("gripper-state", "grasp-steps"))
+
+
+def held(app) -> bool:
+    panel = app.screen.query_one(GripperPanel)
+    return panel.reading is not None and panel.reading.held is True
+
+
+def when(condition, action) -> threading.Thread:
+    def run() -> None:
+        deadline = time.monotonic() + 90
+        while not condition() and time.monotonic() < deadline:
+            time.sleep(0.005)
+        action()
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    return thread
+
+
+@sync
+async def test_ur5_grasp_setup_learn_lose_the_grasp_regrasp_and_resume(tmp_path):
+    camera = replay_folder(tmp_path / "camera")
+    q_up, _ = reset_configurations(MotionConfig())
+    with EmulatorProcess(q0_rad=tuple(q_up.tolist())) as emu:
+        app = create_app(robot="ur5", host=emu.host, camera=str(camera), db=str(tmp_path / "g.sqlite"),
+                         config_overrides={"stop": {"max_trials": 6, "ei_threshold": 0.001}},
+                         ur5_overrides={"watchdog_min_hz": 2.0})
+        async with app.run_test(size=(110, 36)) as pilot:
+            await pilot.press("n")
+            app.screen.query_one("#name", Input).value = "blue-towel-2"
+            app.screen.query_one("#category", Select).value = "towel"
+            await pilot.pause()
+            await pilot.press("ctrl+n")
+            await wait_until(pilot, lambda: type(app.screen).__name__ == "CameraScreen", what="Camera & HSV")
+            await pilot.press("ctrl+t")
+            await wait_until(pilot, lambda: app.ctl.calibration_problem() == "", what="auto-calibration")
+            # connect: building the backend connected the Robotiq and activated it
+            assert emu.state()["gripper"]["sta"] == 3
+            await pilot.press("ctrl+n")
+            await wait_until(pilot, lambda: type(app.screen).__name__ == "GraspScreen", what="the Grasp step")
+            await wait_until(pilot, lambda: "position 0/255" in panel_text(app), what="open jaws")
+            assert "▶ 2 place" in panel_text(app)
+            await pilot.press("ctrl+n")  # nothing between the jaws yet: refused
+            assert type(app.screen).__name__ == "GraspScreen"
+            error = app.screen.query_one("#grasp-error", Label)
+            assert "does not report the garment held" in str(error.render())
+            # close on nothing, open, place, close, check
+            await pilot.press("c")
+            await wait_until(pilot, lambda: "position 255/255" in panel_text(app), what="the empty close")
+            assert "▶ 1 open" in panel_text(app)
+            await pilot.press("o")
+            await wait_until(pilot, lambda: "▶ 2 place" in panel_text(app), what="open jaws")
+            emu.inject("gripper_object", present=True)  # the technician holds the towel between the jaws
+            await pilot.press("c")
+            await wait_until(pilot, lambda: held(app), what="the gripper to report the towel held")
+            assert "✓ 4 check" in panel_text(app) and "object held" in panel_text(app)
+            await pilot.press("ctrl+n")
+            await wait_until(pilot, lambda: type(app.screen).__name__ == "SafetyScreen", what="Safety check")
+            grasp_box = app.screen.query_one("#check-grasp", Checkbox)
+            assert grasp_box.value and grasp_box.disabled
+            assert "reports the garment held" in str(grasp_box.label)
+            for cid in ("check-clear", "check-speed"):
+                app.screen.query_one(f"#{cid}", Checkbox).value = True
+            await pilot.pause()
+            # learn: one trial, then the towel slips out of the jaws during the next fling
+            streamed = threading.Event()
+            await pilot.press("ctrl+g")
+            await wait_until(pilot, lambda: any(r.coverage is not None for r in app.records), 90,
+                             "the first trial's coverage")
+            base = emu.counts()["servo"]
+            slip = when(lambda: emu.counts()["servo"] > base + 40,
+                        lambda: (emu.inject("gripper_object", present=False), streamed.set()))
+            await wait_until(pilot, lambda: isinstance(app.screen, RegraspModal), 90, "the re-grasp modal")
+            slip.join(5)
+            assert streamed.is_set()
+            dropped = app.records[-1]
+            assert dropped.failure is FailureCode.GARMENT_DROPPED and dropped.coverage is None
+            modal = app.screen
+            assert "Garment lost during the cycle" in str(modal.query_one("#regrasp-title", Label).render())
+            assert "lost the garment during the cycle" in str(modal.query_one("#regrasp-body").render())
+            await wait_until(pilot, lambda: "no object held" in panel_text(app), what="the lost reading")
+            assert modal.query_one("#resume", Button).disabled
+            # re-grasp: open, place, close; then resume redoes the same action
+            await pilot.press("o")
+            await wait_until(pilot, lambda: "▶ 2 place" in panel_text(app), what="open jaws in the modal")
+            emu.inject("gripper_object", present=True)
+            await pilot.press("c")
+            await wait_until(pilot, lambda: held(app), what="the re-grasp")
+            n_before = len(app.records)
+            await press_button(pilot, "#resume")
+            await wait_until(pilot, lambda: len(app.records) > n_before
+                             and app.records[-1].coverage is not None, 90, "the redone trial")
+            await pilot.press("ctrl+x")
+            await wait_until(pilot, lambda: not app.robot_busy, 30, "the stop")
+    with Store(tmp_path / "g.sqlite") as store:
+        records = store.open_log(1, writer=False).records()
+    failed = next(i for i, r in enumerate(records) if r.failure is FailureCode.GARMENT_DROPPED)
+    assert records[0].coverage is not None and failed >= 1
+    assert records[failed + 1].params == records[failed].params and records[failed + 1].coverage is not None
+    assert not any(r.counts and r.failure for r in records)
+
+
+@sync
+async def test_twin_jaws_opened_at_the_grasp_step_hold_the_setup(tmp_path):
+    app = create_app(db=str(tmp_path / "t.sqlite"), twin_overrides={"refine": 0.75})
+    async with app.run_test(size=(110, 36)) as pilot:
+        await pilot.press("n")
+        app.screen.query_one("#name", Input).value = "towel-test"
+        await pilot.press("ctrl+n")
+        await wait_until(pilot, lambda: type(app.screen).__name__ == "CameraScreen", what="Camera & HSV")
+        await pilot.press("ctrl+t")
+        await wait_until(pilot, lambda: app.ctl.calibration_problem() == "", 60, "auto-calibration")
+        await pilot.press("ctrl+n")
+        await wait_until(pilot, lambda: type(app.screen).__name__ == "GraspScreen", what="the Grasp step")
+        await wait_until(pilot, lambda: held(app), what="the twin's closed jaws holding the towel")
+        await pilot.press("o")
+        await wait_until(pilot, lambda: "▶ 2 place" in panel_text(app), what="open jaws")
+        world_held = app.ctl.backend.gripper.world.holding
+        await pilot.press("ctrl+n")
+        assert type(app.screen).__name__ == "GraspScreen" and not world_held
+        await pilot.press("l")  # the twin's technician hangs the towel between the jaws
+        await pilot.press("c")
+        await wait_until(pilot, lambda: held(app), what="the towel held again")
+        await pilot.press("ctrl+n")
+        await wait_until(pilot, lambda: type(app.screen).__name__ == "SafetyScreen", what="Safety check")
+        assert app.screen.query_one("#check-grasp", Checkbox).value
