@@ -12,6 +12,7 @@ from pathlib import Path
 from textual.widgets import Checkbox, Input
 
 from console.app import create_app
+from console.components.grasp import GripperPanel
 from console.testing import (
     ScriptedExecutor,
     ScriptedSensor,
@@ -58,6 +59,9 @@ def test_safety_screen(snap_compare):
         await wait_until(pilot, lambda: type(app.screen).__name__ == "CameraScreen")
         await pilot.press("ctrl+t")
         await wait_until(pilot, lambda: app.ctl.calibration_problem() == "")
+        await pilot.press("ctrl+n")
+        await wait_until(pilot, lambda: type(app.screen).__name__ == "GraspScreen")
+        await wait_until(pilot, lambda: app.screen.query_one(GripperPanel).grasp_ok)
         await pilot.press("ctrl+n")
         await wait_until(pilot, lambda: type(app.screen).__name__ == "SafetyScreen")
         app.screen.query_one("#check-clear", Checkbox).value = True
