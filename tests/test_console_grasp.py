@@ -52,8 +52,7 @@ async def test_ur5_grasp_setup_learn_lose_the_grasp_regrasp_and_resume(tmp_path)
     q_up, _ = reset_configurations(MotionConfig())
     with EmulatorProcess(q0_rad=tuple(q_up.tolist())) as emu:
         app = create_app(robot="ur5", host=emu.host, camera=str(camera), db=str(tmp_path / "g.sqlite"),
-                         config_overrides={"stop": {"max_trials": 6, "ei_threshold": 0.001}},
-                         ur5_overrides={"watchdog_min_hz": 2.0})
+                         config_overrides={"stop": {"max_trials": 6, "ei_threshold": 0.001}})
         async with app.run_test(size=(110, 36)) as pilot:
             await pilot.press("n")
             app.screen.query_one("#name", Input).value = "blue-towel-2"
@@ -62,7 +61,8 @@ async def test_ur5_grasp_setup_learn_lose_the_grasp_regrasp_and_resume(tmp_path)
             await pilot.press("ctrl+n")
             await wait_until(pilot, lambda: type(app.screen).__name__ == "CameraScreen", what="Camera & HSV")
             await pilot.press("ctrl+t")
-            await wait_until(pilot, lambda: app.ctl.calibration_problem() == "", what="auto-calibration")
+            await wait_until(pilot, lambda: app.controller.calibration.problem() == "", 60,
+                             "auto-calibration")
             # connect: building the backend connected the Robotiq and activated it
             assert emu.state()["gripper"]["sta"] == 3
             await pilot.press("ctrl+n")
@@ -138,13 +138,13 @@ async def test_twin_jaws_opened_at_the_grasp_step_hold_the_setup(tmp_path):
         await pilot.press("ctrl+n")
         await wait_until(pilot, lambda: type(app.screen).__name__ == "CameraScreen", what="Camera & HSV")
         await pilot.press("ctrl+t")
-        await wait_until(pilot, lambda: app.ctl.calibration_problem() == "", 60, "auto-calibration")
+        await wait_until(pilot, lambda: app.controller.calibration.problem() == "", 60, "auto-calibration")
         await pilot.press("ctrl+n")
         await wait_until(pilot, lambda: type(app.screen).__name__ == "GraspScreen", what="the Grasp step")
         await wait_until(pilot, lambda: held(app), what="the twin's closed jaws holding the towel")
         await pilot.press("o")
         await wait_until(pilot, lambda: "▶ 2 place" in panel_text(app), what="open jaws")
-        world_held = app.ctl.backend.gripper.world.holding
+        world_held = app.controller.backend.gripper.world.holding
         await pilot.press("ctrl+n")
         assert type(app.screen).__name__ == "GraspScreen" and not world_held
         await pilot.press("l")  # the twin's technician hangs the towel between the jaws

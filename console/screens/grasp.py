@@ -10,15 +10,16 @@ from textual import on
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, VerticalScroll
-from textual.screen import Screen
 from textual.widgets import Button, Footer, Label, Static
 
 from console.components.grasp import GRASP_BINDINGS, GraspActions, GripperPanel
 from console.components.title import TitleBar
 from console.guidance import GUIDANCE
+from console.messages import ShowSetupStep
+from console.screens.base import ConsoleScreen
 
 
-class GraspScreen(GraspActions, Screen):
+class GraspScreen(GraspActions, ConsoleScreen):
     BINDINGS: ClassVar[list[BindingType]] = [
         *GRASP_BINDINGS,
         Binding("escape", "back", "Back", id="grasp.back"),
@@ -26,14 +27,14 @@ class GraspScreen(GraspActions, Screen):
     ]
 
     def compose(self) -> ComposeResult:
-        ctl = self.app.ctl
-        garment = ctl.garment
+        controller = self.controller
+        garment = controller.garment
         yield TitleBar("New session · 3/4 Grasp")
         with VerticalScroll(id="grasp-form"):
             yield Static(f"{garment.name} ({garment.category}) · grasp point: "
                          f"{garment.grasp_point.replace('_', ' ')}", classes="hint")
             yield Static(GUIDANCE.get(garment.category, ""), id="grasp-category-guidance")
-            yield GripperPanel(ctl.gripper(), garment.grasp_point)
+            yield GripperPanel(controller.gripper(), garment.grasp_point)
         yield Label("", id="grasp-error", classes="form-error")
         with Horizontal(classes="buttons"):
             yield Button("Next: safety", id="next", variant="primary", compact=True)
@@ -50,9 +51,7 @@ class GraspScreen(GraspActions, Screen):
                 + ": open, place the grasp point between the jaws, close")
             return
         self.query_one("#grasp-error", Label).update("")
-        from console.screens.safety import SafetyScreen
-
-        self.app.push_screen(SafetyScreen())
+        self.post_message(ShowSetupStep("safety"))
 
     @on(Button.Pressed, "#back")
     def action_back(self) -> None:
