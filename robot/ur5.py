@@ -27,14 +27,17 @@ The process boundary (this module's choices; the paper does not say how motion r
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import multiprocessing
 import os
 import pickle
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable
+from multiprocessing import resource_tracker
 
 import numpy as np
 
@@ -100,6 +103,7 @@ class UR5Arm:
         the watchdog).  Raises :class:`URConnectionError` if it cannot."""
         if self._proc is not None and self._proc.is_alive():
             return
+        _start_resource_tracker()
         parent_conn, child_conn = _CTX.Pipe()
         proc = _CTX.Process(target=_driver_main, name=f"ur5-driver-{self.host}", daemon=True,
                             args=(child_conn, self.settings, self.checker.limits, self._stop.shared,
@@ -282,6 +286,18 @@ def ask_for_realtime(enabled: bool = True) -> str:
     except (OSError, AttributeError) as e:
         parts.append(f"not pinned ({e})")
     return ", ".join(parts)
+
+
+def _start_resource_tracker() -> None:
+    """Start multiprocessing's resource tracker (the spawn start method needs it) with a real stderr: it
+    hands ``sys.stderr.fileno()`` to its child, and inside a Textual app sys.stderr is a capture whose
+    fileno() is -1, so the spawn failed with "bad value(s) in fds_to_keep"."""
+    try:
+        usable = sys.stderr.fileno() >= 0
+    except (AttributeError, OSError, ValueError):
+        usable = False
+    with contextlib.redirect_stderr(sys.stderr if usable else sys.__stderr__):
+        resource_tracker.ensure_running()
 
 
 def _driver_main(conn, settings: URSettings, limits: SafetyLimits, stop_shared, parent_pid: int) -> None:
