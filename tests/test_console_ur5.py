@@ -71,6 +71,9 @@ async def test_protective_stop_modal_recovers_through_the_driver(tmp_path):
             await wait_until(pilot, lambda: app.controller.calibration.problem() == "",
                              what="auto-calibration")
             await pilot.press("ctrl+n")
+            await wait_until(pilot, lambda: type(app.screen).__name__ == "GraspScreen", what="the Grasp step")
+            await pilot.press("ctrl+n")  # --gripper none: the grasp is set by hand, confirmed below
+            await wait_until(pilot, lambda: type(app.screen).__name__ == "SafetyScreen", what="Safety check")
             for cid in ("check-clear", "check-grasp", "check-speed"):
                 app.screen.query_one(f"#{cid}", Checkbox).value = True
             injector = inject_when_streaming(emu, servo_samples=40)
