@@ -10,6 +10,7 @@ Thread use: called from the UI thread, except ``session.step`` (the App's robot 
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -55,6 +56,9 @@ class Controller:
         self.settings = SessionSettings()
         self.backend: Backend | None = None
         self._backend_key: tuple | None = None
+        # The Camera screen's preview and calibration workers both ask for the backend; building it
+        # twice at once made two drivers and two gripper clients race for one controller.
+        self._backend_lock = threading.Lock()
         self.calibration = CalibrationBench(self.ensure_backend)
         self.session: OpenSession | None = None
 
@@ -135,7 +139,10 @@ class Controller:
         """The backend for the chosen garment, built once (the twin's world, the camera)."""
         if self.garment is None:
             raise SettingsError("choose a garment first")
-        key = (self.garment.name, self.garment.grasp_point, self.settings.seed)
+        with self._backend_lock:
+            return self._backend_for((self.garment.name, self.garment.grasp_point, self.settings.seed))
+
+    def _backend_for(self, key: tuple) -> Backend:
         if self.backend is None or self._backend_key != key:
             if self.backend is not None:
                 self.backend.close()
