@@ -10,6 +10,7 @@ Thread use: called from the UI thread, except ``session.step`` (the App's robot 
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections.abc import Callable
@@ -19,8 +20,13 @@ from typing import Any
 
 from console.backends import Backend, BackendOptions, build_backend
 from console.calibration import CalibrationBench
+from console.events import describe_event
+from console.logs import log_path_for, plain
 from console.session import NoExecutor, NoSensor, OpenSession, ReviewLog
-from console.settings import EXECUTION_RULES, GarmentChoice, SessionSettings, SettingsError
+from console.settings import GarmentChoice, SessionSettings, SettingsError, to_config
+from core.vocabulary import EXECUTION_RULES
+
+_log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -87,6 +93,11 @@ class Controller:
                             else resolve_db_path(self._db_arg, create_dir=False))
 
     @property
+    def log_path(self) -> Path:
+        """The operator's log (``console.logs``), in the data folder."""
+        return log_path_for(self.data_dir)
+
+    @property
     def backend_label(self) -> str:
         return self.options.label
 
@@ -118,7 +129,10 @@ class Controller:
 
         return list(garment_library())
 
-    def choose_garment(self, garment: GarmentChoice, settings: SessionSettings) -> None:
+    def choose_garment(self, garment: GarmentChoice, settings: SessionSettings, *, names: str = "label"
+                       ) -> None:
+        """The garment and the settings for a new session; the settings' protocol defaults to the
+        garment's role.  Raises SettingsError naming the field (``names="flag"``: the CLI option)."""
         if self.options.robot == "twin":
             spec = next((g for g in self.garment_library() if g.name == garment.name), None)
             if spec is None:
@@ -130,6 +144,7 @@ class Controller:
             if garment.grasp_point not in spec.grasp_points:
                 raise SettingsError(f"grasp point: {spec.name!r} has no {garment.grasp_point!r}; it has "
                                     f"{', '.join(spec.grasp_points)}")
+        settings = settings.resolved(garment.role, names=names)
         self._make_config(settings, garment)  # fail here, on the form, not after calibration
         if self.garment is None or garment.name != self.garment.name:
             self.calibration.reset(garment.name)
@@ -167,10 +182,8 @@ class Controller:
         g = self.garment
         if g is None:
             return ""
-        s = self.settings
-        return (f"{g.name} ({g.category}, {g.role}) · grasp: {g.grasp_point} · {s.algorithm}, "
-                f"prior {s.prior}, cap {s.max_trials}, EI < {s.ei_threshold * 100:g}% · "
-                f"execution {s.execution_rule} · seed {s.seed} · {self.backend_label}")
+        return (f"{g.name} ({g.category}, {g.role}) · grasp: {g.grasp_point} · {self.settings.summary()} · "
+                f"{self.backend_label}")
 
     def safety_limits_text(self) -> str:
         backend = self.backend
@@ -180,31 +193,22 @@ class Controller:
 
     # -- sessions -----------------------------------------------------------------------------------
     def _make_config(self, settings: SessionSettings, garment: GarmentChoice):
-        from core.bandit import TrainingStopRule
-        from core.runner import SessionConfig
+        from core.params import ParamSpace
 
-        base = SessionConfig(algorithm=settings.algorithm,
-                             stop=TrainingStopRule(ei_threshold=settings.ei_threshold,
-                                                   max_trials=settings.max_trials),
-                             execution={"rule": settings.execution_rule, "budget": 10}, seed=settings.seed)
-        d = base.to_dict()
-        _deep_update(d, self.config_overrides)
-        try:
-            config = SessionConfig.from_dict(d)
-        except (ValueError, TypeError) as exc:
-            raise SettingsError(f"session settings: {exc}") from exc
+        prior = None
         if settings.prior != "uninformed":
-            config = replace(config, prior=self._informed_prior(settings.prior, garment, config))
-        return config
+            prior = self._informed_prior(settings, garment, ParamSpace.paper(settings.dims).n_arms)
+        return to_config(settings, prior, self.config_overrides)
 
-    def _informed_prior(self, kind: str, garment: GarmentChoice, config):
+    def _informed_prior(self, settings: SessionSettings, garment: GarmentChoice, n_arms: int):
         """All-Garment or Category prior from the finished training sessions in this database (the
         garment being learned left out of its own prior)."""
         from sessions.priors import prior_for
 
+        kind = settings.prior
         try:
-            return prior_for(self.store, config.space.n_arms, kind,
-                             garment.category if kind == "category" else None, exclude_garment=garment.name)
+            return prior_for(self.store, n_arms, kind, garment.category if kind == "category" else None,
+                             exclude_garment=garment.name, std_mode=settings.prior_std)
         except ValueError as exc:
             raise SettingsError(f"prior {kind!r}: {exc}") from exc
 
@@ -226,12 +230,16 @@ class Controller:
         sid = store.create_session(g.name, config, backend=backend.kind, grasp_point=g.grasp_point,
                                    operator=self.operator, calibration_id=cal.id)
         self._open(sid, config, backend, bench.calibration, bench.region)
+        _log.info("started %s (%s, operator %s)", self.session.title, backend.label, self.operator or "-")
         return sid
 
-    def open_session(self, session_id: int, *, take_over: bool = False) -> OpenSession:
+    def open_session(self, session_id: int, *, take_over: bool = False, evaluate: bool = False
+                     ) -> OpenSession:
         """Resume an unfinished session (its backend rebuilt on the same garment), or open a finished
-        one for review.  Raises ``sessions.lock.SessionLocked`` naming the holder when another console
-        has it, or, ``stale``, when a dead process left it (``take_over=True`` then takes it)."""
+        one for review -- or, ``evaluate=True``, to run its evaluation trials
+        (``OpenSession.start_evaluation``).  Raises ``sessions.lock.SessionLocked`` naming the holder
+        when another console has it, or, ``stale``, when a dead process left it (``take_over=True``
+        then takes it)."""
         from core.runner import SessionConfig, SessionRunner
         from vision.calibration import HSVCalibration
         from vision.table import TableRegion
@@ -240,11 +248,12 @@ class Controller:
         info = self.store.get_session(session_id)
         config = SessionConfig.from_dict(info.config)
         self.garment = GarmentChoice(info.garment, info.category, info.role, info.grasp_point)
-        if info.status in ("finished", "aborted"):
+        if info.status == "aborted" or (info.status == "finished" and not evaluate):
             log = ReviewLog(self.store.open_log(session_id, writer=False))
             runner = SessionRunner(config, NoExecutor(), NoSensor(), log)
             self.session = OpenSession(session_id, self._title(session_id), runner, log,
                                        final_status=info.status)
+            _log.info("opened %s for review (%s)", self.session.title, info.status)
             return self.session
         stored = self.store.get_calibration(info.calibration_id) if info.calibration_id else None
         if stored is None:
@@ -253,13 +262,17 @@ class Controller:
         region = TableRegion.from_dict(stored.table_region) if stored.table_region else calibration.region
         self.settings = replace(self.settings, seed=config.seed)
         backend = self.ensure_backend()
-        return self._open(session_id, config, backend, calibration, region, take_over=take_over)
+        session = self._open(session_id, config, backend, calibration, region, take_over=take_over,
+                             evaluate=evaluate)
+        _log.info("%s %s%s: %s", "opened for evaluation" if evaluate else "resumed", session.title,
+                  " (stale lock taken over)" if take_over else "", session.runner.paused_reason or "ready")
+        return session
 
     def _open(self, sid: int, config, backend: Backend, calibration, region,
-              take_over: bool = False) -> OpenSession:
+              take_over: bool = False, evaluate: bool = False) -> OpenSession:
         from core.runner import SessionRunner
 
-        log = self.store.open_log(sid, writer=True, take_over=take_over)
+        log = self.store.open_log(sid, writer=True, take_over=take_over, evaluate=evaluate)
         try:
             sensor = backend.make_sensor(calibration, region)
             session = OpenSession(sid, self._title(sid), None, log, notify=self._notify)
@@ -271,6 +284,9 @@ class Controller:
         return session
 
     def _notify(self, event: Any) -> None:
+        line = describe_event(event)
+        if line is not None:
+            _log.info("%s", plain(line))
         for listener in list(self.listeners):
             listener(event)
 
@@ -282,6 +298,7 @@ class Controller:
         """Release the open session's writer lock (a running session is left paused, resumable)."""
         if self.session is not None:
             self.session.close()
+            _log.info("closed %s", self.session.title)
         self.session = None
 
     def abort(self) -> OpenSession | None:
@@ -292,11 +309,13 @@ class Controller:
             return session
         session.stop()
         session.log.set_status("aborted", "aborted by the operator")
+        _log.info("aborted %s by the operator", session.title)
         self.close_session()
         return self.open_session(session.id)
 
     def stop(self) -> None:
         """The stop key: halt the arm now, whether or not a session is open; it stays resumable."""
+        _log.info("stop requested")
         session = self.session
         if session is not None and not session.read_only:
             session.stop()
@@ -308,7 +327,16 @@ class Controller:
         backend = self.backend
         if backend is None or backend.recover is None:
             raise RuntimeError("this backend has no protective-stop recovery")
-        return backend.recover()
+        _log.warning("protective-stop recovery started by the operator")
+        result = backend.recover()
+        _log.info("protective-stop recovery: %s", result)
+        return result
+
+    def table1_row(self):
+        """The open session's Table 1 row (``sessions.evaluation.table1_row``)."""
+        from sessions.evaluation import table1_row
+
+        return table1_row(self.store, self.session.id)
 
     def export(self, fmt: str) -> Path:
         """Write the open session's trials and summary into the data folder's ``exports``."""
@@ -322,14 +350,6 @@ class Controller:
         if self._store is not None:
             self._store.close()
             self._store = None
-
-
-def _deep_update(d: dict, overrides: dict) -> None:
-    for k, v in overrides.items():
-        if isinstance(v, dict) and isinstance(d.get(k), dict):
-            _deep_update(d[k], v)
-        else:
-            d[k] = v
 
 
 def _when(ts: float | None) -> str:

@@ -1,5 +1,6 @@
 """Garment: name, category, training or test role, and the grasp point, with guidance per category.
-Also the session's learning settings (algorithm, prior, trial cap, EI threshold, execution stop rule)."""
+Also the session's protocol -- from the role unless the operator chooses the other, said in words --
+and every learning setting of ``console.settings.FIELDS`` (the CLI's options, the same checks)."""
 
 from __future__ import annotations
 
@@ -12,11 +13,49 @@ from textual.containers import Horizontal, VerticalScroll
 from textual.widgets import Button, Footer, Input, Label, RadioButton, RadioSet, Select, Static
 
 from console.components.title import TitleBar
-from console.guidance import CATEGORIES, GRASP_POINTS, GUIDANCE, grasp_label
+from console.guidance import GUIDANCE, grasp_label
 from console.messages import ShowSetupStep
 from console.screens.base import ConsoleScreen
-from console.settings import GarmentChoice, SessionSettings, SettingsError
-from core.names import ALGORITHMS, PRIOR_KINDS
+from console.settings import BY_KEY, GarmentChoice, SessionSettings, SettingsError
+from core.vocabulary import (
+    ALGORITHMS,
+    CATEGORIES,
+    EXECUTION_RULES,
+    GRASP_POINTS,
+    NO_EXECUTION,
+    PRIOR_KINDS,
+    PRIOR_STD_MODES,
+    PROTOCOL_TEXT,
+    PROTOCOLS,
+)
+
+# The learning settings as form rows, by SessionSettings attribute; a tuple of choices makes a Select.
+SETTING_ROWS: tuple[tuple[tuple[str, tuple[str, ...] | None], ...], ...] = (
+    (("algorithm", ALGORITHMS), ("dims", ("7", "9"))),
+    (("prior", PRIOR_KINDS), ("prior_std", PRIOR_STD_MODES)),
+    (("mab_trials", None), ("ei_threshold_pct", None)),
+    (("cem_samples", None), ("cem_elites", None)),
+    (("cem_iterations", None), ("cem_repeats", None)),
+    (("baseline_trials", None), ("baseline_repeats", None)),
+    (("execution_rule", (*EXECUTION_RULES, NO_EXECUTION)), ("execution_threshold", None)),
+    (("execution_budget", None), ("model_trials", None)),
+    (("seed", None),),
+)
+# Ids the form had before it held every setting (tests and the operator's muscle memory use them).
+_IDS = {"mab_trials": "max-trials", "ei_threshold_pct": "ei-threshold", "execution_rule": "exec-rule"}
+# What a training run fixes: shown, not editable, while the protocol is "train".
+_TRAINING_FIXED = {"algorithm": "mab", "ei_threshold_pct": "off", "execution_rule": NO_EXECUTION}
+
+
+def field_id(key: str) -> str:
+    return _IDS.get(key, key.replace("_", "-"))
+
+
+def _shown(defaults: SessionSettings, key: str) -> str:
+    value = getattr(defaults, key)
+    if value is None:  # the protocol's default, as the test protocol has it
+        value = {"algorithm": "mab+cem", "ei_threshold_pct": 1.5, "execution_rule": "zscore"}.get(key, "")
+    return f"{value:g}" if isinstance(value, float) else str(value)
 
 
 class GarmentScreen(ConsoleScreen):
@@ -53,31 +92,64 @@ class GarmentScreen(ConsoleScreen):
                 yield Select([(grasp_label(p), p) for p in GRASP_POINTS["towel"]], id="grasp",
                              allow_blank=False, compact=True)
             yield Static(GUIDANCE["towel"], id="grasp-guidance")
-            yield Label("Learning settings", classes="hint")
+            yield Label("Learning settings (blank: the protocol's default)", classes="hint")
             with Horizontal(classes="row"):
-                yield Label("algorithm", classes="field-label")
-                yield Select([(a, a) for a in ALGORITHMS], id="algorithm",
-                             value=defaults.algorithm, allow_blank=False, compact=True)
-                yield Label("prior", classes="field-label")
-                yield Select([(p, p) for p in PRIOR_KINDS], id="prior",
-                             value=defaults.prior, allow_blank=False, compact=True)
-            with Horizontal(classes="row"):
-                yield Label("trial cap", classes="field-label")
-                yield Input(str(defaults.max_trials), id="max-trials", type="integer", compact=True)
-                yield Label("EI threshold %", classes="field-label")
-                yield Input(f"{defaults.ei_threshold * 100:g}", id="ei-threshold", type="number",
-                            compact=True)
-            with Horizontal(classes="row"):
-                yield Label("exec stop rule", classes="field-label")
-                yield Select([(r, r) for r in controller.execution_rules()], id="exec-rule",
-                             value=defaults.execution_rule, allow_blank=False, compact=True)
-                yield Label("seed", classes="field-label")
-                yield Input(str(defaults.seed), id="seed", type="integer", compact=True)
+                yield Label("protocol", classes="field-label")
+                yield Select([(p, p) for p in PROTOCOLS], id="protocol", value="train", allow_blank=False,
+                             compact=True)
+            yield Static("", id="protocol-text")
+            for row in SETTING_ROWS:
+                with Horizontal(classes="row"):
+                    for key, choices in row:
+                        yield Label(BY_KEY[key].label, classes="field-label")
+                        value = _shown(defaults, key)
+                        if choices is None:
+                            yield Input(value, id=field_id(key), compact=True, tooltip=BY_KEY[key].help)
+                        else:
+                            yield Select([(c, c) for c in choices], id=field_id(key), allow_blank=False,
+                                         value=value if value in choices else choices[0], compact=True,
+                                         tooltip=BY_KEY[key].help)
         yield Label("", id="garment-error", classes="form-error")
         with Horizontal(classes="buttons"):
             yield Button("Next: camera", id="next", variant="primary", compact=True)
             yield Button("Back", id="back", compact=True)
         yield Footer()
+
+    def on_mount(self) -> None:
+        self._protocol_chosen = False
+        self._follow_role()
+
+    # -- the protocol follows the role unless the operator picks the other one ---------------------
+    def _role(self) -> str:
+        return "test" if self.query_one("#role-test", RadioButton).value else "train"
+
+    @on(RadioSet.Changed, "#role")
+    def _role_changed(self) -> None:
+        self._follow_role()
+
+    def _follow_role(self) -> None:
+        if not self._protocol_chosen:
+            self.query_one("#protocol", Select).value = self._role()
+        self._show_protocol()
+
+    @on(Select.Changed, "#protocol")
+    def _protocol_changed(self) -> None:
+        self._protocol_chosen = self.query_one("#protocol", Select).value != self._role()
+        self._show_protocol()
+
+    def _show_protocol(self) -> None:
+        protocol = str(self.query_one("#protocol", Select).value)
+        how = "chosen" if protocol != self._role() else "from the garment's role"
+        text = f"[b]{protocol}[/b] ({how}): {PROTOCOL_TEXT[protocol]}"
+        self.query_one("#protocol-text", Static).update(text)
+        training = protocol == "train"
+        for key, fixed in _TRAINING_FIXED.items():
+            widget = self.query_one(f"#{field_id(key)}")
+            if training:
+                widget.value = fixed
+            elif str(widget.value) == fixed:  # back from a training run: the test protocol's default
+                widget.value = _shown(SessionSettings(), key)
+            widget.disabled = training
 
     @on(Select.Changed, "#library")
     def _library_picked(self, event: Select.Changed) -> None:
@@ -98,6 +170,8 @@ class GarmentScreen(ConsoleScreen):
             name.value = spec.name
         self.query_one("#category", Select).value = spec.category
         self.query_one("#role-test" if spec.role == "test" else "#role-train", RadioButton).value = True
+        self._protocol_chosen = False  # a garment picked: its role's protocol, until chosen otherwise
+        self._follow_role()
         self._set_grasp_options(tuple(spec.grasp_points), spec.default_grasp)
 
     @on(Select.Changed, "#category")
@@ -121,18 +195,13 @@ class GarmentScreen(ConsoleScreen):
         name = self.query_one("#name", Input).value.strip()
         if not name:
             raise SettingsError("name: give the garment a name (or pick one from the twin's library)")
-        role = "test" if self.query_one("#role-test", RadioButton).value else "train"
         garment = GarmentChoice(name=name, category=str(self.query_one("#category", Select).value),
-                                role=role, grasp_point=str(self.query_one("#grasp", Select).value))
-        settings = SessionSettings.parse(
-            algorithm=str(self.query_one("#algorithm", Select).value),
-            prior=str(self.query_one("#prior", Select).value),
-            max_trials=self.query_one("#max-trials", Input).value,
-            ei_threshold_pct=self.query_one("#ei-threshold", Input).value,
-            execution_rule=str(self.query_one("#exec-rule", Select).value),
-            seed=self.query_one("#seed", Input).value,
-        )
-        return garment, settings
+                                role=self._role(), grasp_point=str(self.query_one("#grasp", Select).value))
+        raw = {"protocol": str(self.query_one("#protocol", Select).value)}
+        for row in SETTING_ROWS:
+            for key, _ in row:
+                raw[key] = str(self.query_one(f"#{field_id(key)}").value)
+        return garment, SessionSettings.parse(raw)
 
     @on(Button.Pressed, "#next")
     def action_next(self) -> None:

@@ -7,7 +7,7 @@ process); and the same step through :func:`numpy_step`, a plain-numpy reference 
 (the Gauss–Seidel sweep vectorised over each colour batch, which is the same sweep since constraints of
 one colour share no vertex), over a short segment of the same episode, scaled per step (said so).
 
-Fidelity (issues 7 and 12): for each test garment (all six categories by default) the 16 bandit arms x
+Fidelity (``--fidelity``): for each test garment (all six categories by default) the 16 bandit arms x
 ``--seeds`` trial seeds, per arm mean and std of ground-truth coverage, and the landscape's statistics:
 permutation test on the best-worst gap (arm labels shuffled), eta squared, best minus median, the best
 arm's per-trial std; the best arm's mean beside the paper's Table 1 (MAB column); the spread of
@@ -40,7 +40,9 @@ from core.params import ParamSpace
 from robot.sim.cloth import Cloth, ClothConfig
 from robot.sim.garments import CATEGORIES
 
-TARGETS = {  # issue 12's table (landscape, spread, grasp points, categories) and issue 7's convergence
+# What a twin worth learning on must show: a significant landscape, a session-like spread, distinct best
+# arms across categories and grasp points, and convergence at half the step and on a finer mesh.
+TARGETS = {
     "perm_p_max": 0.01,
     "eta2_min": 0.20,
     "best_minus_median_min": 0.04,
@@ -50,7 +52,7 @@ TARGETS = {  # issue 12's table (landscape, spread, grasp points, categories) an
     "spearman_min": 0.7,
     "gap_ratio_min": 2 / 3,
 }
-# The paper's Table 1, MAB column (best MAB action, 20 executions each), as issue 12's targets quote it.
+# The paper's Table 1, MAB column (best MAB action, 20 executions each).
 PAPER_BEST_MAB = {"jeans": 0.94, "towel": 0.93, "dress": 0.79, "sweatpants": 0.76, "tshirt": 0.73,
                   "longsleeve": 0.56}
 # The paper's Table 2: T-shirt grasp points, (median, best) arm coverage over the 16 bandit actions.
@@ -377,7 +379,7 @@ def _progress(text: str, t_start: float) -> None:
 def _grasp_study(garment: str, default: dict, args: argparse.Namespace, dt_s: float,
                  rng: np.random.Generator) -> dict:
     """Best and median arm at each of the T-shirt's grasp points (the default grasp reuses its
-    landscape), the paper's Table 2 beside them, and the two rank checks of issue 12."""
+    landscape), the paper's Table 2 beside them, and the two rank checks of ``TARGETS``."""
     from robot.sim.garments import DEFAULT_GRASP, TSHIRT_GRASP_STUDY
 
     t0 = time.perf_counter()
