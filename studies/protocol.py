@@ -68,9 +68,9 @@ def method_config(method: str, space: ParamSpace, budget: int, mab_trials: int, 
     as many iterations as the budget holds."""
     algorithm, repeats = METHODS[method]
     if algorithm == "mab+cem":
-        return replace(fixed_mab(space, mab_trials, seed), algorithm="mab+cem", repeats=repeats, cem=cem)
-    return SessionConfig(space=space, algorithm=algorithm, repeats=repeats, baseline_trials=budget, cem=cem,
-                         seed=int(seed))
+        return replace(fixed_mab(space, mab_trials, seed), algorithm="mab+cem", cem_repeats=repeats, cem=cem)
+    return SessionConfig(space=space, algorithm=algorithm, baseline_repeats=repeats, baseline_trials=budget,
+                         cem=cem, seed=int(seed))
 
 
 def evaluation_configs(space: ParamSpace, prior: ArmPrior | None, mab_cap: int, cem: CEMConfig,
@@ -81,7 +81,9 @@ def evaluation_configs(space: ParamSpace, prior: ArmPrior | None, mab_cap: int, 
     base = SessionConfig(space=space, algorithm="mab", prior=prior, seed=int(seed),
                          stop=TrainingStopRule(EI_THRESHOLD, max_trials=mab_cap),
                          execution=fixed_executions(evaluations))
-    return {"MAB": base, "+CEM": replace(base, algorithm="mab+cem", cem=cem, repeats=cem_repeats)}
+    # One model fling: these executions never stop early, so the execution model only has to exist.
+    return {"MAB": base, "+CEM": replace(base, algorithm="mab+cem", cem=cem, cem_repeats=cem_repeats,
+                                         model_trials=1)}
 
 
 def stopping_config(space: ParamSpace, mab_trials: int, executions: int, seed: int) -> SessionConfig:

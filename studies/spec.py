@@ -49,7 +49,8 @@ class RunSpec:
     def expected_trials(self) -> int:
         """The trials this run takes at most (progress bars and run-time estimates)."""
         c = self.config
-        cem, stop, repeats = c["cem"], c["stop"], int(c["repeats"])
+        cem, stop = c["cem"], c["stop"]
+        repeats = int(c.get("cem_repeats", c.get("repeats", 3)))  # "repeats" in specs stored before #11
         algorithm = c["algorithm"]
         if algorithm in ("mab", "mab+cem"):
             n = int(stop["max_trials"])
@@ -57,8 +58,10 @@ class RunSpec:
                 n += int(cem["iterations"]) * int(cem["samples"]) * repeats
         else:
             n = int(c["baseline_trials"])
-        if self.end == "done" and algorithm in ("mab", "mab+cem"):
+        if self.end == "done" and algorithm in ("mab", "mab+cem") and c.get("execution") is not None:
             n += int(c["execution"].get("budget", 10)) * int(c["execution_episodes"])
+            if algorithm == "mab+cem":
+                n += int(c.get("model_trials", 0))
         return n
 
 

@@ -35,7 +35,7 @@ def test_a_top_level_host_reaches_the_emulator_and_its_own_host_wins():
 def test_run_needs_no_headless_flag_and_still_accepts_it():
     parse = build_parser().parse_args
     assert parse(["run"]).handler is cli._run
-    assert parse(["run", "--headless", "--seed", "4"]).seed == 4
+    assert parse(["run", "--headless", "--seed", "4"]).seed == "4"  # text: console.settings parses it
 
 
 def test_session_ids_are_parsed_by_argparse_with_a_clear_error(capsys):
@@ -56,8 +56,8 @@ def test_every_option_has_help_that_says_its_default():
         formatter = parser._get_formatter()
         for action in parser._actions:
             if isinstance(action, argparse._HelpAction | argparse._VersionAction
-                          | argparse._SubParsersAction):
-                continue
+                          | argparse._SubParsersAction) or action.help == argparse.SUPPRESS:
+                continue  # (suppressed: the retired --max-trials and --repeats, which only explain)
             assert action.help, f"{name} {action.dest}: no help"
             if action.option_strings:
                 shown = formatter._get_help_string(action)
@@ -68,10 +68,11 @@ def test_every_option_has_help_that_says_its_default():
 def test_the_learning_choices_and_defaults_are_the_sessions_own():
     run = dict(parsers(build_parser()))["flinglab run"]
     args = run.parse_args([])
-    defaults = SessionSettings()
-    assert (args.algorithm, args.prior, args.seed) == (defaults.algorithm, defaults.prior, defaults.seed)
-    help_text = run.format_help()
-    assert "(default: mab+cem)" in help_text and "(default: off)" in help_text
+    from console.settings import FIELDS
+
+    assert SessionSettings.parse({f.key: getattr(args, f.key) for f in FIELDS}) == SessionSettings()
+    help_text = " ".join(run.format_help().split())
+    assert "(default: mab+cem;" in help_text and "(default: off)" in help_text
 
 
 def test_version(capsys):
