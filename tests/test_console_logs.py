@@ -6,7 +6,6 @@ from __future__ import annotations
 import logging
 import logging.handlers
 import threading
-from types import SimpleNamespace
 
 from textual.widgets import Static
 
@@ -95,9 +94,8 @@ async def test_console_error_dialog_names_the_log_which_holds_the_traceback(tmp_
 
 def test_headless_logs_the_same_way_and_says_where(tmp_path, capsys):
     db = tmp_path / "headless.sqlite"
-    args = SimpleNamespace(robot="twin", host=None, camera=None, db=str(db), session=None,
-                           garment="towel-test", category=None, algorithm="mab", repeats=None,
-                           prior="uninformed", max_trials=2, seed=1, json=False, log_level="INFO")
+    args = build_parser().parse_args(["run", "--db", str(db), "--garment", "towel-test", "--algorithm", "mab",
+                                      "--seed", "1", "--log-level", "INFO"])
     executor = BrokenOnSecondCall()
     executor.release.set()
     factory = scripted_backend_factory(executor, ScriptedSensor())
