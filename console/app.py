@@ -30,13 +30,16 @@ from textual.screen import Screen
 from textual.worker import get_current_worker
 
 from console.backends import Backend, BackendError, BackendOptions, build_backend
+from console.components.grasp import RegraspModal
 from console.components.modals import ConfirmModal, ConnectionLostModal, ErrorModal, ProtectiveStopModal
 from console.controller import Controller
 from console.events import describe_event
+from console.grasp import REGRASP_TITLES
 from console.logs import plain, setup_logging
 from console.messages import (
     AbortSession,
     CorrectLastCoverage,
+    EvaluateSession,
     LoopEnded,
     LoopFailed,
     MarkLastInvalid,
@@ -49,6 +52,7 @@ from console.messages import (
 from console.screens.camera import CameraScreen
 from console.screens.execution import ExecutionScreen
 from console.screens.garment import GarmentScreen
+from console.screens.grasp import GraspScreen
 from console.screens.learning import LearningScreen
 from console.screens.review import ReviewScreen
 from console.screens.safety import SafetyScreen
@@ -80,6 +84,7 @@ class FlingLabApp(App[int]):
     SETUP_STEPS: ClassVar[dict[str, Callable[[], Screen]]] = {
         "garment": GarmentScreen,
         "camera": CameraScreen,
+        "grasp": GraspScreen,
         "safety": SafetyScreen,
     }
     BINDINGS: ClassVar[list[BindingType]] = [
@@ -143,6 +148,30 @@ class FlingLabApp(App[int]):
         except Exception as exc:  # store or backend refused: say why; nothing moved
             _log.exception("cannot start the session")
             self.show_error("Cannot start the session", str(exc))
+            return
+        self._enter_session()
+        self._start_loop()
+
+    @on(EvaluateSession)
+    def _evaluate_session(self, message: EvaluateSession) -> None:
+        """Reopen the session on Review for its evaluation trials and run them like any trial."""
+        from core.vocabulary import EVALUATION_ACTIONS
+
+        session = self.controller.session
+        if session is None or self.robot_busy:
+            return
+        sid = session.id
+        try:
+            reopened = self.controller.open_session(sid, evaluate=True)
+            actions = EVALUATION_ACTIONS
+            available = reopened.runner.plan.evaluation_actions()
+            if available.get("mab-best", (None,))[0] == available.get("final", (None,))[0]:
+                actions = ("final",)  # a MAB-only session: its one action
+            reopened.start_evaluation(actions, message.n)
+        except Exception as exc:  # not finished learning, no calibration, robot unreachable
+            self.push_screen(ErrorModal(f"Cannot evaluate session {sid}", str(exc)))
+            with contextlib.suppress(Exception):
+                self.controller.open_session(sid)  # back to review
             return
         self._enter_session()
         self._start_loop()
@@ -273,7 +302,9 @@ class FlingLabApp(App[int]):
         self._refresh()
 
     def _on_failure(self, record: TrialRecord) -> None:
-        if record.failure is FailureCode.PROTECTIVE_STOP:
+        if record.failure in REGRASP_TITLES:
+            self._open_regrasp(record)
+        elif record.failure is FailureCode.PROTECTIVE_STOP:
             self._open_protective_stop(record.message)
         elif record.failure is FailureCode.CAMERA_FAILED:
             self.show_error(
@@ -287,6 +318,16 @@ class FlingLabApp(App[int]):
             self.show_error("Robot lost" if lost else "Emergency stop",
                             f"{record.message}\n\nThe session is paused and resumable; every committed "
                             "trial is kept. Fix the robot, then resume (p) or resume later from Sessions.")
+
+    def _open_regrasp(self, record: TrialRecord) -> None:
+        def answered(resume: bool | None) -> None:
+            if resume:
+                self._resume()
+
+        garment = self.controller.garment
+        modal = RegraspModal(record.failure, f"Trial {record.idx}: {record.message}",
+                             self.controller.gripper(), garment.grasp_point if garment else "")
+        self.push_screen(modal, answered)
 
     def _open_protective_stop(self, message: str) -> None:
         def answered(resume: bool | None) -> None:

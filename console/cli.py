@@ -21,7 +21,7 @@ import sys
 from collections.abc import Callable, Sequence
 
 from console.logs import LOG_LEVELS
-from core.names import ALGORITHMS, PRIOR_KINDS
+from core.vocabulary import EVALUATION_ACTIONS, GARMENT_ROLES
 
 # bench target -> module with ``add_arguments(parser)`` and ``run(args) -> dict``.
 BENCH_TARGETS = {
@@ -133,26 +133,53 @@ def _add_run(sub) -> None:
     run.add_argument("--garment", default="towel-test", help="twin garment name, or a name for a real one")
     run.add_argument("--category", default=None,
                      help="garment category, for a real garment (default: the twin garment's own)")
-    run.add_argument("--algorithm", default="mab+cem", choices=ALGORITHMS,
-                     help="mab+cem: the paper's bandit then CEM in the chosen cell; mab: bandit only; "
-                          "cem, bo, random: the paper's baselines over the whole space")
-    run.add_argument("--repeats", type=int, default=None,
-                     help="repetitions per action, averaged (default: the session config's, 1)")
-    run.add_argument("--prior", default="uninformed", choices=PRIOR_KINDS,
-                     help="bandit prior: uninformed, all (every finished training garment) or category "
-                          "(training garments of the same category)")
-    run.add_argument("--max-trials", type=int, default=None,
-                     help="cap on MAB / baseline trials (default: 50, as on the Garment screen)")
-    run.add_argument("--seed", type=int, default=0, help="seed of the learner and of the twin's garment")
+    run.add_argument("--role", default=None, choices=GARMENT_ROLES,
+                     help="train or test, for a real garment (default: test; a twin garment has its own)")
+    _add_session_settings(run)
     run.add_argument("--session", type=session_id, default=None,
                      help="resume this session id instead of starting one (default: start a new one)")
     run.add_argument("--json", action="store_true", help="print a JSON summary at the end")
+
+
+def _add_session_settings(p: argparse.ArgumentParser) -> None:
+    """Every learning setting (console.settings.FIELDS): parsed there, so that the CLI and the console's
+    form accept and refuse the same values, each error naming the option."""
+    from console.settings import FIELDS
+
+    group = p.add_argument_group("learning settings (every default is the protocol's)")
+    for f in FIELDS:
+        group.add_argument(f.flag, dest=f.key, default=None, metavar=f.key.split("_")[-1].upper(),
+                           help=f.help.replace("%", "%%"))
+    # Retired: each set two things (console.headless.RETIRED_OPTIONS says which option to use now).
+    group.add_argument("--max-trials", dest="max_trials", default=None, help=argparse.SUPPRESS)
+    group.add_argument("--repeats", dest="repeats", default=None, help=argparse.SUPPRESS)
 
 
 def _run(args) -> int:
     from console.headless import run_headless
 
     return run_headless(args)
+
+
+# -- evaluate --------------------------------------------------------------------------------------
+def _add_evaluate(sub) -> None:
+    ev = _subparser(sub, "evaluate", _evaluate,
+                    help="Table 1: fling a finished session's MAB-best and final actions, with a t-test",
+                    description="Evaluation runs (the paper's Table 1): --n flings of the action MAB "
+                                "identified and of the final (MAB+CEM) action, interleaved, stored as "
+                                "trials of the session (resumable: run it again to go on), then mean +- "
+                                "std of each and Welch's t-test p. Exit codes as for run.")
+    _add_backend_options(ev, top=False)
+    ev.add_argument("session", help="session id of a finished session")
+    ev.add_argument("--action", default="both", help=f"{', '.join(EVALUATION_ACTIONS)} or both")
+    ev.add_argument("--n", default="20", help="flings per action (the paper's 20)")
+    ev.add_argument("--json", action="store_true", help="print the row as JSON")
+
+
+def _evaluate(args) -> int:
+    from console.headless import evaluate_headless
+
+    return evaluate_headless(args)
 
 
 # -- bench -----------------------------------------------------------------------------------------
@@ -259,7 +286,7 @@ def _study(args) -> int:
 
 
 SUBCOMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (
-    _add_run, _add_bench, _add_emulate_ur, _add_export, _add_study,
+    _add_run, _add_evaluate, _add_bench, _add_emulate_ur, _add_export, _add_study,
 )
 
 

@@ -27,6 +27,7 @@ The process boundary (this module's choices; the paper does not say how motion r
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import multiprocessing
 import os
@@ -37,6 +38,7 @@ import threading
 import time
 import types
 from collections.abc import Callable
+from multiprocessing import resource_tracker
 
 import numpy as np
 
@@ -102,22 +104,20 @@ class UR5Arm:
         the watchdog).  Raises :class:`URConnectionError` if it cannot."""
         if self._proc is not None and self._proc.is_alive():
             return
+        _start_resource_tracker()
         parent_conn, child_conn = _CTX.Pipe()
         tui = not _has_real_fd(sys.stderr)  # a terminal UI (Textual) owns the screen
         proc = _CTX.Process(target=_driver_main, name=f"ur5-driver-{self.host}", daemon=True,
                             args=(child_conn, self.settings, self.checker.limits, self._stop.shared,
                                   os.getpid(), tui))
-        stderr, main = sys.stderr, sys.modules["__main__"]
+        main = sys.modules["__main__"]
         try:
-            # spawn starts multiprocessing's resource tracker with sys.stderr's descriptor, which a
-            # Textual app replaces by an object without one ("bad value(s) in fds_to_keep")
-            sys.stderr = sys.__stderr__ if tui else stderr
             # spawn would run the caller's main script again in the driver process (a script without a
             # __main__ guard would start a second console there); the driver needs nothing from it
             sys.modules["__main__"] = types.ModuleType("__main__")
             proc.start()
         finally:
-            sys.stderr, sys.modules["__main__"] = stderr, main
+            sys.modules["__main__"] = main
         child_conn.close()  # so that the driver's death closes the pipe here
         self._proc, self._conn = proc, parent_conn
         try:
@@ -306,6 +306,14 @@ def _has_real_fd(stream) -> bool:
         return stream.fileno() >= 0
     except (AttributeError, OSError, ValueError):
         return False
+
+
+def _start_resource_tracker() -> None:
+    """Start multiprocessing's resource tracker (the spawn start method needs it) with a real stderr: it
+    hands ``sys.stderr.fileno()`` to its child, and inside a Textual app sys.stderr is a capture whose
+    fileno() is -1, so the spawn failed with "bad value(s) in fds_to_keep"."""
+    with contextlib.redirect_stderr(sys.stderr if _has_real_fd(sys.stderr) else sys.__stderr__):
+        resource_tracker.ensure_running()
 
 
 def _driver_main(conn, settings: URSettings, limits: SafetyLimits, stop_shared, parent_pid: int,

@@ -73,6 +73,9 @@ async def console_on_the_safety_screen(tmp_path, emu: EmulatorProcess):
         # (the first grab also starts the driver process and connects it: seconds on a loaded machine)
         await wait_until(pilot, lambda: app.controller.calibration.problem() == "", 90, "auto-calibration")
         await pilot.press("ctrl+n")
+        await wait_until(pilot, lambda: type(app.screen).__name__ == "GraspScreen", what="the Grasp step")
+        await pilot.press("ctrl+n")  # --gripper none: the grasp is set by hand, confirmed below
+        await wait_until(pilot, lambda: type(app.screen).__name__ == "SafetyScreen", what="Safety check")
         for cid in ("check-clear", "check-grasp", "check-speed"):
             app.screen.query_one(f"#{cid}", Checkbox).value = True
         yield app, pilot

@@ -67,12 +67,12 @@ class CameraScreen(ConsoleScreen):
         Binding("escape", "back", "Back", id="camera.back"),
         Binding("ctrl+t", "auto_calibrate", "Auto-calibrate", id="camera.auto"),
         Binding("ctrl+r", "capture_reference", "Capture 100%", id="camera.reference"),
-        Binding("ctrl+n", "next", "Next: safety", id="camera.next"),
+        Binding("ctrl+n", "next", "Next: grasp", id="camera.next"),
     ]
 
     def compose(self) -> ComposeResult:
         bench = self.controller.calibration
-        yield TitleBar("New session · 2/3 Camera & HSV")
+        yield TitleBar("New session · 2/4 Camera & HSV")
         yield Label("starting the camera…", id="camera-status", classes="status-line")
         yield Label("", id="preview-warning", classes="warn-text")
         with Horizontal(id="camera-images"):
@@ -91,7 +91,7 @@ class CameraScreen(ConsoleScreen):
             with Horizontal(classes="buttons"):
                 yield Button("Auto-calibrate (garment flat)", id="auto", variant="primary", compact=True)
                 yield Button("Capture 100 % reference", id="reference", compact=True)
-                yield Button("Next: safety", id="next", variant="success", compact=True)
+                yield Button("Next: grasp", id="next", variant="success", compact=True)
         yield Footer()
 
     def on_mount(self) -> None:
@@ -194,7 +194,7 @@ class CameraScreen(ConsoleScreen):
         if problem:
             self.query_one("#camera-warning", Label).update(problem)
             return
-        self.post_message(ShowSetupStep("safety"))
+        self.post_message(ShowSetupStep("grasp"))
 
     def action_back(self) -> None:
         self.app.pop_screen()
