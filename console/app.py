@@ -30,9 +30,11 @@ from textual.screen import Screen
 from textual.worker import get_current_worker
 
 from console.backends import Backend, BackendError, BackendOptions, build_backend
-from console.components.modals import ConfirmModal, ErrorModal, ProtectiveStopModal
+from console.components.grasp import RegraspModal
+from console.components.modals import ConfirmModal, ConnectionLostModal, ErrorModal, ProtectiveStopModal
 from console.controller import Controller
 from console.events import describe_event
+from console.grasp import REGRASP_TITLES
 from console.logs import plain, setup_logging
 from console.messages import (
     AbortSession,
@@ -50,6 +52,7 @@ from console.messages import (
 from console.screens.camera import CameraScreen
 from console.screens.execution import ExecutionScreen
 from console.screens.garment import GarmentScreen
+from console.screens.grasp import GraspScreen
 from console.screens.learning import LearningScreen
 from console.screens.review import ReviewScreen
 from console.screens.safety import SafetyScreen
@@ -81,6 +84,7 @@ class FlingLabApp(App[int]):
     SETUP_STEPS: ClassVar[dict[str, Callable[[], Screen]]] = {
         "garment": GarmentScreen,
         "camera": CameraScreen,
+        "grasp": GraspScreen,
         "safety": SafetyScreen,
     }
     BINDINGS: ClassVar[list[BindingType]] = [
@@ -298,18 +302,32 @@ class FlingLabApp(App[int]):
         self._refresh()
 
     def _on_failure(self, record: TrialRecord) -> None:
-        if record.failure is FailureCode.PROTECTIVE_STOP:
+        if record.failure in REGRASP_TITLES:
+            self._open_regrasp(record)
+        elif record.failure is FailureCode.PROTECTIVE_STOP:
             self._open_protective_stop(record.message)
         elif record.failure is FailureCode.CAMERA_FAILED:
             self.show_error(
                 "Camera lost", f"{record.message}\n\nThe trial was recorded as failed and the session "
                 "paused; every committed trial is kept. Reconnect the camera, then resume (p) or resume "
                 "later from Sessions.")
+        elif record.failure is FailureCode.CONNECTION_LOST and self.controller.can_reconnect():
+            self._open_connection_lost(record.message)
         elif record.failure in (FailureCode.CONNECTION_LOST, FailureCode.EMERGENCY_STOP):
             lost = record.failure is FailureCode.CONNECTION_LOST
             self.show_error("Robot lost" if lost else "Emergency stop",
                             f"{record.message}\n\nThe session is paused and resumable; every committed "
                             "trial is kept. Fix the robot, then resume (p) or resume later from Sessions.")
+
+    def _open_regrasp(self, record: TrialRecord) -> None:
+        def answered(resume: bool | None) -> None:
+            if resume:
+                self._resume()
+
+        garment = self.controller.garment
+        modal = RegraspModal(record.failure, f"Trial {record.idx}: {record.message}",
+                             self.controller.gripper(), garment.grasp_point if garment else "")
+        self.push_screen(modal, answered)
 
     def _open_protective_stop(self, message: str) -> None:
         def answered(resume: bool | None) -> None:
@@ -317,6 +335,14 @@ class FlingLabApp(App[int]):
                 self._resume()
 
         self.push_screen(ProtectiveStopModal(message, self.controller.recover), answered)
+
+    def _open_connection_lost(self, message: str) -> None:
+        def answered(resume: bool | None) -> None:
+            if resume:
+                self._resume()
+
+        ctl = self.controller
+        self.push_screen(ConnectionLostModal(message, ctl.lost_cause(), ctl.reconnect), answered)
 
     @on(LoopEnded)
     def _loop_ended(self, message: LoopEnded) -> None:

@@ -11,6 +11,7 @@ Thread use: called from the UI thread, except ``session.step`` (the App's robot 
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -61,6 +62,9 @@ class Controller:
         self.settings = SessionSettings()
         self.backend: Backend | None = None
         self._backend_key: tuple | None = None
+        # The Camera screen's preview and calibration workers both ask for the backend; building it
+        # twice at once made two drivers and two gripper clients race for one controller.
+        self._backend_lock = threading.Lock()
         self.calibration = CalibrationBench(self.ensure_backend)
         self.session: OpenSession | None = None
 
@@ -150,7 +154,10 @@ class Controller:
         """The backend for the chosen garment, built once (the twin's world, the camera)."""
         if self.garment is None:
             raise SettingsError("choose a garment first")
-        key = (self.garment.name, self.garment.grasp_point, self.settings.seed)
+        with self._backend_lock:
+            return self._backend_for((self.garment.name, self.garment.grasp_point, self.settings.seed))
+
+    def _backend_for(self, key: tuple) -> Backend:
         if self.backend is None or self._backend_key != key:
             if self.backend is not None:
                 self.backend.close()
@@ -161,6 +168,10 @@ class Controller:
             self.backend = self.backend_factory(options, self.garment.name, self.settings.seed)
             self._backend_key = key
         return self.backend
+
+    def gripper(self):
+        """The backend's ``robot.gripper.Gripper`` (built with the backend)."""
+        return self.ensure_backend().gripper
 
     @property
     def camera_label(self) -> str:
@@ -320,6 +331,24 @@ class Controller:
         result = backend.recover()
         _log.info("protective-stop recovery: %s", result)
         return result
+
+    def can_reconnect(self) -> bool:
+        return self.backend is not None and self.backend.reconnect is not None
+
+    def reconnect(self) -> str:
+        """After a lost robot connection (the operator's Reconnect; blocking)."""
+        backend = self.backend
+        if backend is None or backend.reconnect is None:
+            raise RuntimeError("this backend cannot reconnect")
+        _log.warning("robot reconnect started by the operator")
+        result = backend.reconnect()
+        _log.info("robot reconnect: %s", result)
+        return result
+
+    def lost_cause(self):
+        """Why the robot connection was lost last (``robot.ur5_driver.LostCause``), None if unknown."""
+        backend = self.backend
+        return backend.lost_cause() if backend is not None and backend.lost_cause is not None else None
 
     def table1_row(self):
         """The open session's Table 1 row (``sessions.evaluation.table1_row``)."""

@@ -48,7 +48,7 @@ class LoopFailed(Message):
 
 class ShowSetupStep(Message):
     """Open a step of the new-session setup: one of ``FlingLabApp.SETUP_STEPS`` ("garment", "camera",
-    "safety"), as a fresh screen on top of the current one."""
+    "grasp", "safety"), as a fresh screen on top of the current one."""
 
     def __init__(self, step: str) -> None:
         super().__init__()

@@ -27,14 +27,18 @@ The process boundary (this module's choices; the paper does not say how motion r
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import multiprocessing
 import os
 import pickle
 import signal
+import sys
 import threading
 import time
+import types
 from collections.abc import Callable
+from multiprocessing import resource_tracker
 
 import numpy as np
 
@@ -100,11 +104,20 @@ class UR5Arm:
         the watchdog).  Raises :class:`URConnectionError` if it cannot."""
         if self._proc is not None and self._proc.is_alive():
             return
+        _start_resource_tracker()
         parent_conn, child_conn = _CTX.Pipe()
+        tui = not _has_real_fd(sys.stderr)  # a terminal UI (Textual) owns the screen
         proc = _CTX.Process(target=_driver_main, name=f"ur5-driver-{self.host}", daemon=True,
                             args=(child_conn, self.settings, self.checker.limits, self._stop.shared,
-                                  os.getpid()))
-        proc.start()
+                                  os.getpid(), tui))
+        main = sys.modules["__main__"]
+        try:
+            # spawn would run the caller's main script again in the driver process (a script without a
+            # __main__ guard would start a second console there); the driver needs nothing from it
+            sys.modules["__main__"] = types.ModuleType("__main__")
+            proc.start()
+        finally:
+            sys.modules["__main__"] = main
         child_conn.close()  # so that the driver's death closes the pipe here
         self._proc, self._conn = proc, parent_conn
         try:
@@ -214,7 +227,11 @@ class UR5Arm:
 
     def joint_positions_rad(self) -> np.ndarray:
         """The joints the driver reads (waits for a running cycle to end)."""
-        return np.asarray(self._call("joints"), dtype=float)
+        try:
+            return np.asarray(self._call("joints"), dtype=float)
+        except URConnectionError:
+            self.lost_cause = LostCause.NETWORK if self._proc is not None else LostCause.DRIVER_EXITED
+            raise
 
     def request_stop(self) -> None:
         self._stop.request()
@@ -284,9 +301,31 @@ def ask_for_realtime(enabled: bool = True) -> str:
     return ", ".join(parts)
 
 
-def _driver_main(conn, settings: URSettings, limits: SafetyLimits, stop_shared, parent_pid: int) -> None:
+def _has_real_fd(stream) -> bool:
+    try:
+        return stream.fileno() >= 0
+    except (AttributeError, OSError, ValueError):
+        return False
+
+
+def _start_resource_tracker() -> None:
+    """Start multiprocessing's resource tracker (the spawn start method needs it) with a real stderr: it
+    hands ``sys.stderr.fileno()`` to its child, and inside a Textual app sys.stderr is a capture whose
+    fileno() is -1, so the spawn failed with "bad value(s) in fds_to_keep"."""
+    with contextlib.redirect_stderr(sys.stderr if _has_real_fd(sys.stderr) else sys.__stderr__):
+        resource_tracker.ensure_running()
+
+
+def _driver_main(conn, settings: URSettings, limits: SafetyLimits, stop_shared, parent_pid: int,
+                 quiet: bool) -> None:
     """The driver process: connect, then answer requests until ``close``, a closed pipe or the death of
-    ``parent_pid``."""
+    ``parent_pid``.  ``quiet``: the terminal belongs to a UI, so ur_rtde's own messages on stdout and
+    stderr must not reach it (what matters comes back in the replies)."""
+    if quiet:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, 1)
+        os.dup2(devnull, 2)
+        os.close(devnull)
     # Ctrl-C in a terminal reaches the whole process group: the parent decides, the driver ignores it.
     # SIGTERM (the parent's exit, or an operator's kill) halts the arm before the driver exits.
     signal.signal(signal.SIGINT, signal.SIG_IGN)

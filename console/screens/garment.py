@@ -67,7 +67,7 @@ class GarmentScreen(ConsoleScreen):
     def compose(self) -> ComposeResult:
         controller = self.controller
         defaults = controller.settings
-        yield TitleBar("New session · 1/3 Garment")
+        yield TitleBar("New session · 1/4 Garment")
         with VerticalScroll(id="garment-form"):
             library = controller.garment_library()
             if library:
