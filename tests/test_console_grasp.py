@@ -52,7 +52,7 @@ async def test_ur5_grasp_setup_learn_lose_the_grasp_regrasp_and_resume(tmp_path)
     q_up, _ = reset_configurations(MotionConfig())
     with EmulatorProcess(q0_rad=tuple(q_up.tolist())) as emu:
         app = create_app(robot="ur5", host=emu.host, camera=str(camera), db=str(tmp_path / "g.sqlite"),
-                         config_overrides={"stop": {"max_trials": 6, "ei_threshold": 0.001}},
+                         config_overrides={"stop": {"max_trials": 6}},
                          # 2 Hz, not the product's 10 Hz: this test is about the grasp, and on the shared
                          # 2-core machine the driver process was seen starved for 207 ms mid-stream
                          ur5_overrides={"watchdog_min_hz": 2.0})
