@@ -31,7 +31,7 @@ from textual.worker import get_current_worker
 
 from console.backends import Backend, BackendError, BackendOptions, build_backend
 from console.components.grasp import RegraspModal
-from console.components.modals import ConfirmModal, ErrorModal, ProtectiveStopModal
+from console.components.modals import ConfirmModal, ConnectionLostModal, ErrorModal, ProtectiveStopModal
 from console.controller import Controller
 from console.events import describe_event
 from console.grasp import REGRASP_TITLES
@@ -311,6 +311,8 @@ class FlingLabApp(App[int]):
                 "Camera lost", f"{record.message}\n\nThe trial was recorded as failed and the session "
                 "paused; every committed trial is kept. Reconnect the camera, then resume (p) or resume "
                 "later from Sessions.")
+        elif record.failure is FailureCode.CONNECTION_LOST and self.controller.can_reconnect():
+            self._open_connection_lost(record.message)
         elif record.failure in (FailureCode.CONNECTION_LOST, FailureCode.EMERGENCY_STOP):
             lost = record.failure is FailureCode.CONNECTION_LOST
             self.show_error("Robot lost" if lost else "Emergency stop",
@@ -333,6 +335,14 @@ class FlingLabApp(App[int]):
                 self._resume()
 
         self.push_screen(ProtectiveStopModal(message, self.controller.recover), answered)
+
+    def _open_connection_lost(self, message: str) -> None:
+        def answered(resume: bool | None) -> None:
+            if resume:
+                self._resume()
+
+        ctl = self.controller
+        self.push_screen(ConnectionLostModal(message, ctl.lost_cause(), ctl.reconnect), answered)
 
     @on(LoopEnded)
     def _loop_ended(self, message: LoopEnded) -> None:

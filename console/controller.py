@@ -332,6 +332,24 @@ class Controller:
         _log.info("protective-stop recovery: %s", result)
         return result
 
+    def can_reconnect(self) -> bool:
+        return self.backend is not None and self.backend.reconnect is not None
+
+    def reconnect(self) -> str:
+        """After a lost robot connection (the operator's Reconnect; blocking)."""
+        backend = self.backend
+        if backend is None or backend.reconnect is None:
+            raise RuntimeError("this backend cannot reconnect")
+        _log.warning("robot reconnect started by the operator")
+        result = backend.reconnect()
+        _log.info("robot reconnect: %s", result)
+        return result
+
+    def lost_cause(self):
+        """Why the robot connection was lost last (``robot.ur5_driver.LostCause``), None if unknown."""
+        backend = self.backend
+        return backend.lost_cause() if backend is not None and backend.lost_cause is not None else None
+
     def table1_row(self):
         """The open session's Table 1 row (``sessions.evaluation.table1_row``)."""
         from sessions.evaluation import table1_row
