@@ -127,7 +127,9 @@ async def press_button(pilot, selector: str) -> None:
 
     await wait_until(pilot, lambda: bool(pilot.app.screen.query(selector)), 10, selector)
     button = pilot.app.screen.query_one(selector, Button)
-    await wait_until(pilot, lambda: not button.disabled, 10, f"{selector} to be enabled")
+    # a Button ignores Enter while its 0.2 s "-active" effect from the last press lasts
+    await wait_until(pilot, lambda: not button.disabled and not button.has_class("-active"), 10,
+                     f"{selector} to be enabled")
     button.focus()
     await pilot.pause()
     await pilot.press("enter")

@@ -58,7 +58,7 @@ async def console_on_the_safety_screen(tmp_path, emu: EmulatorProcess):
     """The console on the emulator, a new session set up up to the Safety screen, its checks ticked."""
     camera = replay_folder(tmp_path / "camera")
     app = create_app(robot="ur5", host=emu.host, camera=str(camera), db=str(tmp_path / "ur5.sqlite"),
-                     config_overrides={"stop": {"max_trials": 5, "ei_threshold": 0.01}}, gripper="none")
+                     config_overrides={"stop": {"max_trials": 5}}, gripper="none")
     async with app.run_test(size=(100, 30)) as pilot:
         await pilot.press("n")
         screen = app.screen

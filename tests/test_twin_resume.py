@@ -22,7 +22,7 @@ from sessions.store import Store
 
 ROOT = Path(__file__).resolve().parents[1]
 # A short MAB session on the real twin (full mesh, default physics): 4 bandit trials, then execution.
-RUN = ["run", "--headless", "--garment", "towel-test", "--algorithm", "mab", "--max-trials", "4",
+RUN = ["run", "--headless", "--garment", "towel-test", "--algorithm", "mab", "--mab-trials", "4",
        "--seed", "21"]
 
 
