@@ -155,16 +155,15 @@ class FlingLabApp(App[int]):
             session = self.controller.open_session(session_id, take_over=take_over)
         except SessionLocked as exc:
             if not exc.stale:
-                self.push_screen(ErrorModal(f"Session {session_id} is in use", str(exc)))
+                self.push_screen(ErrorModal(f"Session {session_id} is in use", exc.for_operator()))
                 return
 
             def answered(yes: bool | None) -> None:
                 if yes:
                     self.open_session(session_id, take_over=True)
 
-            self.push_screen(ConfirmModal(f"Session {session_id} was interrupted", f"{exc}\n\nTake the lock "
-                                          "over and resume? A trial that was running is recorded as "
-                                          "interrupted and its action is redone.", yes="Take over and resume",
+            self.push_screen(ConfirmModal(f"Session {session_id} was interrupted",
+                                          f"{exc.for_operator()}\n\nResume it here?", yes="Resume here",
                                           no="Cancel"), answered)
             return
         except Exception as exc:  # missing calibration, robot unreachable, newer database

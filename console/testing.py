@@ -136,7 +136,7 @@ async def press_button(pilot, selector: str) -> None:
 async def drive_new_session(pilot, garment: str, *, settle_s: float = 30.0) -> None:
     """From the Sessions screen through Garment, Camera & HSV (auto-calibration) and the Safety check
     to the start of learning, with the keys and fields an operator uses."""
-    from textual.widgets import Checkbox, Input
+    from textual.widgets import Input
 
     app = pilot.app
     await pilot.press("n")
@@ -148,9 +148,7 @@ async def drive_new_session(pilot, garment: str, *, settle_s: float = 30.0) -> N
     await wait_until(pilot, lambda: app.controller.calibration.problem() == "", settle_s, "auto-calibration")
     await pilot.press("ctrl+n")
     await wait_until(pilot, lambda: type(app.screen).__name__ == "SafetyScreen", what="the Safety screen")
-    for cid in ("check-clear", "check-grasp", "check-speed"):
-        app.screen.query_one(f"#{cid}", Checkbox).value = True
-    await pilot.pause()
+    await pilot.press("1", "2", "3")  # the three confirmations, each by its own key
     await pilot.press("ctrl+g")
     await wait_until(pilot, lambda: app.controller.session is not None and app.current_mode != "sessions",
                      what="the session's screens")

@@ -247,7 +247,7 @@ async def test_a_session_open_elsewhere_is_refused_with_the_holder_named(tmp_pat
             await pilot.press("enter")
             await wait_until(pilot, lambda: bool(second.screen.query("#error-body")), what="the refusal")
             body = text_of(second.screen.query_one("#error-body", Static))
-            assert f"pid {os.getpid()}" in body and "open for writing" in body
+            assert f"process {os.getpid()} on this computer" in body and "open in another console" in body
             assert second.controller.session is None
 
 
@@ -359,3 +359,37 @@ async def test_exit_while_the_arm_halts_keeps_the_event_loop_running_and_closes_
         info = store.get_session(1)
         assert info.lock_state == "free" and info.status == "paused"
         assert store.open_log(1, writer=False).records()[1].failure is FailureCode.STOPPED
+
+
+@sync
+async def test_each_safety_confirmation_has_its_own_key_wherever_the_focus_is(tmp_path):
+    from textual.widgets import Checkbox
+
+    app, ex, _ = make_app(tmp_path)
+    async with app.run_test(size=(80, 24)) as pilot:
+        await pilot.press("n")
+        app.screen.query_one("#name", Input).value = "towel-test"
+        await pilot.press("ctrl+n")
+        await wait_until(pilot, lambda: type(app.screen).__name__ == "CameraScreen", what="Camera & HSV")
+        await pilot.press("ctrl+t")
+        await wait_until(pilot, lambda: app.controller.calibration.problem() == "", what="auto-calibration")
+        await pilot.press("ctrl+n")
+        await wait_until(pilot, lambda: type(app.screen).__name__ == "SafetyScreen", what="Safety")
+        screen = app.screen
+        screen.query_one("#back", Button).focus()  # Tab has walked past the boxes
+        def ticked() -> tuple[bool, ...]:
+            return tuple(screen.query_one(f"#{c}", Checkbox).value
+                         for c in ("check-clear", "check-grasp", "check-speed"))
+
+        await pilot.press("1", "3")
+        assert ticked() == (True, False, True)
+        assert screen.query_one("#start", Button).disabled
+        await pilot.press("ctrl+g")
+        assert "not confirmed: Grasp set" in text_of(screen.query_one("#safety-error", Label))
+        assert app.controller.session is None and ex.calls == 0  # nothing moved
+        await pilot.press("2")
+        assert not screen.query_one("#start", Button).disabled
+        await pilot.press("3")  # a key unticks what it ticked
+        assert ticked() == (True, True, False) and screen.query_one("#start", Button).disabled
+        await pilot.press("3", "ctrl+g")
+        await wait_until(pilot, lambda: app.controller.session is not None, what="the session")

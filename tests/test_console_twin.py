@@ -145,7 +145,8 @@ async def test_resume_an_interrupted_session_from_the_sessions_screen(tmp_path):
         assert f"/ {len(before)} trials" in row[5]
         await pilot.press("enter")
         await wait_until(pilot, lambda: isinstance(app.screen, ConfirmModal), 60, "the take-over question")
-        assert "was left locked" in str(app.screen.query_one(".modal-body", Static).render())
+        body = str(app.screen.query_one(".modal-body", Static).render())
+        assert "left open by a console that is no longer running" in body and "take_over" not in body
         await press_button(pilot, "#yes")
         await wait_until(pilot, lambda: app.current_mode == "learning", 60, "the resumed session")
         status = str(app.screen.query_one("#learning-status", Static).render())

@@ -1,5 +1,6 @@
 """Safety check: before any motion the operator confirms that the workspace is clear, the grasp is set
-and the speed limits are the ones shown.  Nothing moves until all three are ticked."""
+and the speed limits are the ones shown.  Nothing moves until all three are ticked.  Each confirmation
+has its own key (1, 2, 3), so ticking one never depends on where Tab has put the focus."""
 
 from __future__ import annotations
 
@@ -15,15 +16,17 @@ from console.components.title import TitleBar
 from console.messages import StartSession
 from console.screens.base import ConsoleScreen
 
-CHECKS = (
-    ("check-clear", "Workspace clear: nobody within the arm's reach, the table empty but for the garment"),
-    ("check-grasp", "Grasp set: the gripper holds the garment at the grasp point shown, jaws closed"),
-    ("check-speed", "Speed limits: I have read the limits below and they are right for this cell"),
+CHECKS = (  # (widget id, its key, what the operator confirms)
+    ("check-clear", "1", "Workspace clear: nobody within the arm's reach, the table bare but the garment"),
+    ("check-grasp", "2", "Grasp set: the gripper holds the garment at the grasp point shown, jaws closed"),
+    ("check-speed", "3", "Speed limits: I have read the limits below and they are right for this cell"),
 )
 
 
 class SafetyScreen(ConsoleScreen):
     BINDINGS: ClassVar[list[BindingType]] = [
+        *(Binding(key, f"toggle_check('{cid}')", text.split(":")[0], id=f"safety.{cid}")
+          for cid, key, text in CHECKS),
         Binding("escape", "back", "Back", id="safety.back"),
         Binding("ctrl+g", "start", "Start learning", id="safety.start"),
     ]
@@ -33,8 +36,8 @@ class SafetyScreen(ConsoleScreen):
         yield TitleBar("New session · 3/3 Safety check")
         yield Static(controller.setup_summary(), classes="hint", id="safety-summary")
         with Vertical(id="safety-list"):
-            for cid, text in CHECKS:
-                yield Checkbox(text, id=cid, compact=True)
+            for cid, key, text in CHECKS:
+                yield Checkbox(f"[b]{key}[/b] {text}", id=cid, compact=True)
         yield Static(controller.safety_limits_text(), id="safety-limits")
         yield Label("", id="safety-error", classes="form-error")
         with Horizontal(classes="buttons"):
@@ -44,7 +47,10 @@ class SafetyScreen(ConsoleScreen):
 
     @property
     def all_confirmed(self) -> bool:
-        return all(self.query_one(f"#{cid}", Checkbox).value for cid, _ in CHECKS)
+        return all(self.query_one(f"#{cid}", Checkbox).value for cid, _, _ in CHECKS)
+
+    def action_toggle_check(self, cid: str) -> None:
+        self.query_one(f"#{cid}", Checkbox).toggle()
 
     @on(Checkbox.Changed)
     def _changed(self) -> None:
@@ -53,7 +59,7 @@ class SafetyScreen(ConsoleScreen):
     @on(Button.Pressed, "#start")
     def action_start(self) -> None:
         if not self.all_confirmed:
-            missing = [text.split(":")[0] for cid, text in CHECKS
+            missing = [text.split(":")[0] for cid, _, text in CHECKS
                        if not self.query_one(f"#{cid}", Checkbox).value]
             self.query_one("#safety-error", Label).update(f"not confirmed: {', '.join(missing)}")
             return
