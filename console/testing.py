@@ -61,13 +61,16 @@ class ScriptedExecutor:
 
 class ScriptedSensor:
     """Coverage drawn from N(mean, std) with a fixed seed, independent of what the arm did; raises
-    CameraError on the calls listed in ``camera_failures``."""
+    CameraError on the calls listed in ``camera_failures``.  With ``frame_hw``, each reading also carries
+    a synthetic frame (``vision.synthetic``: a red garment on a table) and that garment's true mask, as a
+    camera sensor's reading does, to be stored with the trial."""
 
     def __init__(self, seed: int = 0, mean: float = 0.6, std: float = 0.05,
-                 camera_failures: tuple[int, ...] = ()):
+                 camera_failures: tuple[int, ...] = (), frame_hw: tuple[int, int] | None = None):
         self.rng = np.random.default_rng(seed)
         self.mean, self.std = mean, std
         self.camera_failures = set(camera_failures)
+        self.frame_hw = frame_hw
         self.calls = 0
 
     def measure(self) -> CoverageReading:
@@ -75,7 +78,13 @@ class ScriptedSensor:
         self.calls += 1
         if call in self.camera_failures:
             raise CameraError(f"scripted camera failure on call {call}")
-        return CoverageReading(float(np.clip(self.rng.normal(self.mean, self.std), 0.0, 1.0)))
+        coverage = float(np.clip(self.rng.normal(self.mean, self.std), 0.0, 1.0))
+        if self.frame_hw is None:
+            return CoverageReading(coverage)
+        from vision.synthetic import SyntheticGarment, synthetic_frame
+
+        frame, mask = synthetic_frame(*self.frame_hw, SyntheticGarment(), self.rng)
+        return CoverageReading(coverage, frame=frame, mask=mask)
 
 
 def scripted_backend_factory(executor: ScriptedExecutor, sensor: ScriptedSensor,

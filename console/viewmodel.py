@@ -7,6 +7,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 
+from console.components.arm_grid import GridLayout, grid_layout
 from console.components.arm_table import ArmRow
 from console.components.plots import PlotPoint
 from core.params import ParamSpace
@@ -61,6 +62,7 @@ class Dashboard:
     ei_threshold: float = 0.015
     max_ei: float | None = None
     arms: tuple[ArmRow, ...] = ()
+    grid: GridLayout | None = None  # where each arm sits in the bandit's grid; None: table only
     cem_done: int = 0
     cem_total: int = 0
     cem_text: str = ""
@@ -166,7 +168,8 @@ def _from_view(view, records, space, *, title, state, points, exec_cov, executio
     return Dashboard(
         title=title, phase=phase, state=state, n_trials=view.trials_in_phase, trial_cap=view.trial_cap,
         last_coverage=view.last_coverage, best_arm=view.best_arm, ei_threshold=view.ei_threshold,
-        max_ei=max(view.arm_ei) if view.arm_ei else None, arms=arms, cem_done=cem_done, cem_total=cem_total,
+        max_ei=max(view.arm_ei) if view.arm_ei else None, arms=arms, grid=grid_layout(space),
+        cem_done=cem_done, cem_total=cem_total,
         cem_text=cem_text, best_action=best_action, execution_rule=view.exec_rule or execution_rule,
         execution_coverages=exec_cov, points=points, finished=view.finished,
         reason=view.finish_reason or view.phase_reason,

@@ -393,3 +393,45 @@ async def test_each_safety_confirmation_has_its_own_key_wherever_the_focus_is(tm
         assert ticked() == (True, True, False) and screen.query_one("#start", Button).disabled
         await pilot.press("3", "ctrl+g")
         await wait_until(pilot, lambda: app.controller.session is not None, what="the session")
+
+
+@sync
+async def test_at_80x24_learning_shows_every_arm_and_the_last_trials_picture(tmp_path):
+    from console.components.arm_grid import ArmGrid
+    from console.components.halfblock import HalfBlockImage
+
+    hold = threading.Event()
+    hold.set()
+    app, ex, _ = make_app(tmp_path, ScriptedExecutor(hold=hold, hold_from=3),
+                          sensor=ScriptedSensor(frame_hw=(90, 160)), overrides=LONG)
+    async with app.run_test(size=(80, 24)) as pilot:
+        await drive_new_session(pilot, "towel-test")
+        await wait_until(pilot, lambda: ex.moving.is_set() and len(app.records) == 3, what="trial 3 moving")
+        screen = app.screen
+        grid = screen.query_one("#arm-grid", ArmGrid)
+        await wait_until(pilot, lambda: grid.row_count == 4, what="the grid")
+        assert grid.region.right <= 80 and grid.region.bottom <= 24 and grid.size.height >= 10  # all 16 arms
+        d = app.dashboard
+        for arm in d.arms:
+            assert f"{arm.mean * 100:4.1f}±{arm.std * 100:.1f} n{arm.n}" in grid.cell_text(arm.index)
+            assert f"EI {arm.ei * 100:.2f}%" in grid.cell_text(arm.index)
+        assert grid.cell_text(d.best_arm).startswith("★")
+        caption = screen.query_one("#last-caption", Label)
+        last = app.records[-1]  # the last finished trial (trial 3 is in motion)
+        await wait_until(pilot, lambda: text_of(caption).startswith(f"trial {last.idx} "), what="the picture")
+        assert f"coverage {last.coverage:.1%}" in text_of(caption)
+        image = screen.query_one("#last-frame", HalfBlockImage)
+        assert image.has_frame and image.region.bottom <= 24 and image.size.height >= 3
+        await pilot.press("g")  # today's table, then back
+        assert screen.query_one("#arms").current == "arm-table"
+        table = screen.query_one("#arm-table", ArmTable)
+        assert [r.index for r in table.rows_shown] == list(range(16))
+        await pilot.press("g")
+        assert screen.query_one("#arms").current == "arm-grid"
+        await pilot.press("p")
+        hold.clear()
+        await wait_until(pilot, lambda: not app.robot_busy, what="the pause")
+        await pilot.press("i")
+        app.screen.query_one("#reason", Input).value = "garment slipped"
+        await pilot.press("enter")
+        await wait_until(pilot, lambda: "INVALID: garment slipped" in text_of(caption), what="the caption")

@@ -5,6 +5,7 @@ a bar against the training stop threshold; ★ marks the best posterior mean."""
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from collections.abc import Sequence
@@ -40,6 +41,7 @@ class GridLayout:
         return f"{' '.join(map(_short, self.row_axes))} ↓\n{' '.join(map(_short, self.col_axes))} →"
 
 
+@functools.lru_cache(maxsize=8)  # the dashboard asks after every trial; a session keeps its space
 def grid_layout(space: ParamSpace) -> GridLayout | None:
     """The grid of ``space``'s arms, or None when it has fewer than two gridded axes or more columns
     than fit (:data:`MAX_GRID_COLUMNS`)."""
@@ -99,7 +101,7 @@ class ArmGrid(DataTable):
         if shown == self._shown:
             return
         self._shown = shown
-        if layout is not self._layout:
+        if layout != self._layout:
             self._layout = layout
             self.clear(columns=True)
             if layout is None:

@@ -1,24 +1,51 @@
 """Learning: phase, trial n of the cap, last coverage, the coverage history, every arm's posterior mean
-and std (best marked) and EI against the stop threshold, CEM progress; pause, abort, mark the last trial
-invalid, correct a coverage with a note."""
+and std (best marked) and EI against the stop threshold — as the bandit's 4x4 grid, which fits 80x24,
+or as a table (g switches) — CEM progress, and the last trial's frame with its mask laid over it, so a
+wrong measurement is seen at once; pause, abort, mark the last trial invalid, correct a coverage with a
+note."""
 
 from __future__ import annotations
 
+import time
 from typing import ClassVar
 
-from textual import on
+from textual import on, work
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
-from textual.containers import Horizontal
-from textual.widgets import Button, Footer, ProgressBar, RichLog, Static
+from textual.containers import Horizontal, Vertical
+from textual.message import Message
+from textual.widgets import Button, ContentSwitcher, Footer, Label, ProgressBar, RichLog, Static
 
+from console.components.arm_grid import ArmGrid
 from console.components.arm_table import ArmTable
+from console.components.halfblock import HalfBlockImage
 from console.components.modals import ConfirmModal, CorrectCoverageModal, Correction, ReasonModal
 from console.components.plots import CoveragePlot
 from console.components.title import TitleBar
 from console.messages import AbortSession, CorrectLastCoverage, MarkLastInvalid, TogglePause
+from console.pictures import TrialPicture, caption, trial_picture
 from console.screens.base import ConsoleScreen
 from console.viewmodel import Dashboard, EventLog, SessionState
+from core.protocols import TrialRecord, TrialStatus
+
+PICTURE_PERIOD_S = 1.0  # the last trial's picture is read at most this often (a PNG decode per trial)
+
+
+def load_picture(screen: ConsoleScreen, record: TrialRecord) -> TrialPicture:
+    """``record``'s picture from the open session's files (on a worker thread)."""
+    session = screen.controller.session
+    try:
+        return trial_picture(record, session.log.image_paths(record.idx))
+    except Exception as exc:  # a file gone or unreadable: say so where the picture would be
+        return TrialPicture(record.idx, None, f"{caption(record)} · cannot show its frame: {exc}")
+
+
+class PictureReady(Message):
+    """A picture worker read a trial's frame and mask."""
+
+    def __init__(self, picture: TrialPicture) -> None:
+        super().__init__()
+        self.picture = picture
 
 
 class LearningScreen(ConsoleScreen):
@@ -27,6 +54,7 @@ class LearningScreen(ConsoleScreen):
         Binding("a", "abort", "Abort", id="learning.abort"),
         Binding("i", "mark_invalid", "Last invalid", id="learning.invalid"),
         Binding("c", "correct", "Correct coverage", id="learning.correct"),
+        Binding("g", "toggle_arms", "Grid/table", id="learning.arms"),
         Binding("e", "app.switch_mode('execution')", "Execution", id="learning.execution"),
         Binding("escape", "app.switch_mode('sessions')", "Sessions", id="learning.sessions"),
     ]
@@ -35,9 +63,16 @@ class LearningScreen(ConsoleScreen):
         yield TitleBar("Learning", id="learning-title")
         yield Static("", id="learning-status")
         yield ProgressBar(id="cem-progress", show_eta=False, total=1)
-        yield ArmTable(id="arm-table")
-        yield CoveragePlot(id="coverage-plot")
-        yield RichLog(id="event-log", max_lines=200, wrap=False, markup=True)
+        with ContentSwitcher(initial="arm-grid", id="arms"):
+            yield ArmGrid(id="arm-grid")
+            yield ArmTable(id="arm-table")
+        with Horizontal(id="learning-bottom"):
+            with Vertical(id="last-trial"):
+                yield Label("no trial yet", id="last-caption")
+                yield HalfBlockImage(id="last-frame")
+            with Vertical(id="learning-history"):
+                yield CoveragePlot(id="coverage-plot")
+                yield RichLog(id="event-log", max_lines=200, wrap=False, markup=True)
         with Horizontal(classes="buttons"):
             yield Button("Pause", id="pause", compact=True)
             yield Button("Mark last invalid", id="invalid", compact=True)
@@ -47,8 +82,11 @@ class LearningScreen(ConsoleScreen):
 
     def on_mount(self) -> None:
         self._log_epoch, self._log_written = -1, 0
+        self._picture_key: tuple | None = None  # the trial (and its amendments) shown or being read
+        self._picture_busy, self._picture_at = False, 0.0
         self.watch(self.app, "dashboard", self._show_dashboard)
         self.watch(self.app, "events", self._show_events)
+        self.set_interval(PICTURE_PERIOD_S / 4, self._picture_tick)
 
     # -- what the App publishes -------------------------------------------------------------------
     def _show_dashboard(self, d: Dashboard) -> None:
@@ -57,7 +95,13 @@ class LearningScreen(ConsoleScreen):
         bar = self.query_one("#cem-progress", ProgressBar)
         bar.update(total=max(1, d.cem_total), progress=d.cem_done)
         bar.display = d.cem_total > 0
-        self.query_one("#arm-table", ArmTable).set_arms(d.arms, d.best_arm, d.ei_threshold)
+        arms = self.query_one("#arms", ContentSwitcher)
+        if d.grid is None and arms.current == "arm-grid":
+            arms.current = "arm-table"  # a grid wider than the terminal: the table shows every arm
+        if arms.current == "arm-grid":
+            self.query_one("#arm-grid", ArmGrid).set_arms(d.grid, d.arms, d.best_arm, d.ei_threshold)
+        else:
+            self.query_one("#arm-table", ArmTable).set_arms(d.arms, d.best_arm, d.ei_threshold)
         self.query_one("#coverage-plot", CoveragePlot).set_points(d.points)
         running = d.state in (SessionState.RUNNING, SessionState.STOPPING)
         self.query_one("#pause", Button).label = "Pause" if running else "Resume"
@@ -71,7 +115,37 @@ class LearningScreen(ConsoleScreen):
             log.write(line)
         self._log_written = events.total
 
+    # -- the last trial's picture, at most once per PICTURE_PERIOD_S ------------------------------
+    def _picture_tick(self) -> None:
+        finished = [r for r in self.lab.records if r.status in (TrialStatus.DONE, TrialStatus.FAILED)]
+        if not finished or self._picture_busy or self.controller.session is None:
+            return
+        last = finished[-1]
+        key = (self.controller.session.id, last.idx, last.coverage, last.invalid, last.note)
+        if key == self._picture_key or time.monotonic() - self._picture_at < PICTURE_PERIOD_S:
+            return
+        self._picture_key, self._picture_busy, self._picture_at = key, True, time.monotonic()
+        self._read_picture(last)
+
+    @work(thread=True, exclusive=True, group="pictures", exit_on_error=False)
+    def _read_picture(self, record: TrialRecord) -> None:
+        self.post_message(PictureReady(load_picture(self, record)))
+
+    @on(PictureReady)
+    def _show_picture(self, message: PictureReady) -> None:
+        self._picture_busy = False
+        self.query_one("#last-caption", Label).update(message.picture.caption)
+        self.query_one("#last-frame", HalfBlockImage).set_frame(message.picture.image)
+
     # -- operator actions -----------------------------------------------------------------------
+    def action_toggle_arms(self) -> None:
+        arms = self.query_one("#arms", ContentSwitcher)
+        if arms.current == "arm-table" and self.lab.dashboard.grid is None:
+            self.notify("this grid is too wide for the terminal: the table shows every arm")
+            return
+        arms.current = "arm-table" if arms.current == "arm-grid" else "arm-grid"
+        self._show_dashboard(self.lab.dashboard)
+
     @on(Button.Pressed, "#pause")
     def action_toggle_pause(self) -> None:
         self.post_message(TogglePause())
