@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from core.protocols import CoverageSensor, FlingExecutor
+from robot.sim.scene import CORNER_MARKERS_M, TABLE_BOX_M
 
 BACKENDS = ("twin", "ur5")
 GRIPPERS = ("robotiq", "none")  # --gripper; not given: robotiq on a UR5, the twin's own jaws on the twin
@@ -93,12 +94,9 @@ class Backend:
         self.closers.clear()
 
 
-# The part of the twin's table the overhead camera sees (world frame, m): TL, TR, BR, BL from above.
-TWIN_TABLE_BOX_M = np.array([[-0.9, 1.45], [0.9, 1.45], [0.9, -0.35], [-0.9, -0.35]])
-# ArUco markers DICT_4X4_50 #0..3 taped at the twin table's corners (TL, TR, BR, BL), just outside the
-# default region (so they never enter its coverage) and inside the camera's view: an ArUco region can be
-# tried on the twin as on a real table.
-TWIN_CORNER_MARKERS_M = ((-0.95, 1.38), (0.95, 1.38), (0.95, -0.28), (-0.95, -0.28))
+# The twin's table box and corner markers live with its scene (robot.sim.scene), shared with the studies.
+TWIN_TABLE_BOX_M = TABLE_BOX_M
+TWIN_CORNER_MARKERS_M = CORNER_MARKERS_M
 
 
 def _manual_gripper():

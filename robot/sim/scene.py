@@ -20,6 +20,14 @@ def _vec3(name: str, v) -> np.ndarray:
     return a
 
 
+# The part of the twin's table the overhead camera sees (world frame, m): TL, TR, BR, BL from above; the
+# table region every twin session measures coverage in (the console's and the studies').
+TABLE_BOX_M = np.array([[-0.9, 1.45], [0.9, 1.45], [0.9, -0.35], [-0.9, -0.35]])
+# ArUco markers DICT_4X4_50 #0..3 taped at the twin table's corners (TL, TR, BR, BL), just outside the
+# default region (so they never enter its coverage) and inside the camera's view: an ArUco region can be
+# tried on the twin as on a real table.
+CORNER_MARKERS_M = ((-0.95, 1.38), (0.95, 1.38), (0.95, -0.28), (-0.95, -0.28))
+
 @dataclass(frozen=True, eq=False)
 class Capsule:
     """A segment p0 -> p1 swept by a sphere of ``radius_m``: an arm link or the gripper."""
