@@ -43,6 +43,17 @@ class LoopFailed(Message):
         self.error = error
 
 
+# -- from a screen's own workers (shared by more than one screen) -----------------------------------
+
+
+class PictureReady(Message):
+    """A screen's picture worker read a trial's stored frame and mask (``console.pictures.TrialPicture``)."""
+
+    def __init__(self, picture: Any) -> None:
+        super().__init__()
+        self.picture = picture
+
+
 # -- commands from the screens ---------------------------------------------------------------------
 
 

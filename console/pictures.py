@@ -63,3 +63,12 @@ def trial_picture(record: TrialRecord, paths: dict[str, Path], max_width_px: int
         frame = cv2.resize(frame, (max_width_px, max(1, round(h * max_width_px / w))),
                            interpolation=cv2.INTER_AREA)
     return TrialPicture(record.idx, frame, text)
+
+
+def read_picture(log, record: TrialRecord) -> TrialPicture:
+    """``record``'s picture from a session's log (``sessions.log.SqliteTrialLog``); a file that is gone or
+    unreadable is said where the picture would be."""
+    try:
+        return trial_picture(record, log.image_paths(record.idx))
+    except Exception as exc:
+        return TrialPicture(record.idx, None, f"{caption(record)} · cannot show its frame: {exc}")

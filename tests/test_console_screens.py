@@ -435,3 +435,38 @@ async def test_at_80x24_learning_shows_every_arm_and_the_last_trials_picture(tmp
         app.screen.query_one("#reason", Input).value = "garment slipped"
         await pilot.press("enter")
         await wait_until(pilot, lambda: "INVALID: garment slipped" in text_of(caption), what="the caption")
+
+
+@sync
+async def test_review_pages_through_every_trials_frame_and_mask(tmp_path):
+    from console.components.halfblock import HalfBlockImage
+
+    app, _, _ = make_app(tmp_path, ScriptedExecutor(failures={1: FailureCode.UNREACHABLE}),
+                         sensor=ScriptedSensor(frame_hw=(90, 160)))
+    async with app.run_test(size=(80, 24)) as pilot:
+        await drive_new_session(pilot, "towel-test")
+        await wait_until(pilot, lambda: app.dashboard.state == "paused", what="the pause after the failure")
+        await pilot.press("p")
+        await wait_until(pilot, lambda: app.current_mode == "review", 60, "the review")
+        screen = app.screen
+        caption = screen.query_one("#trial-caption", Label)
+        image = screen.query_one("#trial-frame", HalfBlockImage)
+        await pilot.press("f")
+        assert screen.query_one("#review-views").current == "review-trials"
+        records = sorted(app.records, key=lambda r: r.idx)
+        await wait_until(pilot, lambda: text_of(caption).startswith("trial 0 ·"), what="trial 0's picture")
+        assert f"coverage {records[0].coverage:.1%}" in text_of(caption) and image.has_frame
+        await pilot.press("right_square_bracket")
+        await wait_until(pilot, lambda: text_of(caption).startswith("trial 1 ·"), what="trial 1's picture")
+        assert "failed (unreachable) · no frame stored" in text_of(caption) and not image.has_frame
+        for r in records[2:]:  # every trial, one key each
+            await pilot.press("right_square_bracket")
+            await wait_until(pilot, lambda r=r: text_of(caption).startswith(f"trial {r.idx} ·"),
+                             what=f"trial {r.idx}'s picture")
+            assert image.has_frame
+        await pilot.press("right_square_bracket")  # the last stays
+        await pilot.press("left_square_bracket")
+        await wait_until(pilot, lambda: text_of(caption).startswith(f"trial {records[-2].idx} ·"),
+                         what="the one before")
+        await pilot.press("f")
+        assert screen.query_one("#review-views").current == "review-overview"

@@ -13,39 +13,20 @@ from textual import on, work
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, Vertical
-from textual.message import Message
-from textual.widgets import Button, ContentSwitcher, Footer, Label, ProgressBar, RichLog, Static
+from textual.widgets import Button, Footer, Label, ProgressBar, RichLog, Static
 
-from console.components.arm_grid import ArmGrid
-from console.components.arm_table import ArmTable
+from console.components.arms_view import ArmsView
 from console.components.halfblock import HalfBlockImage
 from console.components.modals import ConfirmModal, CorrectCoverageModal, Correction, ReasonModal
 from console.components.plots import CoveragePlot
 from console.components.title import TitleBar
-from console.messages import AbortSession, CorrectLastCoverage, MarkLastInvalid, TogglePause
-from console.pictures import TrialPicture, caption, trial_picture
+from console.messages import AbortSession, CorrectLastCoverage, MarkLastInvalid, PictureReady, TogglePause
+from console.pictures import read_picture
 from console.screens.base import ConsoleScreen
 from console.viewmodel import Dashboard, EventLog, SessionState
 from core.protocols import TrialRecord, TrialStatus
 
 PICTURE_PERIOD_S = 1.0  # the last trial's picture is read at most this often (a PNG decode per trial)
-
-
-def load_picture(screen: ConsoleScreen, record: TrialRecord) -> TrialPicture:
-    """``record``'s picture from the open session's files (on a worker thread)."""
-    session = screen.controller.session
-    try:
-        return trial_picture(record, session.log.image_paths(record.idx))
-    except Exception as exc:  # a file gone or unreadable: say so where the picture would be
-        return TrialPicture(record.idx, None, f"{caption(record)} · cannot show its frame: {exc}")
-
-
-class PictureReady(Message):
-    """A picture worker read a trial's frame and mask."""
-
-    def __init__(self, picture: TrialPicture) -> None:
-        super().__init__()
-        self.picture = picture
 
 
 class LearningScreen(ConsoleScreen):
@@ -63,9 +44,7 @@ class LearningScreen(ConsoleScreen):
         yield TitleBar("Learning", id="learning-title")
         yield Static("", id="learning-status")
         yield ProgressBar(id="cem-progress", show_eta=False, total=1)
-        with ContentSwitcher(initial="arm-grid", id="arms"):
-            yield ArmGrid(id="arm-grid")
-            yield ArmTable(id="arm-table")
+        yield ArmsView(grid_id="arm-grid", table_id="arm-table", id="arms")
         with Horizontal(id="learning-bottom"):
             with Vertical(id="last-trial"):
                 yield Label("no trial yet", id="last-caption")
@@ -95,13 +74,7 @@ class LearningScreen(ConsoleScreen):
         bar = self.query_one("#cem-progress", ProgressBar)
         bar.update(total=max(1, d.cem_total), progress=d.cem_done)
         bar.display = d.cem_total > 0
-        arms = self.query_one("#arms", ContentSwitcher)
-        if d.grid is None and arms.current == "arm-grid":
-            arms.current = "arm-table"  # a grid wider than the terminal: the table shows every arm
-        if arms.current == "arm-grid":
-            self.query_one("#arm-grid", ArmGrid).set_arms(d.grid, d.arms, d.best_arm, d.ei_threshold)
-        else:
-            self.query_one("#arm-table", ArmTable).set_arms(d.arms, d.best_arm, d.ei_threshold)
+        self.query_one("#arms", ArmsView).show(d)
         self.query_one("#coverage-plot", CoveragePlot).set_points(d.points)
         running = d.state in (SessionState.RUNNING, SessionState.STOPPING)
         self.query_one("#pause", Button).label = "Pause" if running else "Resume"
@@ -129,7 +102,7 @@ class LearningScreen(ConsoleScreen):
 
     @work(thread=True, exclusive=True, group="pictures", exit_on_error=False)
     def _read_picture(self, record: TrialRecord) -> None:
-        self.post_message(PictureReady(load_picture(self, record)))
+        self.post_message(PictureReady(read_picture(self.controller.session.log, record)))
 
     @on(PictureReady)
     def _show_picture(self, message: PictureReady) -> None:
@@ -139,12 +112,8 @@ class LearningScreen(ConsoleScreen):
 
     # -- operator actions -----------------------------------------------------------------------
     def action_toggle_arms(self) -> None:
-        arms = self.query_one("#arms", ContentSwitcher)
-        if arms.current == "arm-table" and self.lab.dashboard.grid is None:
+        if not self.query_one("#arms", ArmsView).toggle():
             self.notify("this grid is too wide for the terminal: the table shows every arm")
-            return
-        arms.current = "arm-table" if arms.current == "arm-grid" else "arm-grid"
-        self._show_dashboard(self.lab.dashboard)
 
     @on(Button.Pressed, "#pause")
     def action_toggle_pause(self) -> None:

@@ -1,4 +1,6 @@
-"""Review: the session's summary, its coverage history and final posteriors, and export to CSV/JSON."""
+"""Review: the session's summary, its coverage history and final posteriors (grid or table, g), every
+trial's frame with its mask laid over it (f shows them; [ and ] page, or move in the list of trials),
+and export to CSV/JSON."""
 
 from __future__ import annotations
 
@@ -7,15 +9,19 @@ from typing import ClassVar
 from textual import on, work
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
-from textual.containers import Horizontal
+from textual.containers import Horizontal, Vertical
 from textual.message import Message
-from textual.widgets import Button, Footer, Label, Static
+from textual.widgets import Button, ContentSwitcher, DataTable, Footer, Label, Static
 
-from console.components.arm_table import ArmTable
+from console.components.arms_view import ArmsView
+from console.components.halfblock import HalfBlockImage
 from console.components.plots import CoveragePlot
 from console.components.title import TitleBar
+from console.messages import PictureReady
+from console.pictures import read_picture
 from console.screens.base import ConsoleScreen
 from console.viewmodel import Dashboard
+from core.protocols import TrialRecord
 
 
 class ReviewScreen(ConsoleScreen):
@@ -29,14 +35,25 @@ class ReviewScreen(ConsoleScreen):
     BINDINGS: ClassVar[list[BindingType]] = [
         Binding("x", "export('csv')", "Export CSV", id="review.export_csv"),
         Binding("j", "export('json')", "Export JSON", id="review.export_json"),
+        Binding("f", "toggle_frames", "Frames/summary", id="review.frames"),
+        Binding("left_square_bracket", "page(-1)", "Prev trial", key_display="[", id="review.previous"),
+        Binding("right_square_bracket", "page(1)", "Next trial", key_display="]", id="review.next"),
+        Binding("g", "toggle_arms", "Grid/table", id="review.arms"),
         Binding("escape", "app.switch_mode('sessions')", "Sessions", id="review.sessions"),
     ]
 
     def compose(self) -> ComposeResult:
         yield TitleBar("Review", id="review-title")
-        yield Static("", id="review-summary")
-        yield ArmTable(id="review-arms")
-        yield CoveragePlot(id="review-plot")
+        with ContentSwitcher(initial="review-overview", id="review-views"):
+            with Vertical(id="review-overview"):
+                yield Static("", id="review-summary")
+                yield ArmsView(grid_id="review-grid", table_id="review-arms", id="review-arms-view")
+                yield CoveragePlot(id="review-plot")
+            with Horizontal(id="review-trials"):
+                yield DataTable(id="trials-table", cursor_type="row", zebra_stripes=True)
+                with Vertical(id="trial-picture"):
+                    yield Label("", id="trial-caption")
+                    yield HalfBlockImage(id="trial-frame")
         yield Label("", id="export-status", classes="hint")
         with Horizontal(classes="buttons"):
             yield Button("Export CSV", id="export-csv", compact=True)
@@ -45,13 +62,81 @@ class ReviewScreen(ConsoleScreen):
         yield Footer()
 
     def on_mount(self) -> None:
+        self._trials: list[TrialRecord] = []
+        self._wanted: int | None = None  # the trial whose picture should be on screen
+        self.query_one("#trials-table", DataTable).add_columns("#", "phase", "arm", "result", "marked")
         self.watch(self.app, "dashboard", self._show_dashboard)
 
     def _show_dashboard(self, d: Dashboard) -> None:
         self.query_one("#review-title", TitleBar).update(f"Review · {d.title}")
         self.query_one("#review-summary", Static).update(d.summary_text())
-        self.query_one("#review-arms", ArmTable).set_arms(d.arms, d.best_arm, d.ei_threshold)
+        self.query_one("#review-arms-view", ArmsView).show(d)
         self.query_one("#review-plot", CoveragePlot).set_points(d.points)
+        self._show_trials()
+
+    # -- every trial's picture --------------------------------------------------------------------
+    def _show_trials(self) -> None:
+        trials = sorted(self.lab.records, key=lambda r: r.idx)
+        if trials == self._trials:
+            return
+        self._trials = trials
+        table = self.query_one("#trials-table", DataTable)
+        row = table.cursor_row
+        table.clear()
+        for r in trials:
+            result = (f"{r.coverage:.1%}" if r.coverage is not None
+                      else (r.failure.value if r.failure else r.status.value))
+            marked = "invalid" if r.invalid else ("corrected" if r.note else "")  # a note: a correction
+            table.add_row(str(r.idx), r.phase.value, "" if r.arm is None else str(r.arm), result, marked,
+                          key=str(r.idx))
+        if trials:
+            table.move_cursor(row=min(max(row, 0), len(trials) - 1))
+
+    def action_toggle_frames(self) -> None:
+        views = self.query_one("#review-views", ContentSwitcher)
+        views.current = "review-trials" if views.current == "review-overview" else "review-overview"
+        if views.current == "review-trials":
+            self.query_one("#trials-table", DataTable).focus()
+            self._want_picture()
+
+    def action_page(self, step: int) -> None:
+        views = self.query_one("#review-views", ContentSwitcher)
+        if views.current != "review-trials":
+            self.action_toggle_frames()
+            return
+        table = self.query_one("#trials-table", DataTable)
+        if self._trials:
+            table.move_cursor(row=min(max(table.cursor_row + step, 0), len(self._trials) - 1))
+
+    def action_toggle_arms(self) -> None:
+        if not self.query_one("#review-arms-view", ArmsView).toggle():
+            self.notify("this grid is too wide for the terminal: the table shows every arm")
+
+    @on(DataTable.RowHighlighted, "#trials-table")
+    def _highlighted(self) -> None:
+        self._want_picture()
+
+    def _want_picture(self) -> None:
+        table = self.query_one("#trials-table", DataTable)
+        if not self._trials or self.controller.session is None:
+            return
+        record = self._trials[min(max(table.cursor_row, 0), len(self._trials) - 1)]
+        if record.idx == self._wanted:
+            return
+        self._wanted = record.idx
+        self.query_one("#trial-caption", Label).update(f"trial {record.idx}: reading its frame…")
+        self._read_picture(record)
+
+    @work(thread=True, exclusive=True, group="pictures", exit_on_error=False)
+    def _read_picture(self, record: TrialRecord) -> None:
+        self.post_message(PictureReady(read_picture(self.controller.session.log, record)))
+
+    @on(PictureReady)
+    def _show_picture(self, message: PictureReady) -> None:
+        if message.picture.idx != self._wanted:
+            return  # paged on meanwhile: that trial's picture is on its way
+        self.query_one("#trial-caption", Label).update(message.picture.caption)
+        self.query_one("#trial-frame", HalfBlockImage).set_frame(message.picture.image)
 
     @on(Button.Pressed, "#export-csv")
     def _csv(self) -> None:
