@@ -19,6 +19,10 @@ from console.settings import SettingsError
 
 HSV_FIELDS = (("h_lo", 179), ("h_hi", 179), ("s_lo", 255), ("s_hi", 255), ("v_lo", 255), ("v_hi", 255))
 DEFAULT_RANGES = {"h_lo": 0, "h_hi": 179, "s_lo": 60, "s_hi": 255, "v_lo": 40, "v_hi": 255}
+# How the operator sets the table region (vision.table.REGION_KINDS), in the Camera screen's words.
+REGION_METHODS = (("rectangle", "rectangle x0 y0 x1 y1"), ("polygon", "polygon, corners by keys"),
+                  ("aruco", "ArUco markers at the corners"))
+CORNER_STEP_FRAC = 0.01  # an arrow key moves a corner by 1 % of the frame's width (shift: 1 px)
 
 
 @dataclass(frozen=True)
@@ -45,6 +49,9 @@ class CalibrationBench:
         self.quality = None  # vision.calibration.CalibrationQuality of the last auto-calibration
         self.flat_frame: np.ndarray | None = None
         self.region = None  # vision.table.TableRegion
+        self.region_method = "rectangle"  # one of REGION_METHODS: the editor the operator uses
+        self.corner = 0  # the polygon corner the keys move
+        self.markers = None  # vision.table.ArucoSearch of the last preview frame (ArUco method)
         self._ranges = dict(DEFAULT_RANGES)
         self._last_frame_size: tuple[int, int] | None = None
 
@@ -77,7 +84,7 @@ class CalibrationBench:
         return (int(x0), int(y0), int(x1), int(y1))
 
     def set_region_box(self, text: str) -> None:
-        from vision.table import TableRegion
+        from vision.table import RegionError, TableRegion
 
         parts = text.replace(",", " ").split()
         if len(parts) != 4:
@@ -92,9 +99,93 @@ class CalibrationBench:
         if not (0 <= x0 < x1 <= w and 0 <= y0 < y1 <= h):
             raise SettingsError(f"table region: ({x0}, {y0})-({x1}, {y1}) must lie inside the {w}x{h} frame "
                                 "with x0 < x1 and y0 < y1")
-        self.region = TableRegion(np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], float), (w, h))
+        try:
+            self._set_region(TableRegion.rectangle(x0, y0, x1, y1, (w, h)))
+        except RegionError as exc:
+            raise SettingsError(f"table region: {exc}") from None
+
+    def _set_region(self, region) -> None:
+        if self.region is not None and region.key() == self.region.key() and region.kind == self.region.kind:
+            return
+        self.region = region
+        self.corner = min(self.corner, len(region.polygon_px) - 1)
         if self.calibration is not None:  # the reference area belongs to the old region
             self.calibration = self._from_ranges(keep_reference=False)
+
+    def set_region_method(self, method: str) -> None:
+        """Choose how the region is set; the region itself changes only when the operator edits it."""
+        if method not in dict(REGION_METHODS):
+            raise SettingsError(f"table region: {method!r} is not one of {', '.join(dict(REGION_METHODS))}")
+        self.region_method, self.markers = method, None
+
+    # -- polygon corners by keys -------------------------------------------------------------------
+    def select_corner(self, step: int) -> None:
+        if self.region is not None:
+            self.corner = (self.corner + step) % len(self.region.polygon_px)
+
+    def move_corner(self, dx_steps: float, dy_steps: float, fine: bool = False) -> None:
+        """Move the selected corner by arrow steps (1 % of the frame's width; ``fine``: 1 px), kept
+        inside the frame."""
+        region = self._editable_region()
+        w, h = region.frame_size
+        step = 1.0 if fine else max(1.0, round(CORNER_STEP_FRAC * w))
+        pts = region.polygon_px.copy()
+        pts[self.corner] = np.clip(pts[self.corner] + step * np.array([dx_steps, dy_steps]), 0, [w, h])
+        self._edit(region, pts)
+
+    def add_corner(self) -> None:
+        """A new corner halfway along the edge after the selected one, selected."""
+        region = self._editable_region()
+        pts, i = region.polygon_px, self.corner
+        mid = (pts[i] + pts[(i + 1) % len(pts)]) / 2
+        self._edit(region, np.insert(pts, i + 1, mid, axis=0))
+        self.corner = i + 1
+
+    def remove_corner(self) -> None:
+        region = self._editable_region()
+        if len(region.polygon_px) <= 3:
+            raise SettingsError("table region: a polygon needs at least 3 corners")
+        self._edit(region, np.delete(region.polygon_px, self.corner, axis=0))
+        self.corner = min(self.corner, len(self.region.polygon_px) - 1)
+
+    def corner_text(self) -> str:
+        if self.region is None:
+            return "no camera frame yet"
+        pts = self.region.polygon_px
+        x, y = pts[min(self.corner, len(pts) - 1)]
+        return (f"corner {self.corner + 1} of {len(pts)} at ({x:.0f}, {y:.0f}) px · [ ] corner · arrows "
+                "move (shift: 1 px) · + add · - remove")
+
+    def _editable_region(self):
+        if self.region is None:
+            raise SettingsError("table region: no camera frame yet, so its size is unknown")
+        return self.region
+
+    def _edit(self, region, pts: np.ndarray) -> None:
+        from vision.table import RegionError
+
+        try:
+            self._set_region(region.with_polygon(pts))
+        except RegionError as exc:
+            raise SettingsError(f"table region: {exc}") from None
+
+    # -- ArUco markers -----------------------------------------------------------------------------
+    def markers_text(self) -> str:
+        if self.markers is None:
+            return "looking for the four ArUco markers in the next frame…"
+        done = " · ^L: use them" if self.markers.complete else ""
+        return self.markers.describe() + done
+
+    def use_markers(self) -> None:
+        """The region through the centres of the four markers found in the last preview frame."""
+        from vision.table import RegionError
+
+        if self.markers is None:
+            raise SettingsError("table region: no frame searched for markers yet")
+        try:
+            self._set_region(self.markers.region())
+        except RegionError as exc:
+            raise SettingsError(f"table region: {exc}") from None
 
     # -- frames -----------------------------------------------------------------------------------
     def _grab(self) -> np.ndarray:
@@ -104,6 +195,7 @@ class CalibrationBench:
         if self._last_frame_size != size:
             self._last_frame_size = size
             self.region = backend.default_region(size)
+            self.region_method, self.corner = self.region.kind, 0  # a perspective quad is a polygon
         return frame
 
     def _flat(self) -> np.ndarray:
@@ -132,15 +224,30 @@ class CalibrationBench:
         from vision.coverage import measure_coverage
 
         frame = self._grab()
+        shown = self._with_region(frame)
         cal = self.calibration or self._from_ranges(keep_reference=False)
         has_ref = (cal.reference_area_mm2 if self.region.metric else cal.reference_area_px) is not None
         if has_ref:
             result = measure_coverage(frame, cal, self.region)
-            return Preview(frame, result.overlay(), result.coverage, result.warnings)
+            return Preview(shown, result.overlay(), result.coverage, result.warnings)
         mask = (threshold_bgr(frame, cal.ranges) > 0) & (self.region.mask() > 0)
         overlay = frame.copy()
         overlay[mask] = (overlay[mask] * 0.55 + np.array((255, 160, 0)) * 0.45).astype(np.uint8)
-        return Preview(frame, overlay, None, ())
+        return Preview(shown, overlay, None, ())
+
+    def _with_region(self, frame: np.ndarray) -> np.ndarray:
+        """The frame with the region drawn (its corners numbered, the selected one ringed when they are
+        moved by keys) and, for the ArUco method, the markers found in it."""
+        from vision.table import detect_aruco, draw_region
+
+        markers = ()
+        if self.region_method == "aruco":
+            self.markers = detect_aruco(frame)
+            markers = tuple(self.markers.markers.values())
+        selected = self.corner if self.region_method == "polygon" else None
+        # a half-block preview shows ~1/40 of the frame's width per cell: lines must be that thick
+        return draw_region(frame, self.region.polygon_px, markers=markers, selected=selected,
+                           thickness_px=max(2, frame.shape[1] // 120))
 
     # -- calibrating ------------------------------------------------------------------------------
     def auto_calibrate(self) -> None:
@@ -184,6 +291,8 @@ class CalibrationBench:
         self.calibration = HSVCalibration.from_dict(stored.data)
         self.region = (TableRegion.from_dict(stored.table_region) if stored.table_region
                        else self.calibration.region)
+        if self.region is not None:
+            self.region_method = self.region.kind
         self.quality = None
 
     # -- what the operator reads ------------------------------------------------------------------

@@ -87,13 +87,33 @@ class ScriptedSensor:
         return CoverageReading(coverage, frame=frame, mask=mask)
 
 
+def corner_markers(frame: np.ndarray, side_px: int) -> list[tuple[float, float]]:
+    """Paste ArUco markers DICT_4X4_50 #0..3 (white quiet zone included) at the frame's corners, TL, TR,
+    BR, BL; returns their centres in pixels."""
+    import cv2
+
+    h, w = frame.shape[:2]
+    quiet = max(2, side_px // 4)
+    m = side_px + quiet  # closer to the frame's edge, the detector's adaptive threshold misses them
+    d = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50)
+    centres = []
+    for i, (cx, cy) in enumerate([(m, m), (w - m, m), (w - m, h - m), (m, h - m)]):
+        half = side_px // 2
+        frame[cy - half - quiet:cy + half + quiet, cx - half - quiet:cx + half + quiet] = 255
+        marker = cv2.aruco.generateImageMarker(d, i, 2 * half)
+        frame[cy - half:cy + half, cx - half:cx + half] = marker[..., None]
+        centres.append((cx - 0.5, cy - 0.5))  # pixel centres at integer coordinates
+    return centres
+
+
 def scripted_backend_factory(executor: ScriptedExecutor, sensor: ScriptedSensor,
                              recover: Callable[[], str] | None = None, frame_hw: tuple[int, int] = (120, 160),
-                             garment_bgr: tuple[int, int, int] = (40, 40, 190),
+                             garment_bgr: tuple[int, int, int] = (40, 40, 190), marker_px: int = 0,
                              ) -> Callable[[BackendOptions, str, int], Backend]:
     """A backend factory for ``create_app``: the scripted arm and sensor, and a synthetic camera (a red
     garment on a textured table, from ``vision.synthetic``; ``garment_bgr`` close to the table's grey
-    makes a poor calibration) for the Camera & HSV screen."""
+    makes a poor calibration; ``marker_px`` > 0: ArUco markers that size at the corners, see
+    :func:`corner_markers`) for the Camera & HSV screen."""
     from vision.camera import CallableSource
     from vision.synthetic import SyntheticGarment, synthetic_frame
     from vision.table import TableRegion
@@ -101,8 +121,14 @@ def scripted_backend_factory(executor: ScriptedExecutor, sensor: ScriptedSensor,
     def factory(options: BackendOptions, garment: str, seed: int) -> Backend:
         rng = np.random.default_rng(seed)
         garment_look = SyntheticGarment(colour_bgr=garment_bgr)
-        source = CallableSource(lambda: synthetic_frame(*frame_hw, garment_look, rng)[0],
-                                name="synthetic test camera")
+
+        def grab() -> np.ndarray:
+            frame = synthetic_frame(*frame_hw, garment_look, rng)[0]
+            if marker_px:
+                corner_markers(frame, marker_px)
+            return frame
+
+        source = CallableSource(grab, name="synthetic test camera")
         return Backend(kind="scripted-test-double", label="scripted test double (no physics)",
                        executor=executor, source=source, make_sensor=lambda calibration, region: sensor,
                        default_region=TableRegion.whole_frame, recover=recover,

@@ -470,3 +470,81 @@ async def test_review_pages_through_every_trials_frame_and_mask(tmp_path):
                          what="the one before")
         await pilot.press("f")
         assert screen.query_one("#review-views").current == "review-overview"
+
+
+async def _to_camera(pilot, app) -> None:
+    await pilot.press("n")
+    app.screen.query_one("#name", Input).value = "towel-test"
+    await pilot.press("ctrl+n")
+    await wait_until(pilot, lambda: type(app.screen).__name__ == "CameraScreen", what="Camera & HSV")
+    await wait_until(pilot, lambda: app.controller.calibration.region is not None, what="the first frame")
+
+
+async def _calibrate_and_start(pilot, app) -> None:
+    await pilot.press("ctrl+t")
+    await wait_until(pilot, lambda: app.controller.calibration.problem() == "", what="auto-calibration")
+    await pilot.press("ctrl+n")
+    await wait_until(pilot, lambda: type(app.screen).__name__ == "SafetyScreen", what="Safety")
+    await pilot.press("1", "2", "3", "ctrl+g")
+    await wait_until(pilot, lambda: app.controller.session is not None, what="the session")
+
+
+@sync
+async def test_table_polygon_corners_by_keys_are_stored_with_the_calibration(tmp_path):
+    import numpy as np
+
+    from vision.table import TableRegion
+
+    app, _, _ = make_app(tmp_path)
+    async with app.run_test(size=(80, 24)) as pilot:
+        await _to_camera(pilot, app)
+        bench = app.controller.calibration
+        assert bench.region_method == "rectangle" and bench.region.kind == "rectangle"  # whole frame
+        await pilot.press("ctrl+o")
+        assert bench.region_method == "polygon" and app.screen.query_one("#region-polygon").has_focus
+        await pilot.press("right_square_bracket", "left", "left", "down", "shift+down")  # corner 2 (TR)
+        assert bench.region.polygon_px.tolist() == [[0, 0], [156, 3], [160, 120], [0, 120]]  # 2 px steps
+        assert bench.region.kind == "polygon"
+        await pilot.press("plus")  # halfway along the edge after corner 2
+        assert bench.region.polygon_px[2].tolist() == [158.0, 61.5] and bench.corner == 2
+        await pilot.press("left", "left", "left")
+        assert "corner 3 of 5 at (152, 62)" in text_of(app.screen.query_one("#region-polygon"))
+        await pilot.press("minus", "minus")
+        assert len(bench.region.polygon_px) == 3
+        await pilot.press("minus")  # three corners at least
+        assert "at least 3 corners" in text_of(app.screen.query_one("#camera-warning", Label))
+        await pilot.press("plus")
+        shown = bench.region.polygon_px.copy()
+        await _calibrate_and_start(pilot, app)
+    with Store(tmp_path / "console.sqlite") as store:
+        stored = TableRegion.from_dict(store.latest_calibration("towel-test").table_region)
+    assert stored.kind == "polygon" and np.array_equal(stored.polygon_px, shown)
+
+
+@sync
+async def test_aruco_markers_are_found_in_the_live_frame_and_become_the_region(tmp_path):
+    import numpy as np
+
+    from console.testing import corner_markers
+    from vision.table import TableRegion
+
+    executor, sensor = ScriptedExecutor(), ScriptedSensor()
+    app = create_app(db=str(tmp_path / "console.sqlite"), config_overrides=SMALL,
+                     backend_factory=scripted_backend_factory(executor, sensor, frame_hw=(360, 480),
+                                                              marker_px=48))
+    truth = corner_markers(np.zeros((360, 480, 3), np.uint8), 48)
+    async with app.run_test(size=(80, 24)) as pilot:
+        await _to_camera(pilot, app)
+        bench = app.controller.calibration
+        await pilot.press("ctrl+l")  # ^L goes to the ArUco method first
+        assert bench.region_method == "aruco" and bench.region.kind == "rectangle"  # not taken yet
+        status = app.screen.query_one("#region-aruco", Label)
+        await wait_until(pilot, lambda: "bottom-left #3 found" in text_of(status), what="the markers")
+        assert "MISSING" not in text_of(status) and "^L: use them" in text_of(status)
+        await pilot.press("ctrl+l")
+        assert bench.region.kind == "aruco"
+        assert np.abs(bench.region.polygon_px - np.array(truth)).max() < 1.0
+        await _calibrate_and_start(pilot, app)
+    with Store(tmp_path / "console.sqlite") as store:
+        stored = TableRegion.from_dict(store.latest_calibration("towel-test").table_region)
+    assert stored.kind == "aruco" and stored.aruco.marker_ids == (0, 1, 2, 3)

@@ -1,6 +1,12 @@
 """Camera & HSV: live frame and mask preview (half blocks, at most 2 Hz), the table region, HSV ranges
 by keys (up/down ±1, page up/down ±10 in a focused field) or typed, auto-calibration from the garment
-laid flat, capture of the 100 % reference, and the calibration-quality warning."""
+laid flat, capture of the 100 % reference, and the calibration-quality warning.
+
+The table region is set one of three ways (^O cycles them): a rectangle typed as x0 y0 x1 y1; a polygon
+whose corners are moved by keys (drawn numbered on the frame, the selected one ringed); or the four
+ArUco markers taped at the table's corners, looked for in every preview frame and drawn where found,
+taken as the region with ^L.  The region is stored with the calibration and coverage is measured in it.
+"""
 
 from __future__ import annotations
 
@@ -11,9 +17,10 @@ from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, Vertical
 from textual.message import Message
-from textual.widgets import Button, Footer, Input, Label, Static
+from textual.widgets import Button, ContentSwitcher, Footer, Input, Label, Select, Static
 
-from console.calibration import HSV_FIELDS, Preview
+from console.calibration import HSV_FIELDS, REGION_METHODS, Preview
+from console.components.corner_editor import CornerEditor
 from console.components.halfblock import HalfBlockImage
 from console.components.title import TitleBar
 from console.messages import ShowSetupStep
@@ -65,6 +72,8 @@ class CameraScreen(ConsoleScreen):
         Binding("escape", "back", "Back", id="camera.back"),
         Binding("ctrl+t", "auto_calibrate", "Auto-calibrate", id="camera.auto"),
         Binding("ctrl+r", "capture_reference", "Capture 100%", id="camera.reference"),
+        Binding("ctrl+o", "next_region_method", "Region: rect/poly/ArUco", id="camera.region_method"),
+        Binding("ctrl+l", "use_markers", "Use markers", id="camera.use_markers"),
         Binding("ctrl+n", "next", "Next: safety", id="camera.next"),
     ]
 
@@ -82,8 +91,14 @@ class CameraScreen(ConsoleScreen):
                     yield Label(key)
                     yield HSVField(key, bench.hsv_ranges()[key], high)
             with Horizontal(classes="row hsv-row"):
-                yield Label("table region x0 y0 x1 y1 (px)")
-                yield Input(" ".join(str(v) for v in bench.region_box()), id="region", compact=True)
+                yield Label("table region")
+                yield Select([(label, method) for method, label in REGION_METHODS], id="region-method",
+                             value=bench.region_method, allow_blank=False, compact=True)
+            with ContentSwitcher(initial=f"region-{bench.region_method}", id="region-editors"):
+                yield Input(" ".join(str(v) for v in bench.region_box()), id="region-rectangle",
+                            compact=True)
+                yield CornerEditor(bench.corner_text(), id="region-polygon")
+                yield Label(bench.markers_text(), id="region-aruco")
             yield Static("", id="calibration-info")
             yield Label("", id="camera-warning", classes="warn-text")
             with Horizontal(classes="buttons"):
@@ -124,9 +139,76 @@ class CameraScreen(ConsoleScreen):
         cov = "n/a (no 100 % reference yet)" if preview.coverage is None else f"{preview.coverage:.1%}"
         self.query_one("#camera-status", Label).update(f"{self.controller.camera_label} · coverage now {cov}")
         self.query_one("#preview-warning", Label).update("  ".join(preview.warnings))
-        region = self.query_one("#region", Input)
-        if not region.has_focus:
-            region.value = " ".join(str(v) for v in self.controller.calibration.region_box())
+        self._show_region()
+
+    # -- the table region -------------------------------------------------------------------------
+    def _show_region(self) -> None:
+        bench = self.controller.calibration
+        method = self.query_one("#region-method", Select)
+        if method.value != bench.region_method and not method.has_focus:
+            method.value = bench.region_method  # the first frame's default region chose it
+        self.query_one("#region-editors", ContentSwitcher).current = f"region-{bench.region_method}"
+        box = self.query_one("#region-rectangle", Input)
+        if not box.has_focus:
+            box.value = " ".join(str(v) for v in bench.region_box())
+        self.query_one("#region-polygon", CornerEditor).update(bench.corner_text())
+        self.query_one("#region-aruco", Label).update(bench.markers_text())
+
+    @on(Select.Changed, "#region-method")
+    def _method_chosen(self, event: Select.Changed) -> None:
+        self._set_method(str(event.value))
+
+    def action_next_region_method(self) -> None:
+        methods = [m for m, _ in REGION_METHODS]
+        bench = self.controller.calibration
+        self._set_method(methods[(methods.index(bench.region_method) + 1) % len(methods)])
+        editor = self.query_one(f"#region-{bench.region_method}")
+        if editor.can_focus:
+            editor.focus()
+
+    def _set_method(self, method: str) -> None:
+        bench = self.controller.calibration
+        if method == bench.region_method:
+            return
+        bench.set_region_method(method)
+        self.query_one("#region-method", Select).value = method
+        self._show_region()
+
+    @on(CornerEditor.Command)
+    def _corner_command(self, command: CornerEditor.Command) -> None:
+        bench = self.controller.calibration
+        try:
+            if command.action == "select":
+                bench.select_corner(command.dx)
+            elif command.action == "move":
+                bench.move_corner(command.dx, command.dy, fine=command.fine)
+            elif command.action == "add":
+                bench.add_corner()
+            else:
+                bench.remove_corner()
+        except SettingsError as exc:
+            self.query_one("#camera-warning", Label).update(str(exc))
+            return
+        self.query_one("#camera-warning", Label).update("")
+        self._region_changed()
+
+    def action_use_markers(self) -> None:
+        bench = self.controller.calibration
+        if bench.region_method != "aruco":
+            self._set_method("aruco")
+            return
+        try:
+            bench.use_markers()
+        except SettingsError as exc:
+            self.query_one("#camera-warning", Label).update(str(exc))
+            return
+        self.query_one("#camera-warning", Label).update("table region: the four markers' centres")
+        self._region_changed()
+
+    def _region_changed(self) -> None:
+        self._show_region()
+        self.query_one("#calibration-info", Static).update(self.controller.calibration.summary().text)
+        self._tick()  # draw the new region now, not at the next tick
 
     # -- calibration ------------------------------------------------------------------------------
     def _show_calibration(self) -> None:
@@ -141,7 +223,7 @@ class CameraScreen(ConsoleScreen):
     def _typed(self, event: Input.Submitted) -> None:
         bench = self.controller.calibration
         try:
-            if event.input.id == "region":
+            if event.input.id == "region-rectangle":
                 bench.set_region_box(event.value)
             elif isinstance(event.input, HSVField):
                 bench.set_hsv(event.input.key, event.value)
