@@ -24,17 +24,16 @@ from console.settings import EXECUTION_RULES, GarmentChoice, SessionSettings, Se
 
 @dataclass(frozen=True)
 class SessionSummary:
-    """One row of the Sessions screen."""
+    """One row of the Sessions screen (short enough for 80 columns), and ``details``: the rest of what
+    is known of it, shown for the highlighted row."""
 
     id: int
     garment: str
-    category: str
-    role: str
     status: str
-    progress: str
+    progress: str  # "5/7 counted": trials fed to the learner / trials run
     phase: str
-    backend: str
     updated: str
+    details: str
     resumable: bool
 
 
@@ -91,14 +90,17 @@ class Controller:
         open_id = self.session.id if self.session is not None else None
         for s in self.store.list_sessions():
             cap = (s.config.get("stop") or {}).get("max_trials")
-            status = s.display_status  # "interrupted" when its writer died while running
-            if s.lock_state == "held" and s.holder is not None and s.id != open_id:
-                status += f" (open in pid {s.holder.pid} on {s.holder.host})"
-            out.append(SessionSummary(
-                id=s.id, garment=s.garment, category=s.category, role=s.role, status=status,
-                progress=f"{s.n_counted} counted / {s.n_trials} trials" + (f" (MAB cap {cap})" if cap else "")
+            held = s.lock_state == "held" and s.holder is not None and s.id != open_id
+            details = " · ".join(part for part in (
+                f"session {s.id}: {s.garment} ({s.category}, {s.role})", f"backend {s.backend}",
+                f"{s.n_counted} counted of {s.n_trials} trials" + (f", MAB cap {cap}" if cap else "")
                 + (f", {s.n_interrupted} interrupted" if s.n_interrupted else ""),
-                phase=s.last_phase or "-", backend=s.backend, updated=_when(s.updated_at),
+                f"open in process {s.holder.pid} on {s.holder.host}" if held else "",
+                f"updated {_when(s.updated_at, '%Y-%m-%d %H:%M')}") if part)
+            out.append(SessionSummary(
+                id=s.id, garment=s.garment, status=s.display_status + (" (in use)" if held else ""),
+                progress=f"{s.n_counted}/{s.n_trials} counted", phase=s.last_phase or "-",
+                updated=_when(s.updated_at, "%m-%d %H:%M"), details=details,
                 resumable=s.status not in ("finished", "aborted")))
         return out
 
@@ -321,5 +323,5 @@ def _deep_update(d: dict, overrides: dict) -> None:
             d[k] = v
 
 
-def _when(ts: float | None) -> str:
-    return "-" if ts is None else time.strftime("%Y-%m-%d %H:%M", time.localtime(ts))
+def _when(ts: float | None, fmt: str) -> str:
+    return "-" if ts is None else time.strftime(fmt, time.localtime(ts))

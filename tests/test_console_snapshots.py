@@ -1,15 +1,16 @@
-"""SVG snapshots of the main screens at 100x30 (pytest-textual-snapshot).  Deterministic: the scripted
-test doubles with fixed seeds, trials held at a fixed point, an empty database at a fixed path (the
-Sessions screen shows where it writes), no clocks on screen.  Regenerate with ``--snapshot-update``
-after a deliberate change (or a Textual bump) and look at the SVGs before committing them."""
+"""SVG snapshots of the main screens at 100x30 and at 80x24, the smallest terminal the README promises
+(pytest-textual-snapshot).  Deterministic: the scripted test doubles with fixed seeds, trials held at a
+fixed point, an empty database of this run's own (under a home directory of its own, so the Sessions
+screen shows the same ``~/...`` path in every run), no clocks on screen.  Regenerate with
+``--snapshot-update`` after a deliberate change (or a Textual bump) and look at the SVGs before
+committing them."""
 
 from __future__ import annotations
 
-import shutil
 import threading
-from pathlib import Path
 
-from textual.widgets import Checkbox, Input
+import pytest
+from textual.widgets import Checkbox, Input, Label
 
 from console.app import create_app
 from console.testing import (
@@ -21,24 +22,33 @@ from console.testing import (
 )
 from core.protocols import FailureCode
 
-SIZE = (100, 30)
-SNAP_DB = Path("/tmp/flinglab-snapshots/console.sqlite")
+SIZES = pytest.mark.parametrize("size", [(100, 30), (80, 24)], ids=["100x30", "80x24"])
 SMALL = {"stop": {"max_trials": 6, "ei_threshold": 0.3}, "cem": {"iterations": 1}, "repeats": 1,
          "execution": {"rule": "zscore", "z": 1.0, "budget": 3}}
 
 
-def fresh_app(executor=None, recover=None):
-    shutil.rmtree(SNAP_DB.parent, ignore_errors=True)
-    executor = executor or ScriptedExecutor()
-    factory = scripted_backend_factory(executor, ScriptedSensor(seed=7), recover=recover)
-    return create_app(db=str(SNAP_DB), config_overrides=SMALL, backend_factory=factory)
+@pytest.fixture
+def fresh_app(tmp_path, monkeypatch):
+    """An app factory on the default database of a home directory made for this test."""
+    monkeypatch.setenv("HOME", str(tmp_path))
+    monkeypatch.delenv("XDG_DATA_HOME", raising=False)
+    monkeypatch.delenv("FLINGLAB_DB", raising=False)
+
+    def make(executor=None, recover=None, frame_hw=None):
+        executor = executor or ScriptedExecutor()
+        sensor = ScriptedSensor(seed=7, frame_hw=frame_hw)
+        factory = scripted_backend_factory(executor, sensor, recover=recover)
+        return create_app(config_overrides=SMALL, backend_factory=factory)
+
+    return make
 
 
-def test_sessions_screen(snap_compare):
-    assert snap_compare(fresh_app(), terminal_size=SIZE)
+@SIZES
+def test_sessions_screen(snap_compare, fresh_app, size):
+    assert snap_compare(fresh_app(), terminal_size=size)
 
 
-def test_garment_screen(snap_compare):
+def test_garment_screen(snap_compare, fresh_app):
     async def fill(pilot):
         await pilot.press("n")
         await wait_until(pilot, lambda: type(pilot.app.screen).__name__ == "GarmentScreen")
@@ -46,10 +56,11 @@ def test_garment_screen(snap_compare):
         pilot.app.screen.query_one("#category").value = "tshirt"
         await pilot.pause()
 
-    assert snap_compare(fresh_app(), terminal_size=SIZE, run_before=fill)
+    assert snap_compare(fresh_app(), terminal_size=(100, 30), run_before=fill)
 
 
-def test_safety_screen(snap_compare):
+@SIZES
+def test_safety_screen(snap_compare, fresh_app, size):
     async def to_safety(pilot):
         app = pilot.app
         await pilot.press("n")
@@ -60,14 +71,15 @@ def test_safety_screen(snap_compare):
         await wait_until(pilot, lambda: app.controller.calibration.problem() == "")
         await pilot.press("ctrl+n")
         await wait_until(pilot, lambda: type(app.screen).__name__ == "SafetyScreen")
-        app.screen.query_one("#check-clear", Checkbox).value = True
+        await pilot.press("1")
         app.screen.query_one("#check-grasp", Checkbox).focus()
         await pilot.pause()
 
-    assert snap_compare(fresh_app(), terminal_size=SIZE, run_before=to_safety)
+    assert snap_compare(fresh_app(), terminal_size=size, run_before=to_safety)
 
 
-def test_learning_screen_mid_session(snap_compare):
+@SIZES
+def test_learning_screen_mid_session(snap_compare, fresh_app, size):
     hold = threading.Event()
     hold.set()
     executor = ScriptedExecutor(hold=hold, hold_from=4)
@@ -75,24 +87,27 @@ def test_learning_screen_mid_session(snap_compare):
     async def learn(pilot):
         await drive_new_session(pilot, "towel-test")
         await wait_until(pilot, lambda: executor.moving.is_set() and len(pilot.app.records) == 4)
+        caption = pilot.app.screen.query_one("#last-caption", Label)
+        await wait_until(pilot, lambda: str(caption.render()).startswith("trial 3 "), what="its picture")
         await pilot.pause()
 
     try:
-        assert snap_compare(fresh_app(executor), terminal_size=SIZE, run_before=learn)
+        assert snap_compare(fresh_app(executor, frame_hw=(90, 160)), terminal_size=size, run_before=learn)
     finally:
         hold.clear()
 
 
-def test_review_screen_after_execution(snap_compare):
+@SIZES
+def test_review_screen_after_execution(snap_compare, fresh_app, size):
     async def finish(pilot):
         await drive_new_session(pilot, "towel-test")
         await wait_until(pilot, lambda: pilot.app.dashboard.finished and pilot.app.current_mode == "review")
         await pilot.pause()
 
-    assert snap_compare(fresh_app(), terminal_size=SIZE, run_before=finish)
+    assert snap_compare(fresh_app(), terminal_size=size, run_before=finish)
 
 
-def test_protective_stop_modal(snap_compare):
+def test_protective_stop_modal(snap_compare, fresh_app):
     executor = ScriptedExecutor(failures={1: FailureCode.PROTECTIVE_STOP})
 
     async def stop(pilot):
@@ -100,4 +115,4 @@ def test_protective_stop_modal(snap_compare):
         await wait_until(pilot, lambda: bool(pilot.app.screen.query("#recover")))
         await pilot.pause()
 
-    assert snap_compare(fresh_app(executor, recover=lambda: "ok"), terminal_size=SIZE, run_before=stop)
+    assert snap_compare(fresh_app(executor, recover=lambda: "ok"), terminal_size=(100, 30), run_before=stop)

@@ -63,7 +63,7 @@ async def test_twin_flow_new_session_to_review_and_export(tmp_path):
         await pilot.press("escape")  # Sessions: the finished session is listed and opens for review
         await wait_until(pilot, lambda: app.current_mode == "sessions", what="the Sessions screen")
         row = [str(c) for c in app.screen.query_one("#sessions-table").get_row_at(0)]
-        assert row[4] == "finished" and f"{len(app.records)} counted" in row[5]
+        assert row[2] == "finished" and row[3] == f"{len(app.records)}/{len(app.records)} counted"
         app.switch_mode("learning")  # leave, then open it again from the list
         app.switch_mode("sessions")
         await pilot.press("enter")
@@ -141,8 +141,10 @@ async def test_resume_an_interrupted_session_from_the_sessions_screen(tmp_path):
         await pilot.pause()
         table = app.screen.query_one("#sessions-table")
         row = [str(c) for c in table.get_row_at(0)]
-        assert row[1] == "towel-test" and row[4] == "interrupted"
-        assert f"/ {len(before)} trials" in row[5]
+        assert row[1] == "towel-test" and row[2] == "interrupted"
+        assert row[3].endswith(f"/{len(before)} counted")
+        details = str(app.screen.query_one("#session-details").render())
+        assert "session 1: towel-test (towel, " in details and f"of {len(before)} trials" in details
         await pilot.press("enter")
         await wait_until(pilot, lambda: isinstance(app.screen, ConfirmModal), 60, "the take-over question")
         body = str(app.screen.query_one(".modal-body", Static).render())

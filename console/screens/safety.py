@@ -16,10 +16,10 @@ from console.components.title import TitleBar
 from console.messages import StartSession
 from console.screens.base import ConsoleScreen
 
-CHECKS = (  # (widget id, its key, what the operator confirms)
-    ("check-clear", "1", "Workspace clear: nobody within the arm's reach, the table bare but the garment"),
-    ("check-grasp", "2", "Grasp set: the gripper holds the garment at the grasp point shown, jaws closed"),
-    ("check-speed", "3", "Speed limits: I have read the limits below and they are right for this cell"),
+CHECKS = (  # (widget id, its key, what the operator confirms); each fits an 80-column line
+    ("check-clear", "1", "Workspace clear: nobody in reach, the table bare but for the garment"),
+    ("check-grasp", "2", "Grasp set: jaws closed on the garment at the grasp point shown"),
+    ("check-speed", "3", "Speed limits: I have read the limits below and they suit this cell"),
 )
 
 

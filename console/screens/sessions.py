@@ -14,6 +14,7 @@ from console.components.title import TitleBar
 from console.controller import SessionSummary
 from console.messages import OpenSessionById, ShowSetupStep
 from console.screens.base import ConsoleScreen
+from sessions.paths import display_path
 
 
 class SessionsScreen(ConsoleScreen):
@@ -31,6 +32,7 @@ class SessionsScreen(ConsoleScreen):
         yield TitleBar("FlingLab · Sessions")
         yield Static("", id="db-location")
         yield DataTable(id="sessions-table", cursor_type="row", zebra_stripes=True)
+        yield Static("", id="session-details")
         yield Label("", id="sessions-error", classes="form-error")
         with Horizontal(classes="buttons"):
             yield Button("New session", id="new", variant="primary", compact=True)
@@ -39,12 +41,11 @@ class SessionsScreen(ConsoleScreen):
 
     def on_mount(self) -> None:
         table = self.query_one("#sessions-table", DataTable)
-        table.add_columns("id", "garment", "category", "role", "status", "progress", "phase", "backend",
-                          "updated")
+        table.add_columns("id", "garment", "status", "progress", "phase", "updated")
         loc = self.controller.locations()
         self.query_one("#db-location", Static).update(
-            f"database {loc['database']}  ·  files {loc['files']}  ·  chosen by {loc['chosen_by']}"
-            f"  ·  backend {self.controller.backend_label}")
+            f"database {display_path(loc['database'])}  ·  files {display_path(loc['files'])}  ·  "
+            f"chosen by {loc['chosen_by']}  ·  backend {self.controller.backend_label}")
         self.action_refresh()
 
     def on_screen_resume(self) -> None:
@@ -66,8 +67,15 @@ class SessionsScreen(ConsoleScreen):
         error.update("")
         table.clear()
         for s in self._sessions:
-            table.add_row(str(s.id), s.garment, s.category, s.role, s.status, s.progress, s.phase,
-                          s.backend, s.updated, key=str(s.id))
+            table.add_row(str(s.id), s.garment, s.status, s.progress, s.phase, s.updated, key=str(s.id))
+        self._show_details()
+
+    @on(DataTable.RowHighlighted, "#sessions-table")
+    def _show_details(self) -> None:
+        table = self.query_one("#sessions-table", DataTable)
+        text = self._sessions[min(max(table.cursor_row, 0), len(self._sessions) - 1)].details if \
+            self._sessions else ""
+        self.query_one("#session-details", Static).update(text)
 
     @on(Button.Pressed, "#new")
     def action_new_session(self) -> None:
