@@ -4,7 +4,8 @@ The console runs headless under Textual's pilot on the digital twin (a coarse me
 quickly); on the Learning screen the arm table's cursor is moved with up/down, and each sample is the
 time from just before ``pilot.press`` to the first repaint of the table showing the new cursor row (its
 ``render_line`` is wrapped to stamp that moment).  The same measurement with no session running, in the
-same process, is the baseline; the ratio says what the streaming robot worker costs the UI.
+same process, is the baseline; the ratio says what the streaming robot worker costs the UI.  The arm
+grid (the Learning screen's default view) is measured the same way while trials stream.
 
 The run takes about two seconds per press while trials stream: ``pilot.press`` then waits for the
 process to go idle (at most 1 s, twice), which it never does while the twin simulates.  That wait comes
@@ -69,6 +70,7 @@ async def _latencies(pilot, table, presses: int) -> list[float]:
 
 async def _bench(presses: int, garment: str, db: Path) -> dict:
     from console.app import create_app
+    from console.components.arm_grid import ArmGrid
     from console.components.arm_table import ArmTable
     from console.testing import drive_new_session, wait_until
 
@@ -76,9 +78,12 @@ async def _bench(presses: int, garment: str, db: Path) -> dict:
     async with app.run_test(size=(100, 30)) as pilot:
         await drive_new_session(pilot, garment, settle_s=120)
         await wait_until(pilot, lambda: len(app.records) >= 2, 120, "trials to stream")
+        grid = app.screen.query_one("#arm-grid", ArmGrid)
         table = app.screen.query_one("#arm-table", ArmTable)
         n0 = len(app.records)
         t0 = time.perf_counter()
+        streaming_grid = await _latencies(pilot, grid, presses)
+        await pilot.press("g")  # the table view, measured as before the grid existed
         streaming = await _latencies(pilot, table, presses)
         wall = time.perf_counter() - t0
         trials_during = len(app.records) - n0
@@ -89,6 +94,7 @@ async def _bench(presses: int, garment: str, db: Path) -> dict:
         idle = await _latencies(pilot, table, presses)
     return {
         "streaming": _ms(summarise_s(streaming)),
+        "streaming_grid": _ms(summarise_s(streaming_grid)),
         "idle_baseline": _ms(summarise_s(idle)),
         "median_ratio_streaming_vs_idle": float(
             summarise_s(streaming)["median_us"] / summarise_s(idle)["median_us"]),
