@@ -12,6 +12,7 @@ import pytest
 from textual.widgets import Button, Input, Label, RadioButton, Select, Static
 
 from console.app import create_app, prepare_terminal
+from console.components.arm_grid import ArmGrid
 from console.components.arm_table import ArmTable
 from console.components.modals import (
     ConfirmModal,
@@ -80,6 +81,9 @@ async def test_new_session_runs_to_review_and_navigation_keeps_the_loop(tmp_path
         await pilot.pause()
         status = text_of(app.screen.query_one("#learning-status", Static))
         assert "phase" in status and "last coverage" in status
+        grid = app.screen.query_one("#arm-grid", ArmGrid)
+        assert grid.row_count == 4 and sorted(grid.layout_shown.positions) == list(range(16))
+        await pilot.press("g")  # the table shows them too
         arms = app.screen.query_one("#arm-table", ArmTable)
         assert len(arms.rows_shown) == 16 and arms.row_count == 16
         hold.clear()
@@ -397,7 +401,6 @@ async def test_each_safety_confirmation_has_its_own_key_wherever_the_focus_is(tm
 
 @sync
 async def test_at_80x24_learning_shows_every_arm_and_the_last_trials_picture(tmp_path):
-    from console.components.arm_grid import ArmGrid
     from console.components.halfblock import HalfBlockImage
 
     hold = threading.Event()
