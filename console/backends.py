@@ -196,6 +196,7 @@ def build_twin(options: BackendOptions, garment: str, seed: int) -> Backend:
     world = worlds[0]
     camera = OverheadCamera(CameraConfig(markers=tuple(TableMarker(i, xy)
                                                        for i, xy in enumerate(TWIN_CORNER_MARKERS_M))))
+    camera.prepare()
     rng = np.random.default_rng(seed + 1)  # the calibration frames'
     if options.camera in (None, "twin"):
         source = CallableSource(lambda: camera.render(world.scene(), world.frame_rng),

@@ -53,6 +53,7 @@ async def test_twin_flow_new_session_to_review_and_export(tmp_path):
         await pilot.pause()
         summary = str(app.screen.query_one("#review-summary", Static).render())
         assert "finished" in summary and "best action" in summary
+        await pilot.press("g")  # the arms as a table
         arms = app.screen.query_one("#review-arms", ArmTable).rows_shown
         assert sum(a.n for a in arms) == len(mab)  # every MAB trial is in the posterior
         await pilot.press("x")

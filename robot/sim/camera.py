@@ -177,6 +177,11 @@ class OverheadCamera:
 
     # -- rendering -------------------------------------------------------------------------------
 
+    def prepare(self) -> None:
+        """Build the static table image now (about half a second), so that the first frame, which a
+        camera read waits for with a timeout, does not pay it."""
+        _ = self._background, self._noise
+
     @cached_property
     def _background(self) -> np.ndarray:
         c = self.config
