@@ -42,6 +42,7 @@ import numpy as np
 from core.bandit import ArmPrior, ThompsonBandit, TrainingStopRule
 from core.cem import CEM, CEMConfig
 from core.learner import Learner, Proposal
+from core.names import ALGORITHMS
 from core.params import Params, ParamSpace
 from core.protocols import (
     CameraError,
@@ -56,8 +57,6 @@ from core.protocols import (
 )
 from core.repeat import Repeated, restore_learner
 from core.stopping import StopRule, make_rule
-
-ALGORITHMS = ("mab+cem", "mab", "cem", "bo", "random")
 
 
 def trial_seed(session_seed: int, position: int, attempt: int = 0) -> int:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from typing import ClassVar
 
 from textual import on
@@ -45,7 +46,8 @@ class SessionsScreen(ConsoleScreen):
         loc = self.controller.locations()
         self.query_one("#db-location", Static).update(
             f"database {display_path(loc['database'])}  ·  files {display_path(loc['files'])}  ·  "
-            f"chosen by {loc['chosen_by']}  ·  backend {self.controller.backend_label}")
+            f"chosen by {loc['chosen_by']}  ·  backend {self.controller.backend_label}\n"
+            f"log {display_path(self.controller.log_path)}")
         self.action_refresh()
 
     def on_screen_resume(self) -> None:
@@ -61,6 +63,7 @@ class SessionsScreen(ConsoleScreen):
         try:
             self._sessions = self.controller.list_sessions()
         except Exception as exc:  # a corrupt/newer/locked database: say which and why
+            logging.getLogger(__name__).exception("cannot list the sessions")
             self._sessions = []
             error.update(str(exc))
             return
