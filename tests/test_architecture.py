@@ -40,7 +40,7 @@ def test_the_readme_points_at_files_that_exist_and_keeps_its_quick_start():
     targets = re.findall(r"\]\(([^)\s]+)\)", readme)  # markdown links and images
     local = [t for t in targets if "://" not in t and not t.startswith("#")]
     assert "docs/ARCHITECTURE.md" in local
-    assert any(t.endswith("test_learning_screen_mid_session.svg") for t in local)  # the screenshot
+    assert any(t.endswith("test_learning_screen_mid_session[80x24].svg") for t in local)  # the screenshot
     assert [t for t in local if not (ROOT / t).is_file()] == []
     assert "pip install -e . && flinglab\n" in readme
     assert "pip install -e '.[test]' && python -m pytest -q\n" in readme
