@@ -11,6 +11,7 @@ Thread use: called from the UI thread, except ``session.step`` (the App's robot 
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -22,7 +23,8 @@ from console.calibration import CalibrationBench
 from console.events import describe_event
 from console.logs import log_path_for, plain
 from console.session import NoExecutor, NoSensor, OpenSession, ReviewLog
-from console.settings import EXECUTION_RULES, GarmentChoice, SessionSettings, SettingsError
+from console.settings import GarmentChoice, SessionSettings, SettingsError, to_config
+from core.vocabulary import EXECUTION_RULES
 
 _log = logging.getLogger(__name__)
 
@@ -59,6 +61,9 @@ class Controller:
         self.settings = SessionSettings()
         self.backend: Backend | None = None
         self._backend_key: tuple | None = None
+        # The Camera screen's preview and calibration workers both ask for the backend; building it
+        # twice at once made two drivers and two gripper clients race for one controller.
+        self._backend_lock = threading.Lock()
         self.calibration = CalibrationBench(self.ensure_backend)
         self.session: OpenSession | None = None
 
@@ -126,7 +131,10 @@ class Controller:
 
         return list(garment_library())
 
-    def choose_garment(self, garment: GarmentChoice, settings: SessionSettings) -> None:
+    def choose_garment(self, garment: GarmentChoice, settings: SessionSettings, *, names: str = "label"
+                       ) -> None:
+        """The garment and the settings for a new session; the settings' protocol defaults to the
+        garment's role.  Raises SettingsError naming the field (``names="flag"``: the CLI option)."""
         if self.options.robot == "twin":
             spec = next((g for g in self.garment_library() if g.name == garment.name), None)
             if spec is None:
@@ -138,6 +146,7 @@ class Controller:
             if garment.grasp_point not in spec.grasp_points:
                 raise SettingsError(f"grasp point: {spec.name!r} has no {garment.grasp_point!r}; it has "
                                     f"{', '.join(spec.grasp_points)}")
+        settings = settings.resolved(garment.role, names=names)
         self._make_config(settings, garment)  # fail here, on the form, not after calibration
         if self.garment is None or garment.name != self.garment.name:
             self.calibration.reset(garment.name)
@@ -147,7 +156,10 @@ class Controller:
         """The backend for the chosen garment, built once (the twin's world, the camera)."""
         if self.garment is None:
             raise SettingsError("choose a garment first")
-        key = (self.garment.name, self.garment.grasp_point, self.settings.seed)
+        with self._backend_lock:
+            return self._backend_for((self.garment.name, self.garment.grasp_point, self.settings.seed))
+
+    def _backend_for(self, key: tuple) -> Backend:
         if self.backend is None or self._backend_key != key:
             if self.backend is not None:
                 self.backend.close()
@@ -159,6 +171,10 @@ class Controller:
             self._backend_key = key
         return self.backend
 
+    def gripper(self):
+        """The backend's ``robot.gripper.Gripper`` (built with the backend)."""
+        return self.ensure_backend().gripper
+
     @property
     def camera_label(self) -> str:
         return self.options.camera or ("twin overhead camera" if self.options.robot == "twin" else "camera")
@@ -168,10 +184,8 @@ class Controller:
         g = self.garment
         if g is None:
             return ""
-        s = self.settings
-        return (f"{g.name} ({g.category}, {g.role}) · grasp: {g.grasp_point} · {s.algorithm}, "
-                f"prior {s.prior}, cap {s.max_trials}, EI < {s.ei_threshold * 100:g}% · "
-                f"execution {s.execution_rule} · seed {s.seed} · {self.backend_label}")
+        return (f"{g.name} ({g.category}, {g.role}) · grasp: {g.grasp_point} · {self.settings.summary()} · "
+                f"{self.backend_label}")
 
     def safety_limits_text(self) -> str:
         backend = self.backend
@@ -181,31 +195,22 @@ class Controller:
 
     # -- sessions -----------------------------------------------------------------------------------
     def _make_config(self, settings: SessionSettings, garment: GarmentChoice):
-        from core.bandit import TrainingStopRule
-        from core.runner import SessionConfig
+        from core.params import ParamSpace
 
-        base = SessionConfig(algorithm=settings.algorithm,
-                             stop=TrainingStopRule(ei_threshold=settings.ei_threshold,
-                                                   max_trials=settings.max_trials),
-                             execution={"rule": settings.execution_rule, "budget": 10}, seed=settings.seed)
-        d = base.to_dict()
-        _deep_update(d, self.config_overrides)
-        try:
-            config = SessionConfig.from_dict(d)
-        except (ValueError, TypeError) as exc:
-            raise SettingsError(f"session settings: {exc}") from exc
+        prior = None
         if settings.prior != "uninformed":
-            config = replace(config, prior=self._informed_prior(settings.prior, garment, config))
-        return config
+            prior = self._informed_prior(settings, garment, ParamSpace.paper(settings.dims).n_arms)
+        return to_config(settings, prior, self.config_overrides)
 
-    def _informed_prior(self, kind: str, garment: GarmentChoice, config):
+    def _informed_prior(self, settings: SessionSettings, garment: GarmentChoice, n_arms: int):
         """All-Garment or Category prior from the finished training sessions in this database (the
         garment being learned left out of its own prior)."""
         from sessions.priors import prior_for
 
+        kind = settings.prior
         try:
-            return prior_for(self.store, config.space.n_arms, kind,
-                             garment.category if kind == "category" else None, exclude_garment=garment.name)
+            return prior_for(self.store, n_arms, kind, garment.category if kind == "category" else None,
+                             exclude_garment=garment.name, std_mode=settings.prior_std)
         except ValueError as exc:
             raise SettingsError(f"prior {kind!r}: {exc}") from exc
 
@@ -230,10 +235,13 @@ class Controller:
         _log.info("started %s (%s, operator %s)", self.session.title, backend.label, self.operator or "-")
         return sid
 
-    def open_session(self, session_id: int, *, take_over: bool = False) -> OpenSession:
+    def open_session(self, session_id: int, *, take_over: bool = False, evaluate: bool = False
+                     ) -> OpenSession:
         """Resume an unfinished session (its backend rebuilt on the same garment), or open a finished
-        one for review.  Raises ``sessions.lock.SessionLocked`` naming the holder when another console
-        has it, or, ``stale``, when a dead process left it (``take_over=True`` then takes it)."""
+        one for review -- or, ``evaluate=True``, to run its evaluation trials
+        (``OpenSession.start_evaluation``).  Raises ``sessions.lock.SessionLocked`` naming the holder
+        when another console has it, or, ``stale``, when a dead process left it (``take_over=True``
+        then takes it)."""
         from core.runner import SessionConfig, SessionRunner
         from vision.calibration import HSVCalibration
         from vision.table import TableRegion
@@ -242,7 +250,7 @@ class Controller:
         info = self.store.get_session(session_id)
         config = SessionConfig.from_dict(info.config)
         self.garment = GarmentChoice(info.garment, info.category, info.role, info.grasp_point)
-        if info.status in ("finished", "aborted"):
+        if info.status == "aborted" or (info.status == "finished" and not evaluate):
             log = ReviewLog(self.store.open_log(session_id, writer=False))
             runner = SessionRunner(config, NoExecutor(), NoSensor(), log)
             self.session = OpenSession(session_id, self._title(session_id), runner, log,
@@ -256,16 +264,17 @@ class Controller:
         region = TableRegion.from_dict(stored.table_region) if stored.table_region else calibration.region
         self.settings = replace(self.settings, seed=config.seed)
         backend = self.ensure_backend()
-        session = self._open(session_id, config, backend, calibration, region, take_over=take_over)
-        _log.info("resumed %s%s: %s", session.title, " (stale lock taken over)" if take_over else "",
-                  session.runner.paused_reason or "ready")
+        session = self._open(session_id, config, backend, calibration, region, take_over=take_over,
+                             evaluate=evaluate)
+        _log.info("%s %s%s: %s", "opened for evaluation" if evaluate else "resumed", session.title,
+                  " (stale lock taken over)" if take_over else "", session.runner.paused_reason or "ready")
         return session
 
     def _open(self, sid: int, config, backend: Backend, calibration, region,
-              take_over: bool = False) -> OpenSession:
+              take_over: bool = False, evaluate: bool = False) -> OpenSession:
         from core.runner import SessionRunner
 
-        log = self.store.open_log(sid, writer=True, take_over=take_over)
+        log = self.store.open_log(sid, writer=True, take_over=take_over, evaluate=evaluate)
         try:
             sensor = backend.make_sensor(calibration, region)
             session = OpenSession(sid, self._title(sid), None, log, notify=self._notify)
@@ -325,6 +334,30 @@ class Controller:
         _log.info("protective-stop recovery: %s", result)
         return result
 
+    def can_reconnect(self) -> bool:
+        return self.backend is not None and self.backend.reconnect is not None
+
+    def reconnect(self) -> str:
+        """After a lost robot connection (the operator's Reconnect; blocking)."""
+        backend = self.backend
+        if backend is None or backend.reconnect is None:
+            raise RuntimeError("this backend cannot reconnect")
+        _log.warning("robot reconnect started by the operator")
+        result = backend.reconnect()
+        _log.info("robot reconnect: %s", result)
+        return result
+
+    def lost_cause(self):
+        """Why the robot connection was lost last (``robot.ur5_driver.LostCause``), None if unknown."""
+        backend = self.backend
+        return backend.lost_cause() if backend is not None and backend.lost_cause is not None else None
+
+    def table1_row(self):
+        """The open session's Table 1 row (``sessions.evaluation.table1_row``)."""
+        from sessions.evaluation import table1_row
+
+        return table1_row(self.store, self.session.id)
+
     def export(self, fmt: str) -> Path:
         """Write the open session's trials and summary into the data folder's ``exports``."""
         return self.session.export(self.store, fmt, self.data_dir / "exports")
@@ -337,14 +370,6 @@ class Controller:
         if self._store is not None:
             self._store.close()
             self._store = None
-
-
-def _deep_update(d: dict, overrides: dict) -> None:
-    for k, v in overrides.items():
-        if isinstance(v, dict) and isinstance(d.get(k), dict):
-            _deep_update(d[k], v)
-        else:
-            d[k] = v
 
 
 def _when(ts: float | None, fmt: str) -> str:

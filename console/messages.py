@@ -59,7 +59,7 @@ class PictureReady(Message):
 
 class ShowSetupStep(Message):
     """Open a step of the new-session setup: one of ``FlingLabApp.SETUP_STEPS`` ("garment", "camera",
-    "safety"), as a fresh screen on top of the current one."""
+    "grasp", "safety"), as a fresh screen on top of the current one."""
 
     def __init__(self, step: str) -> None:
         super().__init__()
@@ -77,6 +77,15 @@ class OpenSessionById(Message):
         super().__init__()
         self.session_id = session_id
         self.take_over = take_over
+
+
+class EvaluateSession(Message):
+    """Review's Evaluate: fling the open finished session's MAB-best and final actions ``n`` times each
+    (the paper's Table 1), as trials of that session."""
+
+    def __init__(self, n: int) -> None:
+        super().__init__()
+        self.n = n
 
 
 class TogglePause(Message):

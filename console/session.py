@@ -63,6 +63,20 @@ class OpenSession:
         if not self.read_only and not self.runner.finished:  # nothing moves in a finished session
             self.runner.abort()
 
+    def start_evaluation(self, actions: tuple[str, ...], n: int) -> None:
+        """Evaluation trials (the paper's Table 1) of a session opened with ``evaluate=True`` or
+        resumed in its evaluation: ``n`` flings of each of ``actions``
+        (``core.vocabulary.EVALUATION_ACTIONS``); ``step`` then runs them."""
+        from console.settings import SettingsError
+
+        if self.read_only:
+            raise SettingsError(f"session {self.id} is open for review only; open it for evaluation")
+        try:
+            self.runner.start_evaluation(tuple(actions), n)
+        except ValueError as exc:
+            raise SettingsError(f"evaluate session {self.id}: {exc}") from exc
+        self.log.set_status("running")
+
     # -- amending the last trial (between trials) -------------------------------------------------
     def mark_last_invalid(self, reason: str) -> TrialRecord:
         return _copy(self.runner.mark_last_invalid(reason))
@@ -81,7 +95,10 @@ class OpenSession:
         return path
 
     def close(self) -> None:
-        """Release the writer lock (a running session is left paused, resumable)."""
+        """Release the writer lock (a running session is left paused, resumable; a finished one opened
+        for evaluation and left without an evaluation to run stays finished)."""
+        if not self.read_only and self.runner is not None and self.runner.finished:
+            self.log.set_status("finished", self.runner.plan.finish_reason)
         self.log.close()
 
 

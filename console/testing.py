@@ -162,15 +162,29 @@ async def press_button(pilot, selector: str) -> None:
 
     await wait_until(pilot, lambda: bool(pilot.app.screen.query(selector)), 10, selector)
     button = pilot.app.screen.query_one(selector, Button)
-    await wait_until(pilot, lambda: not button.disabled, 10, f"{selector} to be enabled")
+    # a Button ignores Enter while its 0.2 s "-active" effect from the last press lasts
+    await wait_until(pilot, lambda: not button.disabled and not button.has_class("-active"), 10,
+                     f"{selector} to be enabled")
     button.focus()
     await pilot.pause()
     await pilot.press("enter")
 
 
+async def through_grasp_to_safety(pilot) -> None:
+    """From a calibrated Camera & HSV screen through the Grasp step (the gripper must report the
+    garment held) to the Safety check."""
+    app = pilot.app
+    await pilot.press("ctrl+n")
+    await wait_until(pilot, lambda: type(app.screen).__name__ == "GraspScreen", what="the Grasp screen")
+    await wait_until(pilot, lambda: app.screen.query_one("GripperPanel").grasp_ok, what="the grasp reading")
+    await pilot.press("ctrl+n")
+    await wait_until(pilot, lambda: type(app.screen).__name__ == "SafetyScreen", what="the Safety screen")
+
+
 async def drive_new_session(pilot, garment: str, *, settle_s: float = 30.0) -> None:
-    """From the Sessions screen through Garment, Camera & HSV (auto-calibration) and the Safety check
-    to the start of learning, with the keys and fields an operator uses."""
+    """From the Sessions screen through Garment, Camera & HSV (auto-calibration), Grasp (the gripper
+    must report the garment held) and the Safety check to the start of learning, with the keys and
+    fields an operator uses."""
     from textual.widgets import Input
 
     app = pilot.app
@@ -181,8 +195,7 @@ async def drive_new_session(pilot, garment: str, *, settle_s: float = 30.0) -> N
     await wait_until(pilot, lambda: type(app.screen).__name__ == "CameraScreen", what="the Camera screen")
     await pilot.press("ctrl+t")
     await wait_until(pilot, lambda: app.controller.calibration.problem() == "", settle_s, "auto-calibration")
-    await pilot.press("ctrl+n")
-    await wait_until(pilot, lambda: type(app.screen).__name__ == "SafetyScreen", what="the Safety screen")
+    await through_grasp_to_safety(pilot)
     await pilot.press("1", "2", "3")  # the three confirmations, each by its own key
     await pilot.press("ctrl+g")
     await wait_until(pilot, lambda: app.controller.session is not None and app.current_mode != "sessions",

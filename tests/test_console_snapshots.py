@@ -18,12 +18,14 @@ from console.testing import (
     ScriptedSensor,
     drive_new_session,
     scripted_backend_factory,
+    through_grasp_to_safety,
     wait_until,
 )
 from core.protocols import FailureCode
 
 SIZES = pytest.mark.parametrize("size", [(100, 30), (80, 24)], ids=["100x30", "80x24"])
-SMALL = {"stop": {"max_trials": 6, "ei_threshold": 0.3}, "cem": {"iterations": 1}, "repeats": 1,
+SMALL = {"stop": {"max_trials": 6, "ei_threshold": 0.3}, "cem": {"iterations": 1}, "cem_repeats": 1,
+         "model_trials": 1,
          "execution": {"rule": "zscore", "z": 1.0, "budget": 3}}
 
 
@@ -69,8 +71,7 @@ def test_safety_screen(snap_compare, fresh_app, size):
         await wait_until(pilot, lambda: type(app.screen).__name__ == "CameraScreen")
         await pilot.press("ctrl+t")
         await wait_until(pilot, lambda: app.controller.calibration.problem() == "")
-        await pilot.press("ctrl+n")
-        await wait_until(pilot, lambda: type(app.screen).__name__ == "SafetyScreen")
+        await through_grasp_to_safety(pilot)
         await pilot.press("1")
         app.screen.query_one("#check-grasp", Checkbox).focus()
         await pilot.pause()

@@ -76,12 +76,12 @@ class CameraScreen(ConsoleScreen):
         Binding("ctrl+r", "capture_reference", "Capture 100%", id="camera.reference"),
         Binding("ctrl+o", "next_region_method", "Region: rect/poly/ArUco", id="camera.region_method"),
         Binding("ctrl+l", "use_markers", "Use markers", id="camera.use_markers"),
-        Binding("ctrl+n", "next", "Next: safety", id="camera.next"),
+        Binding("ctrl+n", "next", "Next: grasp", id="camera.next"),
     ]
 
     def compose(self) -> ComposeResult:
         bench = self.controller.calibration
-        yield TitleBar("New session · 2/3 Camera & HSV")
+        yield TitleBar("New session · 2/4 Camera & HSV")
         yield Label("starting the camera…", id="camera-status", classes="status-line")
         yield Label("", id="preview-warning", classes="warn-text")
         with Horizontal(id="camera-images"):
@@ -106,7 +106,7 @@ class CameraScreen(ConsoleScreen):
             with Horizontal(classes="buttons"):
                 yield Button("Auto-calibrate (garment flat)", id="auto", variant="primary", compact=True)
                 yield Button("Capture 100 % reference", id="reference", compact=True)
-                yield Button("Next: safety", id="next", variant="success", compact=True)
+                yield Button("Next: grasp", id="next", variant="success", compact=True)
         yield Footer()
 
     def on_mount(self) -> None:
@@ -276,7 +276,7 @@ class CameraScreen(ConsoleScreen):
         if problem:
             self.query_one("#camera-warning", Label).update(problem)
             return
-        self.post_message(ShowSetupStep("safety"))
+        self.post_message(ShowSetupStep("grasp"))
 
     def action_back(self) -> None:
         self.app.pop_screen()

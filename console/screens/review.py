@@ -1,6 +1,7 @@
-"""Review: the session's summary, its coverage history and final posteriors (grid or table, g), every
-trial's frame with its mask laid over it (f shows them; [ and ] page, or move in the list of trials),
-and export to CSV/JSON."""
+"""Review: the session's summary and every setting it ran with, its Table 1 row (evaluation runs of
+the MAB-best and final actions, which Evaluate starts), its coverage history and final posteriors (grid
+or table, g), every trial's frame with its mask laid over it (f shows them; [ and ] page, or move in the
+list of trials), and export to CSV/JSON."""
 
 from __future__ import annotations
 
@@ -12,13 +13,13 @@ from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, Vertical
 from textual.message import Message
-from textual.widgets import Button, ContentSwitcher, DataTable, Footer, Label, Static
+from textual.widgets import Button, ContentSwitcher, DataTable, Footer, Input, Label, Static
 
 from console.components.arms_view import ArmsView
 from console.components.halfblock import HalfBlockImage
 from console.components.plots import CoveragePlot
 from console.components.title import TitleBar
-from console.messages import PictureReady
+from console.messages import EvaluateSession, PictureReady
 from console.pictures import read_picture
 from console.screens.base import ConsoleScreen
 from console.viewmodel import Dashboard
@@ -48,6 +49,8 @@ class ReviewScreen(ConsoleScreen):
         with ContentSwitcher(initial="review-overview", id="review-views"):
             with Vertical(id="review-overview"):
                 yield Static("", id="review-summary")
+                yield Static("", id="review-settings")
+                yield Static("", id="review-table1")
                 yield ArmsView(grid_id="review-grid", table_id="review-arms", id="review-arms-view")
                 yield CoveragePlot(id="review-plot")
             with Horizontal(id="review-trials"):
@@ -59,6 +62,8 @@ class ReviewScreen(ConsoleScreen):
         with Horizontal(classes="buttons"):
             yield Button("Export CSV", id="export-csv", compact=True)
             yield Button("Export JSON", id="export-json", compact=True)
+            yield Button("Evaluate (Table 1)", id="evaluate", compact=True)
+            yield Input("20", id="evaluate-n", compact=True, tooltip="flings per action (the paper's 20)")
             yield Button("Sessions", id="to-sessions", compact=True)
         yield Footer()
 
@@ -71,6 +76,8 @@ class ReviewScreen(ConsoleScreen):
     def _show_dashboard(self, d: Dashboard) -> None:
         self.query_one("#review-title", TitleBar).update(f"Review · {d.title}")
         self.query_one("#review-summary", Static).update(d.summary_text())
+        self.query_one("#review-settings", Static).update(d.settings_text())
+        self.query_one("#review-table1", Static).update(d.table1_text())
         self.query_one("#review-arms-view", ArmsView).show(d)
         self.query_one("#review-plot", CoveragePlot).set_points(d.points)
         self._show_trials()
@@ -138,6 +145,15 @@ class ReviewScreen(ConsoleScreen):
             return  # paged on meanwhile: that trial's picture is on its way
         self.query_one("#trial-caption", Label).update(message.picture.caption)
         self.query_one("#trial-frame", HalfBlockImage).set_frame(message.picture.image)
+
+    @on(Button.Pressed, "#evaluate")
+    def action_evaluate(self) -> None:
+        raw = self.query_one("#evaluate-n", Input).value.strip()
+        if not raw.isdigit() or int(raw) < 2:
+            self.query_one("#export-status", Label).update(
+                f"flings per action: {raw!r} is not a whole number >= 2 (a std needs two)")
+            return
+        self.post_message(EvaluateSession(int(raw)))
 
     @on(Button.Pressed, "#export-csv")
     def _csv(self) -> None:

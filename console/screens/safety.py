@@ -1,6 +1,8 @@
 """Safety check: before any motion the operator confirms that the workspace is clear, the grasp is set
 and the speed limits are the ones shown.  Nothing moves until all three are ticked.  Each confirmation
-has its own key (1, 2, 3), so ticking one never depends on where Tab has put the focus."""
+has its own key (1, 2, 3), so ticking one never depends on where Tab has put the focus.  Where the
+gripper senses the grasp, its reading ticks "Grasp set" (or refuses it), not the operator, and its key
+does nothing; the executor checks the grasp again before every cycle."""
 
 from __future__ import annotations
 
@@ -12,6 +14,7 @@ from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, Vertical
 from textual.widgets import Button, Checkbox, Footer, Label, Static
 
+from console import grasp
 from console.components.title import TitleBar
 from console.messages import StartSession
 from console.screens.base import ConsoleScreen
@@ -33,7 +36,7 @@ class SafetyScreen(ConsoleScreen):
 
     def compose(self) -> ComposeResult:
         controller = self.controller
-        yield TitleBar("New session · 3/3 Safety check")
+        yield TitleBar("New session · 4/4 Safety check")
         yield Static(controller.setup_summary(), classes="hint", id="safety-summary")
         with Vertical(id="safety-list"):
             for cid, key, text in CHECKS:
@@ -45,12 +48,27 @@ class SafetyScreen(ConsoleScreen):
             yield Button("Back", id="back", compact=True)
         yield Footer()
 
+    def on_mount(self) -> None:
+        gripper = self.controller.gripper()
+        if not grasp.senses(gripper):
+            return  # --gripper none: the operator confirms the grasp by hand, as the box says
+        reading = grasp.read(gripper)
+        box = self.query_one("#check-grasp", Checkbox)
+        box.value = reading.held is True
+        box.disabled = True
+        key = next(k for cid, k, _ in CHECKS if cid == "check-grasp")
+        box.label = f"[b]{key}[/b] " + (
+            f"Grasp set: {gripper.name} reports the garment held ({reading.text})" if box.value
+            else f"Grasp NOT set: {gripper.name}: {reading.text}. Go back (Esc) to the Grasp step")
+
     @property
     def all_confirmed(self) -> bool:
         return all(self.query_one(f"#{cid}", Checkbox).value for cid, _, _ in CHECKS)
 
     def action_toggle_check(self, cid: str) -> None:
-        self.query_one(f"#{cid}", Checkbox).toggle()
+        box = self.query_one(f"#{cid}", Checkbox)
+        if not box.disabled:  # the gripper's reading, not the operator, sets a disabled box
+            box.toggle()
 
     @on(Checkbox.Changed)
     def _changed(self) -> None:
