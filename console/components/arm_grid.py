@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from rich.text import Text
 from textual.widgets import DataTable
 
-from console.components.arm_table import ArmRow, ei_bar
+from console.components.arm_table import PAPER_EI_THRESHOLD, ArmRow, ei_bar
 from core.params import ParamSpace
 
 MAX_GRID_COLUMNS = 4  # wider than this and 80 columns cannot hold the cells: the table is shown instead
@@ -96,7 +96,10 @@ class ArmGrid(DataTable):
         return self.get_cell_at((r, c + 1)).plain
 
     def set_arms(self, layout: GridLayout | None, rows: Sequence[ArmRow], best: int | None,
-                 threshold: float) -> None:
+                 threshold: float | None) -> None:
+        """``threshold`` None (no EI stop, a training protocol): coloured and barred against the
+        paper's 1.5 % for scale, as the table does."""
+        threshold = PAPER_EI_THRESHOLD if threshold is None else threshold
         shown = (layout, tuple(rows), best, threshold)
         if shown == self._shown:
             return
