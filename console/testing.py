@@ -61,13 +61,16 @@ class ScriptedExecutor:
 
 class ScriptedSensor:
     """Coverage drawn from N(mean, std) with a fixed seed, independent of what the arm did; raises
-    CameraError on the calls listed in ``camera_failures``."""
+    CameraError on the calls listed in ``camera_failures``.  With ``frame_hw``, each reading also carries
+    a synthetic frame (``vision.synthetic``: a red garment on a table) and that garment's true mask, as a
+    camera sensor's reading does, to be stored with the trial."""
 
     def __init__(self, seed: int = 0, mean: float = 0.6, std: float = 0.05,
-                 camera_failures: tuple[int, ...] = ()):
+                 camera_failures: tuple[int, ...] = (), frame_hw: tuple[int, int] | None = None):
         self.rng = np.random.default_rng(seed)
         self.mean, self.std = mean, std
         self.camera_failures = set(camera_failures)
+        self.frame_hw = frame_hw
         self.calls = 0
 
     def measure(self) -> CoverageReading:
@@ -75,16 +78,42 @@ class ScriptedSensor:
         self.calls += 1
         if call in self.camera_failures:
             raise CameraError(f"scripted camera failure on call {call}")
-        return CoverageReading(float(np.clip(self.rng.normal(self.mean, self.std), 0.0, 1.0)))
+        coverage = float(np.clip(self.rng.normal(self.mean, self.std), 0.0, 1.0))
+        if self.frame_hw is None:
+            return CoverageReading(coverage)
+        from vision.synthetic import SyntheticGarment, synthetic_frame
+
+        frame, mask = synthetic_frame(*self.frame_hw, SyntheticGarment(), self.rng)
+        return CoverageReading(coverage, frame=frame, mask=mask)
+
+
+def corner_markers(frame: np.ndarray, side_px: int) -> list[tuple[float, float]]:
+    """Paste ArUco markers DICT_4X4_50 #0..3 (white quiet zone included) at the frame's corners, TL, TR,
+    BR, BL; returns their centres in pixels."""
+    import cv2
+
+    h, w = frame.shape[:2]
+    quiet = max(2, side_px // 4)
+    m = side_px + quiet  # closer to the frame's edge, the detector's adaptive threshold misses them
+    d = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50)
+    centres = []
+    for i, (cx, cy) in enumerate([(m, m), (w - m, m), (w - m, h - m), (m, h - m)]):
+        half = side_px // 2
+        frame[cy - half - quiet:cy + half + quiet, cx - half - quiet:cx + half + quiet] = 255
+        marker = cv2.aruco.generateImageMarker(d, i, 2 * half)
+        frame[cy - half:cy + half, cx - half:cx + half] = marker[..., None]
+        centres.append((cx - 0.5, cy - 0.5))  # pixel centres at integer coordinates
+    return centres
 
 
 def scripted_backend_factory(executor: ScriptedExecutor, sensor: ScriptedSensor,
                              recover: Callable[[], str] | None = None, frame_hw: tuple[int, int] = (120, 160),
-                             garment_bgr: tuple[int, int, int] = (40, 40, 190),
+                             garment_bgr: tuple[int, int, int] = (40, 40, 190), marker_px: int = 0,
                              ) -> Callable[[BackendOptions, str, int], Backend]:
     """A backend factory for ``create_app``: the scripted arm and sensor, and a synthetic camera (a red
     garment on a textured table, from ``vision.synthetic``; ``garment_bgr`` close to the table's grey
-    makes a poor calibration) for the Camera & HSV screen."""
+    makes a poor calibration; ``marker_px`` > 0: ArUco markers that size at the corners, see
+    :func:`corner_markers`) for the Camera & HSV screen."""
     from vision.camera import CallableSource
     from vision.synthetic import SyntheticGarment, synthetic_frame
     from vision.table import TableRegion
@@ -92,8 +121,14 @@ def scripted_backend_factory(executor: ScriptedExecutor, sensor: ScriptedSensor,
     def factory(options: BackendOptions, garment: str, seed: int) -> Backend:
         rng = np.random.default_rng(seed)
         garment_look = SyntheticGarment(colour_bgr=garment_bgr)
-        source = CallableSource(lambda: synthetic_frame(*frame_hw, garment_look, rng)[0],
-                                name="synthetic test camera")
+
+        def grab() -> np.ndarray:
+            frame = synthetic_frame(*frame_hw, garment_look, rng)[0]
+            if marker_px:
+                corner_markers(frame, marker_px)
+            return frame
+
+        source = CallableSource(grab, name="synthetic test camera")
         return Backend(kind="scripted-test-double", label="scripted test double (no physics)",
                        executor=executor, source=source, make_sensor=lambda calibration, region: sensor,
                        default_region=TableRegion.whole_frame, recover=recover,
@@ -135,11 +170,22 @@ async def press_button(pilot, selector: str) -> None:
     await pilot.press("enter")
 
 
+async def through_grasp_to_safety(pilot) -> None:
+    """From a calibrated Camera & HSV screen through the Grasp step (the gripper must report the
+    garment held) to the Safety check."""
+    app = pilot.app
+    await pilot.press("ctrl+n")
+    await wait_until(pilot, lambda: type(app.screen).__name__ == "GraspScreen", what="the Grasp screen")
+    await wait_until(pilot, lambda: app.screen.query_one("GripperPanel").grasp_ok, what="the grasp reading")
+    await pilot.press("ctrl+n")
+    await wait_until(pilot, lambda: type(app.screen).__name__ == "SafetyScreen", what="the Safety screen")
+
+
 async def drive_new_session(pilot, garment: str, *, settle_s: float = 30.0) -> None:
     """From the Sessions screen through Garment, Camera & HSV (auto-calibration), Grasp (the gripper
     must report the garment held) and the Safety check to the start of learning, with the keys and
     fields an operator uses."""
-    from textual.widgets import Checkbox, Input
+    from textual.widgets import Input
 
     app = pilot.app
     await pilot.press("n")
@@ -149,14 +195,8 @@ async def drive_new_session(pilot, garment: str, *, settle_s: float = 30.0) -> N
     await wait_until(pilot, lambda: type(app.screen).__name__ == "CameraScreen", what="the Camera screen")
     await pilot.press("ctrl+t")
     await wait_until(pilot, lambda: app.controller.calibration.problem() == "", settle_s, "auto-calibration")
-    await pilot.press("ctrl+n")
-    await wait_until(pilot, lambda: type(app.screen).__name__ == "GraspScreen", what="the Grasp screen")
-    await wait_until(pilot, lambda: app.screen.query_one("GripperPanel").grasp_ok, what="the grasp reading")
-    await pilot.press("ctrl+n")
-    await wait_until(pilot, lambda: type(app.screen).__name__ == "SafetyScreen", what="the Safety screen")
-    for cid in ("check-clear", "check-grasp", "check-speed"):
-        app.screen.query_one(f"#{cid}", Checkbox).value = True
-    await pilot.pause()
+    await through_grasp_to_safety(pilot)
+    await pilot.press("1", "2", "3")  # the three confirmations, each by its own key
     await pilot.press("ctrl+g")
     await wait_until(pilot, lambda: app.controller.session is not None and app.current_mode != "sessions",
                      what="the session's screens")

@@ -12,6 +12,7 @@ import pytest
 from textual.widgets import Button, Input, Label, RadioButton, Select, Static
 
 from console.app import create_app, prepare_terminal
+from console.components.arm_grid import ArmGrid
 from console.components.arm_table import ArmTable
 from console.components.modals import (
     ConfirmModal,
@@ -28,6 +29,7 @@ from console.testing import (
     press_button,
     scripted_backend_factory,
     sync,
+    through_grasp_to_safety,
     wait_until,
 )
 from core.protocols import FailureCode, TrialStatus
@@ -81,6 +83,9 @@ async def test_new_session_runs_to_review_and_navigation_keeps_the_loop(tmp_path
         await pilot.pause()
         status = text_of(app.screen.query_one("#learning-status", Static))
         assert "phase" in status and "last coverage" in status
+        grid = app.screen.query_one("#arm-grid", ArmGrid)
+        assert grid.row_count == 4 and sorted(grid.layout_shown.positions) == list(range(16))
+        await pilot.press("g")  # the table shows them too
         arms = app.screen.query_one("#arm-table", ArmTable)
         assert len(arms.rows_shown) == 16 and arms.row_count == 16
         hold.clear()
@@ -248,7 +253,7 @@ async def test_a_session_open_elsewhere_is_refused_with_the_holder_named(tmp_pat
             await pilot.press("enter")
             await wait_until(pilot, lambda: bool(second.screen.query("#error-body")), what="the refusal")
             body = text_of(second.screen.query_one("#error-body", Static))
-            assert f"pid {os.getpid()}" in body and "open for writing" in body
+            assert f"process {os.getpid()} on this computer" in body and "open in another console" in body
             assert second.controller.session is None
 
 
@@ -360,6 +365,192 @@ async def test_exit_while_the_arm_halts_keeps_the_event_loop_running_and_closes_
         info = store.get_session(1)
         assert info.lock_state == "free" and info.status == "paused"
         assert store.open_log(1, writer=False).records()[1].failure is FailureCode.STOPPED
+
+
+@sync
+async def test_each_safety_confirmation_has_its_own_key_wherever_the_focus_is(tmp_path):
+    from textual.widgets import Checkbox
+
+    app, ex, _ = make_app(tmp_path)
+    async with app.run_test(size=(80, 24)) as pilot:
+        await pilot.press("n")
+        app.screen.query_one("#name", Input).value = "towel-test"
+        await pilot.press("ctrl+n")
+        await wait_until(pilot, lambda: type(app.screen).__name__ == "CameraScreen", what="Camera & HSV")
+        await pilot.press("ctrl+t")
+        await wait_until(pilot, lambda: app.controller.calibration.problem() == "", what="auto-calibration")
+        await through_grasp_to_safety(pilot)
+        screen = app.screen
+        screen.query_one("#back", Button).focus()  # Tab has walked past the boxes
+        def ticked() -> tuple[bool, ...]:
+            return tuple(screen.query_one(f"#{c}", Checkbox).value
+                         for c in ("check-clear", "check-grasp", "check-speed"))
+
+        await pilot.press("1", "3")
+        assert ticked() == (True, False, True)
+        assert screen.query_one("#start", Button).disabled
+        await pilot.press("ctrl+g")
+        assert "not confirmed: Grasp set" in text_of(screen.query_one("#safety-error", Label))
+        assert app.controller.session is None and ex.calls == 0  # nothing moved
+        await pilot.press("2")
+        assert not screen.query_one("#start", Button).disabled
+        await pilot.press("3")  # a key unticks what it ticked
+        assert ticked() == (True, True, False) and screen.query_one("#start", Button).disabled
+        await pilot.press("3", "ctrl+g")
+        await wait_until(pilot, lambda: app.controller.session is not None, what="the session")
+
+
+@sync
+async def test_at_80x24_learning_shows_every_arm_and_the_last_trials_picture(tmp_path):
+    from console.components.halfblock import HalfBlockImage
+
+    hold = threading.Event()
+    hold.set()
+    app, ex, _ = make_app(tmp_path, ScriptedExecutor(hold=hold, hold_from=3),
+                          sensor=ScriptedSensor(frame_hw=(90, 160)), overrides=LONG)
+    async with app.run_test(size=(80, 24)) as pilot:
+        await drive_new_session(pilot, "towel-test")
+        await wait_until(pilot, lambda: ex.moving.is_set() and len(app.records) == 3, what="trial 3 moving")
+        screen = app.screen
+        grid = screen.query_one("#arm-grid", ArmGrid)
+        await wait_until(pilot, lambda: grid.row_count == 4, what="the grid")
+        assert grid.region.right <= 80 and grid.region.bottom <= 24 and grid.size.height >= 10  # all 16 arms
+        d = app.dashboard
+        for arm in d.arms:
+            assert f"{arm.mean * 100:4.1f}±{arm.std * 100:.1f} n{arm.n}" in grid.cell_text(arm.index)
+            assert f"EI {arm.ei * 100:.2f}%" in grid.cell_text(arm.index)
+        assert grid.cell_text(d.best_arm).startswith("★")
+        caption = screen.query_one("#last-caption", Label)
+        last = app.records[-1]  # the last finished trial (trial 3 is in motion)
+        await wait_until(pilot, lambda: text_of(caption).startswith(f"trial {last.idx} "), what="the picture")
+        assert f"coverage {last.coverage:.1%}" in text_of(caption)
+        image = screen.query_one("#last-frame", HalfBlockImage)
+        assert image.has_frame and image.region.bottom <= 24 and image.size.height >= 3
+        await pilot.press("g")  # today's table, then back
+        assert screen.query_one("#arms").current == "arm-table"
+        table = screen.query_one("#arm-table", ArmTable)
+        assert [r.index for r in table.rows_shown] == list(range(16))
+        await pilot.press("g")
+        assert screen.query_one("#arms").current == "arm-grid"
+        await pilot.press("p")
+        hold.clear()
+        await wait_until(pilot, lambda: not app.robot_busy, what="the pause")
+        await pilot.press("i")
+        app.screen.query_one("#reason", Input).value = "garment slipped"
+        await pilot.press("enter")
+        await wait_until(pilot, lambda: "INVALID: garment slipped" in text_of(caption), what="the caption")
+
+
+@sync
+async def test_review_pages_through_every_trials_frame_and_mask(tmp_path):
+    from console.components.halfblock import HalfBlockImage
+
+    app, _, _ = make_app(tmp_path, ScriptedExecutor(failures={1: FailureCode.UNREACHABLE}),
+                         sensor=ScriptedSensor(frame_hw=(90, 160)))
+    async with app.run_test(size=(80, 24)) as pilot:
+        await drive_new_session(pilot, "towel-test")
+        await wait_until(pilot, lambda: app.dashboard.state == "paused", what="the pause after the failure")
+        await pilot.press("p")
+        await wait_until(pilot, lambda: app.current_mode == "review", 60, "the review")
+        screen = app.screen
+        caption = screen.query_one("#trial-caption", Label)
+        image = screen.query_one("#trial-frame", HalfBlockImage)
+        await pilot.press("f")
+        assert screen.query_one("#review-views").current == "review-trials"
+        records = sorted(app.records, key=lambda r: r.idx)
+        await wait_until(pilot, lambda: text_of(caption).startswith("trial 0 ·"), what="trial 0's picture")
+        assert f"coverage {records[0].coverage:.1%}" in text_of(caption) and image.has_frame
+        await pilot.press("right_square_bracket")
+        await wait_until(pilot, lambda: text_of(caption).startswith("trial 1 ·"), what="trial 1's picture")
+        assert "failed (unreachable) · no frame stored" in text_of(caption) and not image.has_frame
+        for r in records[2:]:  # every trial, one key each
+            await pilot.press("right_square_bracket")
+            await wait_until(pilot, lambda r=r: text_of(caption).startswith(f"trial {r.idx} ·"),
+                             what=f"trial {r.idx}'s picture")
+            assert image.has_frame
+        await pilot.press("right_square_bracket")  # the last stays
+        await pilot.press("left_square_bracket")
+        await wait_until(pilot, lambda: text_of(caption).startswith(f"trial {records[-2].idx} ·"),
+                         what="the one before")
+        await pilot.press("f")
+        assert screen.query_one("#review-views").current == "review-overview"
+
+
+async def _to_camera(pilot, app) -> None:
+    await pilot.press("n")
+    app.screen.query_one("#name", Input).value = "towel-test"
+    await pilot.press("ctrl+n")
+    await wait_until(pilot, lambda: type(app.screen).__name__ == "CameraScreen", what="Camera & HSV")
+    await wait_until(pilot, lambda: app.controller.calibration.region is not None, what="the first frame")
+
+
+async def _calibrate_and_start(pilot, app) -> None:
+    await pilot.press("ctrl+t")
+    await wait_until(pilot, lambda: app.controller.calibration.problem() == "", what="auto-calibration")
+    await through_grasp_to_safety(pilot)
+    await pilot.press("1", "2", "3", "ctrl+g")
+    await wait_until(pilot, lambda: app.controller.session is not None, what="the session")
+
+
+@sync
+async def test_table_polygon_corners_by_keys_are_stored_with_the_calibration(tmp_path):
+    import numpy as np
+
+    from vision.table import TableRegion
+
+    app, _, _ = make_app(tmp_path)
+    async with app.run_test(size=(80, 24)) as pilot:
+        await _to_camera(pilot, app)
+        bench = app.controller.calibration
+        assert bench.region_method == "rectangle" and bench.region.kind == "rectangle"  # whole frame
+        await pilot.press("ctrl+o")
+        assert bench.region_method == "polygon" and app.screen.query_one("#region-polygon").has_focus
+        await pilot.press("right_square_bracket", "left", "left", "down", "shift+down")  # corner 2 (TR)
+        assert bench.region.polygon_px.tolist() == [[0, 0], [156, 3], [160, 120], [0, 120]]  # 2 px steps
+        assert bench.region.kind == "polygon"
+        await pilot.press("plus")  # halfway along the edge after corner 2
+        assert bench.region.polygon_px[2].tolist() == [158.0, 61.5] and bench.corner == 2
+        await pilot.press("left", "left", "left")
+        assert "corner 3 of 5 at (152, 62)" in text_of(app.screen.query_one("#region-polygon"))
+        await pilot.press("minus", "minus")
+        assert len(bench.region.polygon_px) == 3
+        await pilot.press("minus")  # three corners at least
+        assert "at least 3 corners" in text_of(app.screen.query_one("#camera-warning", Label))
+        await pilot.press("plus")
+        shown = bench.region.polygon_px.copy()
+        await _calibrate_and_start(pilot, app)
+    with Store(tmp_path / "console.sqlite") as store:
+        stored = TableRegion.from_dict(store.latest_calibration("towel-test").table_region)
+    assert stored.kind == "polygon" and np.array_equal(stored.polygon_px, shown)
+
+
+@sync
+async def test_aruco_markers_are_found_in_the_live_frame_and_become_the_region(tmp_path):
+    import numpy as np
+
+    from console.testing import corner_markers
+    from vision.table import TableRegion
+
+    executor, sensor = ScriptedExecutor(), ScriptedSensor()
+    app = create_app(db=str(tmp_path / "console.sqlite"), config_overrides=SMALL,
+                     backend_factory=scripted_backend_factory(executor, sensor, frame_hw=(360, 480),
+                                                              marker_px=48))
+    truth = corner_markers(np.zeros((360, 480, 3), np.uint8), 48)
+    async with app.run_test(size=(80, 24)) as pilot:
+        await _to_camera(pilot, app)
+        bench = app.controller.calibration
+        await pilot.press("ctrl+l")  # ^L goes to the ArUco method first
+        assert bench.region_method == "aruco" and bench.region.kind == "rectangle"  # not taken yet
+        status = app.screen.query_one("#region-aruco", Label)
+        await wait_until(pilot, lambda: "bottom-left #3 found" in text_of(status), what="the markers")
+        assert "MISSING" not in text_of(status) and "^L: use them" in text_of(status)
+        await pilot.press("ctrl+l")
+        assert bench.region.kind == "aruco"
+        assert np.abs(bench.region.polygon_px - np.array(truth)).max() < 1.0
+        await _calibrate_and_start(pilot, app)
+    with Store(tmp_path / "console.sqlite") as store:
+        stored = TableRegion.from_dict(store.latest_calibration("towel-test").table_region)
+    assert stored.kind == "aruco" and stored.aruco.marker_ids == (0, 1, 2, 3)
 
 
 @sync

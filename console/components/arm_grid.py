@@ -5,6 +5,7 @@ a bar against the training stop threshold; ★ marks the best posterior mean."""
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from collections.abc import Sequence
@@ -13,7 +14,7 @@ from dataclasses import dataclass
 from rich.text import Text
 from textual.widgets import DataTable
 
-from console.components.arm_table import ArmRow, ei_bar
+from console.components.arm_table import PAPER_EI_THRESHOLD, ArmRow, ei_bar
 from core.params import ParamSpace
 
 MAX_GRID_COLUMNS = 4  # wider than this and 80 columns cannot hold the cells: the table is shown instead
@@ -40,6 +41,7 @@ class GridLayout:
         return f"{' '.join(map(_short, self.row_axes))} ↓\n{' '.join(map(_short, self.col_axes))} →"
 
 
+@functools.lru_cache(maxsize=8)  # the dashboard asks after every trial; a session keeps its space
 def grid_layout(space: ParamSpace) -> GridLayout | None:
     """The grid of ``space``'s arms, or None when it has fewer than two gridded axes or more columns
     than fit (:data:`MAX_GRID_COLUMNS`)."""
@@ -94,12 +96,15 @@ class ArmGrid(DataTable):
         return self.get_cell_at((r, c + 1)).plain
 
     def set_arms(self, layout: GridLayout | None, rows: Sequence[ArmRow], best: int | None,
-                 threshold: float) -> None:
+                 threshold: float | None) -> None:
+        """``threshold`` None (no EI stop, a training protocol): coloured and barred against the
+        paper's 1.5 % for scale, as the table does."""
+        threshold = PAPER_EI_THRESHOLD if threshold is None else threshold
         shown = (layout, tuple(rows), best, threshold)
         if shown == self._shown:
             return
         self._shown = shown
-        if layout is not self._layout:
+        if layout != self._layout:
             self._layout = layout
             self.clear(columns=True)
             if layout is None:

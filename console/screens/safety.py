@@ -1,7 +1,8 @@
 """Safety check: before any motion the operator confirms that the workspace is clear, the grasp is set
-and the speed limits are the ones shown.  Nothing moves until all three are ticked.  Where the gripper
-senses the grasp, its reading ticks "Grasp set" (or refuses it), not the operator; the executor checks
-it again before every cycle."""
+and the speed limits are the ones shown.  Nothing moves until all three are ticked.  Each confirmation
+has its own key (1, 2, 3), so ticking one never depends on where Tab has put the focus.  Where the
+gripper senses the grasp, its reading ticks "Grasp set" (or refuses it), not the operator, and its key
+does nothing; the executor checks the grasp again before every cycle."""
 
 from __future__ import annotations
 
@@ -18,15 +19,17 @@ from console.components.title import TitleBar
 from console.messages import StartSession
 from console.screens.base import ConsoleScreen
 
-CHECKS = (
-    ("check-clear", "Workspace clear: nobody within the arm's reach, the table empty but for the garment"),
-    ("check-grasp", "Grasp set: the gripper holds the garment at the grasp point shown, jaws closed"),
-    ("check-speed", "Speed limits: I have read the limits below and they are right for this cell"),
+CHECKS = (  # (widget id, its key, what the operator confirms); each fits an 80-column line
+    ("check-clear", "1", "Workspace clear: nobody in reach, the table bare but for the garment"),
+    ("check-grasp", "2", "Grasp set: jaws closed on the garment at the grasp point shown"),
+    ("check-speed", "3", "Speed limits: I have read the limits below and they suit this cell"),
 )
 
 
 class SafetyScreen(ConsoleScreen):
     BINDINGS: ClassVar[list[BindingType]] = [
+        *(Binding(key, f"toggle_check('{cid}')", text.split(":")[0], id=f"safety.{cid}")
+          for cid, key, text in CHECKS),
         Binding("escape", "back", "Back", id="safety.back"),
         Binding("ctrl+g", "start", "Start learning", id="safety.start"),
     ]
@@ -36,8 +39,8 @@ class SafetyScreen(ConsoleScreen):
         yield TitleBar("New session · 4/4 Safety check")
         yield Static(controller.setup_summary(), classes="hint", id="safety-summary")
         with Vertical(id="safety-list"):
-            for cid, text in CHECKS:
-                yield Checkbox(text, id=cid, compact=True)
+            for cid, key, text in CHECKS:
+                yield Checkbox(f"[b]{key}[/b] {text}", id=cid, compact=True)
         yield Static(controller.safety_limits_text(), id="safety-limits")
         yield Label("", id="safety-error", classes="form-error")
         with Horizontal(classes="buttons"):
@@ -53,12 +56,19 @@ class SafetyScreen(ConsoleScreen):
         box = self.query_one("#check-grasp", Checkbox)
         box.value = reading.held is True
         box.disabled = True
-        box.label = (f"Grasp set: {gripper.name} reports the garment held ({reading.text})" if box.value
-                     else f"Grasp NOT set: {gripper.name}: {reading.text}. Go back (Esc) to the Grasp step")
+        key = next(k for cid, k, _ in CHECKS if cid == "check-grasp")
+        box.label = f"[b]{key}[/b] " + (
+            f"Grasp set: {gripper.name} reports the garment held ({reading.text})" if box.value
+            else f"Grasp NOT set: {gripper.name}: {reading.text}. Go back (Esc) to the Grasp step")
 
     @property
     def all_confirmed(self) -> bool:
-        return all(self.query_one(f"#{cid}", Checkbox).value for cid, _ in CHECKS)
+        return all(self.query_one(f"#{cid}", Checkbox).value for cid, _, _ in CHECKS)
+
+    def action_toggle_check(self, cid: str) -> None:
+        box = self.query_one(f"#{cid}", Checkbox)
+        if not box.disabled:  # the gripper's reading, not the operator, sets a disabled box
+            box.toggle()
 
     @on(Checkbox.Changed)
     def _changed(self) -> None:
@@ -67,7 +77,7 @@ class SafetyScreen(ConsoleScreen):
     @on(Button.Pressed, "#start")
     def action_start(self) -> None:
         if not self.all_confirmed:
-            missing = [text.split(":")[0] for cid, text in CHECKS
+            missing = [text.split(":")[0] for cid, _, text in CHECKS
                        if not self.query_one(f"#{cid}", Checkbox).value]
             self.query_one("#safety-error", Label).update(f"not confirmed: {', '.join(missing)}")
             return
