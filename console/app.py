@@ -279,6 +279,8 @@ class FlingLabApp(App[int]):
 
     @on(RunnerEvent)
     def _runner_event(self, message: RunnerEvent) -> None:
+        if not self.is_running:  # a trial that committed while the console shuts down: the store has it
+            return
         ev = message.event
         line = describe_event(ev)
         if line is not None:  # (the Controller logs runner events, for the headless run alike)
@@ -462,10 +464,13 @@ class FlingLabApp(App[int]):
     # -- what the screens watch -------------------------------------------------------------------
     def _note(self, line: str) -> None:
         """A line of the operator's doing (or the App's) in the event log and the operator's log."""
-        self.events = self.events.add(line)
         _log.info("%s", plain(line))
+        if self.is_running:
+            self.events = self.events.add(line)
 
     def _refresh(self) -> None:
+        if not self.is_running:  # shutting down: the screens' widgets are being pruned under their watchers
+            return
         session = self.controller.session
         if session is None:
             self.dashboard = Dashboard(state=self.state)

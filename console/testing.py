@@ -138,13 +138,32 @@ def scripted_backend_factory(executor: ScriptedExecutor, sensor: ScriptedSensor,
 
 
 async def wait_until(pilot, predicate: Callable[[], bool], timeout_s: float = 30.0, what: str = "") -> None:
-    """Let the app run until ``predicate()`` holds; fail with ``what`` after ``timeout_s``."""
+    """Let the app run until ``predicate()`` holds; fail with ``what`` after ``timeout_s``.  A widget the
+    predicate queries may not be composed yet (a screen is on the stack before its children mount): that
+    counts as "not yet"."""
     deadline = time.monotonic() + timeout_s
-    while not predicate():
+    while not _holds(predicate):
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what or predicate}; "
                                  f"{_app_state(pilot.app)}")
         await pilot.pause(0.02)
+
+
+def showing(app, screen: type | str) -> bool:
+    """``screen`` (a class, or a class's name) is on top and composed: pushed screens join the stack
+    before their widgets mount."""
+    top = app.screen
+    is_it = type(top).__name__ == screen if isinstance(screen, str) else isinstance(top, screen)
+    return is_it and top.is_mounted
+
+
+def _holds(predicate: Callable[[], bool]) -> bool:
+    from textual.css.query import NoMatches
+
+    try:
+        return bool(predicate())
+    except NoMatches:
+        return False
 
 
 def _app_state(app) -> str:
@@ -175,10 +194,10 @@ async def through_grasp_to_safety(pilot) -> None:
     garment held) to the Safety check."""
     app = pilot.app
     await pilot.press("ctrl+n")
-    await wait_until(pilot, lambda: type(app.screen).__name__ == "GraspScreen", what="the Grasp screen")
+    await wait_until(pilot, lambda: showing(app, "GraspScreen"), what="the Grasp screen")
     await wait_until(pilot, lambda: app.screen.query_one("GripperPanel").grasp_ok, what="the grasp reading")
     await pilot.press("ctrl+n")
-    await wait_until(pilot, lambda: type(app.screen).__name__ == "SafetyScreen", what="the Safety screen")
+    await wait_until(pilot, lambda: showing(app, "SafetyScreen"), what="the Safety screen")
 
 
 async def drive_new_session(pilot, garment: str, *, settle_s: float = 30.0) -> None:
@@ -189,10 +208,10 @@ async def drive_new_session(pilot, garment: str, *, settle_s: float = 30.0) -> N
 
     app = pilot.app
     await pilot.press("n")
-    await wait_until(pilot, lambda: type(app.screen).__name__ == "GarmentScreen", what="the Garment screen")
+    await wait_until(pilot, lambda: showing(app, "GarmentScreen"), what="the Garment screen")
     app.screen.query_one("#name", Input).value = garment
     await pilot.press("ctrl+n")
-    await wait_until(pilot, lambda: type(app.screen).__name__ == "CameraScreen", what="the Camera screen")
+    await wait_until(pilot, lambda: showing(app, "CameraScreen"), what="the Camera screen")
     await pilot.press("ctrl+t")
     await wait_until(pilot, lambda: app.controller.calibration.problem() == "", settle_s, "auto-calibration")
     await through_grasp_to_safety(pilot)

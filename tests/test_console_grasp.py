@@ -14,7 +14,7 @@ from textual.widgets import Button, Checkbox, Input, Label, Select
 
 from console.app import create_app
 from console.components.grasp import GripperPanel, RegraspModal
-from console.testing import press_button, sync, wait_until
+from console.testing import press_button, showing, sync, wait_until
 from core.protocols import FailureCode
 from robot.config import MotionConfig
 from robot.emulator.testing import EmulatorProcess
@@ -62,14 +62,14 @@ async def test_ur5_grasp_setup_learn_lose_the_grasp_regrasp_and_resume(tmp_path)
             app.screen.query_one("#category", Select).value = "towel"
             await pilot.pause()
             await pilot.press("ctrl+n")
-            await wait_until(pilot, lambda: type(app.screen).__name__ == "CameraScreen", what="Camera & HSV")
+            await wait_until(pilot, lambda: showing(app, "CameraScreen"), what="Camera & HSV")
             await pilot.press("ctrl+t")
             await wait_until(pilot, lambda: app.controller.calibration.problem() == "", 120,
                              "auto-calibration")
             # connect: building the backend connected the Robotiq and activated it
             assert emu.state()["gripper"]["sta"] == 3
             await pilot.press("ctrl+n")
-            await wait_until(pilot, lambda: type(app.screen).__name__ == "GraspScreen", what="the Grasp step")
+            await wait_until(pilot, lambda: showing(app, "GraspScreen"), what="the Grasp step")
             await wait_until(pilot, lambda: "position 0/255" in panel_text(app), what="open jaws")
             assert "▶ 2 place" in panel_text(app)
             await pilot.press("ctrl+n")  # nothing between the jaws yet: refused
@@ -87,7 +87,7 @@ async def test_ur5_grasp_setup_learn_lose_the_grasp_regrasp_and_resume(tmp_path)
             await wait_until(pilot, lambda: held(app), what="the gripper to report the towel held")
             assert "✓ 4 check" in panel_text(app) and "object held" in panel_text(app)
             await pilot.press("ctrl+n")
-            await wait_until(pilot, lambda: type(app.screen).__name__ == "SafetyScreen", what="Safety check")
+            await wait_until(pilot, lambda: showing(app, "SafetyScreen"), what="Safety check")
             grasp_box = app.screen.query_one("#check-grasp", Checkbox)
             assert grasp_box.value and grasp_box.disabled
             assert "reports the garment held" in str(grasp_box.label)
@@ -102,7 +102,7 @@ async def test_ur5_grasp_setup_learn_lose_the_grasp_regrasp_and_resume(tmp_path)
             base = emu.counts()["servo"]
             slip = when(lambda: emu.counts()["servo"] > base + 40,
                         lambda: (emu.inject("gripper_object", present=False), streamed.set()))
-            await wait_until(pilot, lambda: isinstance(app.screen, RegraspModal), 90, "the re-grasp modal")
+            await wait_until(pilot, lambda: showing(app, RegraspModal), 90, "the re-grasp modal")
             slip.join(5)
             assert streamed.is_set()
             dropped = app.records[-1]
@@ -139,11 +139,11 @@ async def test_twin_jaws_opened_at_the_grasp_step_hold_the_setup(tmp_path):
         await pilot.press("n")
         app.screen.query_one("#name", Input).value = "towel-test"
         await pilot.press("ctrl+n")
-        await wait_until(pilot, lambda: type(app.screen).__name__ == "CameraScreen", what="Camera & HSV")
+        await wait_until(pilot, lambda: showing(app, "CameraScreen"), what="Camera & HSV")
         await pilot.press("ctrl+t")
         await wait_until(pilot, lambda: app.controller.calibration.problem() == "", 60, "auto-calibration")
         await pilot.press("ctrl+n")
-        await wait_until(pilot, lambda: type(app.screen).__name__ == "GraspScreen", what="the Grasp step")
+        await wait_until(pilot, lambda: showing(app, "GraspScreen"), what="the Grasp step")
         await wait_until(pilot, lambda: held(app), what="the twin's closed jaws holding the towel")
         await pilot.press("o")
         await wait_until(pilot, lambda: "▶ 2 place" in panel_text(app), what="open jaws")
@@ -154,5 +154,5 @@ async def test_twin_jaws_opened_at_the_grasp_step_hold_the_setup(tmp_path):
         await pilot.press("c")
         await wait_until(pilot, lambda: held(app), what="the towel held again")
         await pilot.press("ctrl+n")
-        await wait_until(pilot, lambda: type(app.screen).__name__ == "SafetyScreen", what="Safety check")
+        await wait_until(pilot, lambda: showing(app, "SafetyScreen"), what="Safety check")
         assert app.screen.query_one("#check-grasp", Checkbox).value

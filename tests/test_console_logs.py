@@ -19,6 +19,7 @@ from console.testing import (
     ScriptedSensor,
     drive_new_session,
     scripted_backend_factory,
+    showing,
     sync,
     wait_until,
 )
@@ -81,7 +82,7 @@ async def test_console_error_dialog_names_the_log_which_holds_the_traceback(tmp_
         assert f"log {log_path}" in str(app.screen.query_one("#db-location", Static).render())
         await drive_new_session(pilot, "towel-test")
         executor.release.set()
-        await wait_until(pilot, lambda: isinstance(app.screen, ErrorModal)
+        await wait_until(pilot, lambda: showing(app, ErrorModal)
                          and bool(app.screen.query("#error-body")), what="the error dialog")
         body = str(app.screen.query_one("#error-body", Static).render())
         assert "scripted bug in the executor" in body and f"operator's log: {log_path}" in body

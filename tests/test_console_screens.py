@@ -28,6 +28,7 @@ from console.testing import (
     drive_new_session,
     press_button,
     scripted_backend_factory,
+    showing,
     sync,
     through_grasp_to_safety,
     wait_until,
@@ -151,7 +152,7 @@ async def test_protective_stop_opens_guided_recovery_and_resumes(tmp_path):
                          recover=recover)
     async with app.run_test(size=SIZE) as pilot:
         await drive_new_session(pilot, "towel-test")
-        await wait_until(pilot, lambda: isinstance(app.screen, ProtectiveStopModal), what="the modal")
+        await wait_until(pilot, lambda: showing(app, ProtectiveStopModal), what="the modal")
         assert not app.robot_busy and len(app.records) == 3
         modal = app.screen
         assert modal.query_one("#resume", Button).disabled  # no resuming before recovery
@@ -183,7 +184,7 @@ async def test_losing_the_camera_or_the_robot_says_so_and_leaves_the_session_res
         title = "Robot lost"
     async with app.run_test(size=SIZE) as pilot:
         await drive_new_session(pilot, "towel-test")
-        await wait_until(pilot, lambda: isinstance(app.screen, ErrorModal), what=f"the {lost}-lost message")
+        await wait_until(pilot, lambda: showing(app, ErrorModal), what=f"the {lost}-lost message")
         await wait_until(pilot, lambda: bool(app.screen.query("#error-title")))
         assert title in text_of(app.screen.query_one("#error-title", Label))
         body = text_of(app.screen.query_one("#error-body", Static))
@@ -376,7 +377,7 @@ async def test_each_safety_confirmation_has_its_own_key_wherever_the_focus_is(tm
         await pilot.press("n")
         app.screen.query_one("#name", Input).value = "towel-test"
         await pilot.press("ctrl+n")
-        await wait_until(pilot, lambda: type(app.screen).__name__ == "CameraScreen", what="Camera & HSV")
+        await wait_until(pilot, lambda: showing(app, "CameraScreen"), what="Camera & HSV")
         await pilot.press("ctrl+t")
         await wait_until(pilot, lambda: app.controller.calibration.problem() == "", what="auto-calibration")
         await through_grasp_to_safety(pilot)
@@ -480,7 +481,7 @@ async def _to_camera(pilot, app) -> None:
     await pilot.press("n")
     app.screen.query_one("#name", Input).value = "towel-test"
     await pilot.press("ctrl+n")
-    await wait_until(pilot, lambda: type(app.screen).__name__ == "CameraScreen", what="Camera & HSV")
+    await wait_until(pilot, lambda: showing(app, "CameraScreen"), what="Camera & HSV")
     await wait_until(pilot, lambda: app.controller.calibration.region is not None, what="the first frame")
 
 
@@ -558,7 +559,7 @@ async def test_garment_screen_picks_the_protocol_from_the_role_and_lets_the_oper
     app, _, _ = make_app(tmp_path, overrides={})
     async with app.run_test(size=SIZE) as pilot:
         await pilot.press("n")
-        await wait_until(pilot, lambda: type(app.screen).__name__ == "GarmentScreen", what="Garment")
+        await wait_until(pilot, lambda: showing(app, "GarmentScreen"), what="Garment")
         screen = app.screen
         screen.query_one("#name", Input).value = "tshirt-train-1"
         await pilot.pause()

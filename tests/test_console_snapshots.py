@@ -18,6 +18,7 @@ from console.testing import (
     ScriptedSensor,
     drive_new_session,
     scripted_backend_factory,
+    showing,
     through_grasp_to_safety,
     wait_until,
 )
@@ -68,7 +69,7 @@ def test_safety_screen(snap_compare, fresh_app, size):
         await pilot.press("n")
         app.screen.query_one("#name", Input).value = "towel-test"
         await pilot.press("ctrl+n")
-        await wait_until(pilot, lambda: type(app.screen).__name__ == "CameraScreen")
+        await wait_until(pilot, lambda: showing(app, "CameraScreen"))
         await pilot.press("ctrl+t")
         await wait_until(pilot, lambda: app.controller.calibration.problem() == "")
         await through_grasp_to_safety(pilot)

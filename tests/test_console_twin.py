@@ -19,7 +19,7 @@ from textual.widgets import Label, Static
 from console.app import create_app
 from console.components.arm_table import ArmTable
 from console.components.modals import ConfirmModal
-from console.testing import drive_new_session, press_button, sync, wait_until
+from console.testing import drive_new_session, press_button, showing, sync, wait_until
 from core.protocols import FailureCode, TrialStatus
 from sessions.store import Store
 
@@ -147,7 +147,7 @@ async def test_resume_an_interrupted_session_from_the_sessions_screen(tmp_path):
         details = str(app.screen.query_one("#session-details").render())
         assert "session 1: towel-test (towel, " in details and f"of {len(before)} trials" in details
         await pilot.press("enter")
-        await wait_until(pilot, lambda: isinstance(app.screen, ConfirmModal), 60, "the take-over question")
+        await wait_until(pilot, lambda: showing(app, ConfirmModal), 60, "the take-over question")
         body = str(app.screen.query_one(".modal-body", Static).render())
         assert "left open by a console that is no longer running" in body and "take_over" not in body
         await press_button(pilot, "#yes")

@@ -21,7 +21,7 @@ from textual.widgets import Button, Checkbox, Input, Label, Select, Static
 
 from console.app import create_app
 from console.components.modals import ConnectionLostModal, ProtectiveStopModal
-from console.testing import press_button, sync, wait_until
+from console.testing import press_button, showing, sync, wait_until
 from core.protocols import FailureCode
 from robot.config import MotionConfig
 from robot.emulator.testing import EmulatorProcess
@@ -68,14 +68,14 @@ async def console_on_the_safety_screen(tmp_path, emu: EmulatorProcess):
         await pilot.pause()
         assert screen.query_one("#grasp", Select).value == "back_collar"
         await pilot.press("ctrl+n")
-        await wait_until(pilot, lambda: type(app.screen).__name__ == "CameraScreen", what="Camera & HSV")
+        await wait_until(pilot, lambda: showing(app, "CameraScreen"), what="Camera & HSV")
         await pilot.press("ctrl+t")  # the replayed frame shows the garment laid flat
         # (the first grab also starts the driver process and connects it: seconds on a loaded machine)
         await wait_until(pilot, lambda: app.controller.calibration.problem() == "", 90, "auto-calibration")
         await pilot.press("ctrl+n")
-        await wait_until(pilot, lambda: type(app.screen).__name__ == "GraspScreen", what="the Grasp step")
+        await wait_until(pilot, lambda: showing(app, "GraspScreen"), what="the Grasp step")
         await pilot.press("ctrl+n")  # --gripper none: the grasp is set by hand, confirmed below
-        await wait_until(pilot, lambda: type(app.screen).__name__ == "SafetyScreen", what="Safety check")
+        await wait_until(pilot, lambda: showing(app, "SafetyScreen"), what="Safety check")
         for cid in ("check-clear", "check-grasp", "check-speed"):
             app.screen.query_one(f"#{cid}", Checkbox).value = True
         yield app, pilot
@@ -92,7 +92,7 @@ async def test_protective_stop_modal_recovers_through_the_driver(tmp_path):
         async with console_on_the_safety_screen(tmp_path, emu) as (app, pilot):
             injector = inject_when_streaming(emu, servo_samples=40)
             await pilot.press("ctrl+g")
-            await wait_until(pilot, lambda: isinstance(app.screen, ProtectiveStopModal)
+            await wait_until(pilot, lambda: showing(app, ProtectiveStopModal)
                              and bool(app.screen.query("#recover")), 60, "the protective-stop modal")
             injector.join(1)
             modal = app.screen
@@ -161,7 +161,7 @@ async def test_lost_connection_modal_says_why_reconnects_and_redoes_the_action(t
             arm = app.controller.backend.executor.arm
             fault(emu, arm)  # while the console sits on the Safety screen
             await pilot.press("ctrl+g")
-            await wait_until(pilot, lambda: isinstance(app.screen, ConnectionLostModal), 60,
+            await wait_until(pilot, lambda: showing(app, ConnectionLostModal), 60,
                              "the connection-lost modal")
             modal = app.screen
             assert app.records[0].failure is FailureCode.CONNECTION_LOST
