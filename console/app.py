@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import logging
 import os
 import threading
@@ -130,6 +131,7 @@ class FlingLabApp(App[int]):
         self.controller.stop()
         if await asyncio.to_thread(self._loop_idle.wait, SHUTDOWN_WAIT_S):
             self.controller.close()
+        gc.unfreeze()  # what settle_heap froze is collected again (at exit: finalised, not leaked)
 
     @property
     def robot_busy(self) -> bool:
@@ -243,6 +245,7 @@ class FlingLabApp(App[int]):
         self.state = SessionState.RUNNING
         self._refresh()
         self._loop_idle.clear()
+        settle_heap()
         self._robot_loop()
 
     @work(thread=True, exclusive=True, group=ROBOT_GROUP, exit_on_error=False, name="robot-loop")
@@ -477,6 +480,21 @@ class FlingLabApp(App[int]):
         else:
             self.dashboard = build_dashboard(self._view, self.records, session.runner.config.space,
                                              title=session.title, state=self.state, message=self._message)
+
+
+def settle_heap() -> None:
+    """Collect, then exempt what is alive now from the cyclic GC, before a run of trials.
+
+    A full collection walks every tracked object: with numba, Textual and a twin loaded that took
+    200-400 ms of the event loop (all threads wait), at random moments while trials stream, and a key
+    pressed meanwhile waited as long.  Frozen, the objects of the console, the backend and the session
+    are skipped by the collections during the run (they only see what the trials allocate); they
+    are thawed and collected at the next run's start, so nothing stays uncollected for longer than a
+    run.  The one full collection here happens as the operator starts or resumes, when the screen is
+    changing anyway."""
+    gc.unfreeze()
+    gc.collect()
+    gc.freeze()
 
 
 def _failure_kind(exc: BaseException) -> str:

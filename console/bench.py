@@ -7,6 +7,10 @@ time from just before ``pilot.press`` to the first repaint of the table showing 
 same process, is the baseline; the ratio says what the streaming robot worker costs the UI.  The arm
 grid (the Learning screen's default view) is measured the same way while trials stream.
 
+``--compare`` sets an earlier run's figures beside these (run both under the same load: the load
+average is part of the figures), and ``meets_target`` says whether both streaming p99s are within
+issue 14's 34 ms.
+
 The run takes about two seconds per press while trials stream: ``pilot.press`` then waits for the
 process to go idle (at most 1 s, twice), which it never does while the twin simulates.  That wait comes
 after the repaint and is not part of the sample.
@@ -15,6 +19,8 @@ after the repaint and is not part of the sample.
 from __future__ import annotations
 
 import asyncio
+import json
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -26,9 +32,16 @@ BENCH_TWIN = {"refine": 0.6}
 BENCH_SESSION = {"stop": {"max_trials": 200, "ei_threshold": 1e-6}}
 
 
+TARGET_P99_MS = 34.0  # issue 14's "Done when": key to repaint p99 while trials stream
+MEASUREMENTS = ("streaming", "streaming_grid", "idle_baseline")
+
+
 def add_arguments(parser) -> None:
     parser.add_argument("--presses", type=int, default=40, help="key presses per measurement (default 40)")
     parser.add_argument("--garment", default="towel-test", help="twin garment")
+    parser.add_argument("--compare", metavar="JSON", default=None,
+                        help="an earlier run's --json output (e.g. of another commit, run under the same "
+                             "load): adds its figures and the ratios of this run's to them")
 
 
 class RepaintClock:
@@ -111,5 +124,24 @@ def _ms(s: dict) -> dict:
 
 
 def run(args) -> dict:
+    load_before = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="flinglab-bench-console-") as tmp:
-        return asyncio.run(_bench(args.presses, args.garment, Path(tmp) / "bench.sqlite"))
+        figures = asyncio.run(_bench(args.presses, args.garment, Path(tmp) / "bench.sqlite"))
+    figures["load_average_1min"] = {"start": load_before[0], "end": os.getloadavg()[0]}
+    figures["target_p99_ms"] = TARGET_P99_MS
+    figures["meets_target"] = all(figures[m]["p99_ms"] <= TARGET_P99_MS for m in MEASUREMENTS[:2])
+    if args.compare:
+        figures["compared"] = compare(json.loads(Path(args.compare).read_text()), figures)
+    return figures
+
+
+def compare(before: dict, after: dict) -> dict:
+    """Per measurement: the earlier run's median and p99, this run's, and this run's over the earlier
+    (below 1: faster now)."""
+    out = {"before_load_average_1min": before.get("load_average_1min")}
+    for m in MEASUREMENTS:
+        if m in before and m in after:
+            b, a = before[m], after[m]
+            out[m] = {"median_ms": [b["median_ms"], a["median_ms"]], "p99_ms": [b["p99_ms"], a["p99_ms"]],
+                      "median_ratio": a["median_ms"] / b["median_ms"], "p99_ratio": a["p99_ms"] / b["p99_ms"]}
+    return out

@@ -2,17 +2,20 @@
 read back from the session's files, shrunk for a half-block view.  The Learning screen shows the last
 trial's (so a wrong measurement is marked invalid or corrected on sight), Review pages through them all.
 
-Reading and shrinking run in a thread worker: a PNG decode and an area resize of a 4K frame take tens of
-milliseconds, which the UI thread must not pay (the half-block widget then only bins a small image).
+Reading, shrinking and drawing run in a thread worker: a PNG decode and an area resize of a 4K frame take
+tens of milliseconds, and drawing the half blocks as many again, which the UI thread must not pay (it only
+shows the strips).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from console.components.halfblock import HalfBlocks, half_blocks
 from core.protocols import TrialRecord, TrialStatus
 
 MAX_WIDTH_PX = 320  # a half-block view of 160 columns; any terminal shows fewer
@@ -23,6 +26,7 @@ class TrialPicture:
     idx: int
     image: np.ndarray | None  # BGR, at most MAX_WIDTH_PX wide; None when nothing was stored
     caption: str
+    drawn: HalfBlocks | None = None  # the image drawn for the box it was read for (off the event loop)
 
 
 def caption(record: TrialRecord) -> str:
@@ -65,10 +69,14 @@ def trial_picture(record: TrialRecord, paths: dict[str, Path], max_width_px: int
     return TrialPicture(record.idx, frame, text)
 
 
-def read_picture(log, record: TrialRecord) -> TrialPicture:
-    """``record``'s picture from a session's log (``sessions.log.SqliteTrialLog``); a file that is gone or
-    unreadable is said where the picture would be."""
+def read_picture(log, record: TrialRecord, box: tuple[int, int] | None = None) -> TrialPicture:
+    """``record``'s picture from a session's log (``sessions.log.SqliteTrialLog``), drawn for a
+    ``HalfBlockImage`` of ``box`` cells if given; a file that is gone or unreadable is said where the
+    picture would be."""
     try:
-        return trial_picture(record, log.image_paths(record.idx))
+        picture = trial_picture(record, log.image_paths(record.idx))
+        if box is not None and picture.image is not None:
+            picture = dataclasses.replace(picture, drawn=half_blocks(picture.image, box))
+        return picture
     except Exception as exc:
         return TrialPicture(record.idx, None, f"{caption(record)} · cannot show its frame: {exc}")

@@ -12,9 +12,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from rich.text import Text
-from textual.widgets import DataTable
 
 from console.components.arm_table import PAPER_EI_THRESHOLD, ArmRow, ei_bar
+from console.components.line_table import LineTable
 from core.params import ParamSpace
 
 MAX_GRID_COLUMNS = 4  # wider than this and 80 columns cannot hold the cells: the table is shown instead
@@ -71,29 +71,39 @@ def grid_layout(space: ParamSpace) -> GridLayout | None:
                       tuple(label(cols_part, c) for c in col_combos), positions)
 
 
-class ArmGrid(DataTable):
-    """All arms at once, two lines per cell: ``★ 62.1±4.0 n3`` and ``EI 1.23% ██┆``."""
+class ArmGrid(LineTable):
+    """All arms at once, two lines per cell: ``★ 62.1±4.0 n3`` and ``EI 1.23% ██┆``; the arrow keys move
+    a cell cursor (``console.components.line_table``: redrawn after every trial without holding up the
+    operator's keys)."""
 
     DEFAULT_CSS = """
-    ArmGrid { height: auto; max-height: 1fr; }
+    ArmGrid { height: auto; width: auto; max-height: 1fr; }
     """
     BAR_CELLS = 5
 
     def __init__(self, *, id: str | None = None, classes: str | None = None):
-        super().__init__(id=id, classes=classes, cursor_type="cell", zebra_stripes=False, header_height=2)
+        super().__init__(cursor="cell", label_columns=1, id=id, classes=classes)
         self._layout: GridLayout | None = None
         self._shown: tuple = ()
+        self._cells: dict[tuple[int, int], Text] = {}  # (row, column) -> the arm's two-line cell
 
     @property
     def layout_shown(self) -> GridLayout | None:
         return self._layout
 
+    @property
+    def cursor_arm(self) -> int | None:
+        """The arm under the cursor (None without a grid)."""
+        if self._layout is None:
+            return None
+        at = {pos: arm for arm, pos in self._layout.positions.items()}
+        return at.get((self.cursor_row, self.cursor_column))
+
     def cell_text(self, arm: int) -> str:
         """The plain text of an arm's cell (for tests and for reading the screen)."""
         if self._layout is None:
             return ""
-        r, c = self._layout.positions[arm]
-        return self.get_cell_at((r, c + 1)).plain
+        return self._cells[self._layout.positions[arm]].plain
 
     def set_arms(self, layout: GridLayout | None, rows: Sequence[ArmRow], best: int | None,
                  threshold: float | None) -> None:
@@ -103,27 +113,16 @@ class ArmGrid(DataTable):
         shown = (layout, tuple(rows), best, threshold)
         if shown == self._shown:
             return
-        self._shown = shown
-        if layout != self._layout:
-            self._layout = layout
-            self.clear(columns=True)
-            if layout is None:
-                return
-            self.add_column(layout.corner, key="rows")
-            for i, label in enumerate(layout.col_labels):
-                self.add_column(label, key=f"c{i}")
+        self._shown, self._layout, self._cells = shown, layout, {}
         if layout is None:
+            self.set_table((), ())
             return
         by_index = {r.index: r for r in rows}
-        at = {pos: arm for arm, pos in layout.positions.items()}
-        self.clear()
-        for ri, row_label in enumerate(layout.row_labels):
-            cells: list[Text] = [Text(row_label, style="bold")]
-            for ci in range(len(layout.col_labels)):
-                arm = at.get((ri, ci))
-                cells.append(_cell(by_index.get(arm), arm is not None and arm == best, threshold,
-                                   self.BAR_CELLS))
-            self.add_row(*cells, height=2, key=f"r{ri}")
+        for arm, pos in layout.positions.items():
+            self._cells[pos] = _cell(by_index.get(arm), arm == best, threshold, self.BAR_CELLS)
+        body = [[Text(label), *(self._cells.get((ri, ci), Text("—")) for ci in range(len(layout.col_labels)))]
+                for ri, label in enumerate(layout.row_labels)]
+        self.set_table([layout.corner, *layout.col_labels], body, row_height=2)
 
 
 def _cell(row: ArmRow | None, best: bool, threshold: float, bar_cells: int) -> Text:

@@ -7,8 +7,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from rich.text import Text
-from textual.widgets import DataTable
 
+from console.components.line_table import LineTable
 from console.components.plots import bar_text
 
 
@@ -22,43 +22,40 @@ class ArmRow:
     ei: float
 
 
-class ArmTable(DataTable):
+class ArmTable(LineTable):
     """One row per arm; ★ marks the best posterior mean; the EI bar is full at twice the threshold, so
-    the threshold sits at its middle (▏ marks it)."""
+    the threshold sits at its middle (▏ marks it).  Redrawn after every trial without holding up the
+    operator's keys (``console.components.line_table``)."""
 
     DEFAULT_CSS = """
     ArmTable { height: 1fr; }
     """
     BAR_CELLS = 12
+    HEADER = (" ", "arm", "cell", "n", "mean", "std", "EI", "EI vs threshold")
 
     def __init__(self, *, id: str | None = None, classes: str | None = None):
-        super().__init__(id=id, classes=classes, cursor_type="row", zebra_stripes=True)
-        self._rows: tuple[ArmRow, ...] = ()
+        super().__init__(cursor="row", zebra=True, id=id, classes=classes)
+        self._rows_shown: tuple[ArmRow, ...] = ()
         self._best: int | None = None
 
     def on_mount(self) -> None:
-        self.add_columns(" ", "arm", "cell", "n", "mean", "std", "EI", "EI vs threshold")
+        self.set_table(self.HEADER, ())
 
     @property
     def rows_shown(self) -> tuple[ArmRow, ...]:
-        return self._rows
+        return self._rows_shown
 
     def set_arms(self, rows: Sequence[ArmRow], best: int | None, threshold: float | None) -> None:
         """``threshold`` None (no EI stop): the bars are drawn against the paper's 1.5 % for scale."""
         threshold = PAPER_EI_THRESHOLD if threshold is None else threshold
         rows = tuple(rows)
-        if rows == self._rows and best == self._best:
+        if rows == self._rows_shown and best == self._best:
             return
-        self._rows, self._best = rows, best
-        self.clear()
-        for r in rows:
-            self.add_row(
-                Text("★", style="bold yellow") if r.index == best else "",
-                str(r.index), r.label, str(r.n),
-                f"{r.mean * 100:5.1f}%", f"{r.std * 100:5.1f}%", f"{r.ei * 100:5.2f}%",
-                ei_bar(r.ei, threshold, self.BAR_CELLS),
-                key=str(r.index),
-            )
+        self._rows_shown, self._best = rows, best
+        self.set_table(self.HEADER, [
+            (Text("★", style="bold yellow") if r.index == best else "", str(r.index), r.label, str(r.n),
+             f"{r.mean * 100:5.1f}%", f"{r.std * 100:5.1f}%", f"{r.ei * 100:5.2f}%",
+             ei_bar(r.ei, threshold, self.BAR_CELLS)) for r in rows])
 
 
 PAPER_EI_THRESHOLD = 0.015

@@ -5,6 +5,8 @@ deterministically (snapshot tests), which the terminal-probing renderers cannot 
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from rich.color import Color
 from rich.segment import Segment
@@ -42,6 +44,19 @@ def downsample_rgb(frame_bgr: np.ndarray, cols: int, rows: int) -> np.ndarray:
     return np.clip(total / np.maximum(area, 1), 0, 255).astype(np.uint8)
 
 
+@dataclass(frozen=True)
+class HalfBlocks:
+    """A frame drawn as half blocks for a box of ``box`` (columns, rows): plain data, so a thread
+    worker can build it and the event loop only shows it (40 x 20 cells take 10-40 ms to build)."""
+
+    box: tuple[int, int]
+    strips: list[Strip]
+
+
+def half_blocks(frame_bgr: np.ndarray, box: tuple[int, int]) -> HalfBlocks:
+    return HalfBlocks(box, half_block_strips(downsample_rgb(frame_bgr, *fit_cells(frame_bgr.shape[:2], box))))
+
+
 class HalfBlockImage(Widget):
     """Shows a BGR uint8 frame (or a 0/255 mask) as half blocks, scaled to the widget's size."""
 
@@ -52,12 +67,17 @@ class HalfBlockImage(Widget):
     def __init__(self, *, name: str | None = None, id: str | None = None, classes: str | None = None):
         super().__init__(name=name, id=id, classes=classes)
         self._frame: np.ndarray | None = None
-        self._pixels: np.ndarray | None = None  # cached (2*rows, cols, 3) RGB for the current size
-        self._pixels_size: tuple[int, int] | None = None
+        self._drawn: HalfBlocks | None = None  # the frame drawn for the widget's size (or the last size)
 
-    def set_frame(self, frame: np.ndarray | None) -> None:
-        self._frame = frame
-        self._pixels = None
+    @property
+    def box(self) -> tuple[int, int]:
+        """The size a frame is drawn for (read it on the event loop, to build ``half_blocks`` elsewhere)."""
+        return self.size.width, self.size.height
+
+    def set_frame(self, frame: np.ndarray | None, drawn: HalfBlocks | None = None) -> None:
+        """Show ``frame``; ``drawn`` is it already drawn by :func:`half_blocks` (used if the widget still
+        has the size it was drawn for)."""
+        self._frame, self._drawn = frame, drawn
         self.refresh()
 
     @property
@@ -69,27 +89,30 @@ class HalfBlockImage(Widget):
             return 1
         return fit_cells(self._frame.shape[:2], (width, viewport.height))[1]
 
-    def _cells(self) -> np.ndarray | None:
-        if self._frame is None:
-            return None
-        size = fit_cells(self._frame.shape[:2], (self.size.width, self.size.height))
-        if self._pixels is None or self._pixels_size != size:
-            self._pixels = downsample_rgb(self._frame, *size)
-            self._pixels_size = size
-        return self._pixels
-
     def render_line(self, y: int) -> Strip:
-        px = self._cells()
-        if px is None:
+        if self._frame is None:
             return Strip([Segment("(no frame)")]) if y == 0 else Strip.blank(self.size.width)
-        rows = px.shape[0] // 2
-        if y >= rows:
-            return Strip.blank(self.size.width)
-        top, bottom = px[2 * y], px[2 * y + 1]
-        return Strip([
-            Segment("▀", Style.from_color(_rgb(t), _rgb(b))) for t, b in zip(top, bottom, strict=True)
-        ])
+        if self._drawn is None or self._drawn.box != self.box:  # once per frame and size
+            self._drawn = half_blocks(self._frame, self.box)
+        strips = self._drawn.strips
+        return strips[y] if y < len(strips) else Strip.blank(self.size.width)
 
 
-def _rgb(p: np.ndarray) -> Color:
-    return Color.from_rgb(int(p[0]), int(p[1]), int(p[2]))
+def half_block_strips(pixels_rgb: np.ndarray) -> list[Strip]:
+    """One strip per pair of pixel rows of ``(2*rows, cols, 3)`` RGB: ▀ in the top pixel's colour on
+    the bottom pixel's; neighbouring cells of the same colours share a segment."""
+    strips = []
+    for top, bottom in zip(pixels_rgb[0::2].tolist(), pixels_rgb[1::2].tolist(), strict=True):
+        segments, run, last = [], 0, None
+        for t, b in zip(top, bottom, strict=True):
+            if (t, b) != last:
+                if run:
+                    segments.append(Segment("▀" * run, Style.from_color(Color.from_rgb(*last[0]),
+                                                                         Color.from_rgb(*last[1]))))
+                last, run = (t, b), 0
+            run += 1
+        if run:
+            segments.append(Segment("▀" * run, Style.from_color(Color.from_rgb(*last[0]),
+                                                                 Color.from_rgb(*last[1]))))
+        strips.append(Strip(segments, len(top)))
+    return strips

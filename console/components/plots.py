@@ -9,7 +9,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from rich.segment import Segment
 from rich.text import Text
+from textual.strip import Strip
 from textual.widget import Widget
 
 _EIGHTHS = " ▁▂▃▄▅▆▇█"
@@ -44,19 +46,26 @@ def history_lines(points: Sequence[PlotPoint], width: int, height: int, y_max: f
         level_lo = y_max * (height - row - 1) / height
         label = f"{level_hi * 100:3.0f}%" if row in (0, height // 2) else "    "
         line = Text(label + "│", style="dim")
+        run, run_style = [], ""
         for p in shown:
             if p.coverage is None or not p.counts:
-                ch = "×" if row == height - 1 else " "
-                line.append(ch, style="red")
-                continue
-            c = min(p.coverage, y_max)
-            if c >= level_hi:
-                ch = "█"
-            elif c <= level_lo:
-                ch = " "
+                ch, style = ("×" if row == height - 1 else " "), "red"
             else:
-                ch = _EIGHTHS[round((c - level_lo) / (level_hi - level_lo) * 8)]
-            line.append(ch, style=PHASE_STYLE.get(p.phase, "white"))
+                c = min(p.coverage, y_max)
+                if c >= level_hi:
+                    ch = "█"
+                elif c <= level_lo:
+                    ch = " "
+                else:
+                    ch = _EIGHTHS[round((c - level_lo) / (level_hi - level_lo) * 8)]
+                style = PHASE_STYLE.get(p.phase, "white")
+            if style != run_style and run:  # one span per run of a colour, not per trial
+                line.append("".join(run), style=run_style)
+                run = []
+            run.append(ch)
+            run_style = style
+        if run:
+            line.append("".join(run), style=run_style)
         lines.append(line)
     axis = Text("  0%└" + "─" * len(shown), style="dim")
     lines.append(axis)
@@ -64,7 +73,9 @@ def history_lines(points: Sequence[PlotPoint], width: int, height: int, y_max: f
 
 
 class CoveragePlot(Widget):
-    """Coverage of every trial so far (failed or invalid trials drawn as a red ×)."""
+    """Coverage of every trial so far (failed or invalid trials drawn as a red ×).  Drawn with the line
+    API from strips kept until the points or the size change: the plot changes once per trial, but
+    the screen around it is redrawn more often."""
 
     DEFAULT_CSS = """
     CoveragePlot { height: 8; }
@@ -72,18 +83,36 @@ class CoveragePlot(Widget):
 
     def __init__(self, *, id: str | None = None, classes: str | None = None):
         super().__init__(id=id, classes=classes)
-        self._points: list[PlotPoint] = []
+        self._points: tuple[PlotPoint, ...] = ()
+        self._strips: list[Strip] = []
+        self._strips_key: tuple = ()
 
     @property
     def points(self) -> list[PlotPoint]:
         return list(self._points)
 
     def set_points(self, points: Sequence[PlotPoint]) -> None:
-        self._points = list(points)
-        self.refresh()
+        points = tuple(points)
+        if points != self._points:
+            self._points = points
+            self.refresh()
 
-    def render(self) -> Text:
-        if not self._points:
-            return Text("no trials yet", style="dim")
-        height = max(2, self.size.height - 1)
-        return Text("\n").join(history_lines(self._points, self.size.width, height))
+    def notify_style_update(self) -> None:
+        super().notify_style_update()
+        self._strips_key = ()
+
+    def render_line(self, y: int) -> Strip:
+        width, height = self.size
+        base = self.rich_style
+        key = (self._points, width, height, base)
+        if key != self._strips_key:
+            if self._points:
+                lines = history_lines(self._points, width, max(2, height - 1))
+            else:
+                lines = [Text("no trials yet", style="dim")]
+            console = self.app.console
+            self._strips = [Strip(Segment.apply_style(line.render(console, end=""), base)) for line in lines]
+            self._strips_key = key
+        if y >= len(self._strips):
+            return Strip.blank(width, base)
+        return self._strips[y].crop_extend(0, width, base)

@@ -26,6 +26,8 @@ class TitleBar(Horizontal):
         yield Label(STOP_HINT, classes="stop-hint")
 
     def update(self, title: str) -> None:
+        if title == self._title:  # unchanged: no relayout (the screens set it on every dashboard)
+            return
         self._title = title
         for label in self.query(".title-text").results(Label):
             label.update(title)

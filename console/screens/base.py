@@ -7,6 +7,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, cast
 
 from textual.screen import Screen
+from textual.widgets import Static
 
 if TYPE_CHECKING:
     from console.app import FlingLabApp
@@ -22,3 +23,9 @@ class ConsoleScreen(Screen):
     def controller(self) -> Controller:
         return self.lab.controller
 
+
+
+def show_text(widget: Static, text: str) -> None:
+    """Update ``widget`` only when its text changes: every update lays the screen out again."""
+    if widget.content != text:
+        widget.update(text)

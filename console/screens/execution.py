@@ -11,7 +11,7 @@ from textual.widgets import DataTable, Footer, Static
 
 from console.components.plots import CoveragePlot, PlotPoint
 from console.components.title import TitleBar
-from console.screens.base import ConsoleScreen
+from console.screens.base import ConsoleScreen, show_text
 from console.viewmodel import Dashboard
 
 
@@ -38,7 +38,7 @@ class ExecutionScreen(ConsoleScreen):
 
     def _show_dashboard(self, d: Dashboard) -> None:
         self.query_one("#execution-title", TitleBar).update(f"Execution · {d.title}")
-        self.query_one("#execution-status", Static).update(d.execution_text())
+        show_text(self.query_one("#execution-status", Static), d.execution_text())
         key = (tuple(d.best_action), tuple(d.execution_coverages))
         if key == self._shown:
             return

@@ -22,7 +22,7 @@ from console.components.plots import CoveragePlot
 from console.components.title import TitleBar
 from console.messages import AbortSession, CorrectLastCoverage, MarkLastInvalid, PictureReady, TogglePause
 from console.pictures import read_picture
-from console.screens.base import ConsoleScreen
+from console.screens.base import ConsoleScreen, show_text
 from console.viewmodel import Dashboard, EventLog, SessionState
 from core.protocols import TrialRecord, TrialStatus
 
@@ -69,8 +69,9 @@ class LearningScreen(ConsoleScreen):
 
     # -- what the App publishes -------------------------------------------------------------------
     def _show_dashboard(self, d: Dashboard) -> None:
+        # only what changed: a Static's update relays the screen out, which costs the operator's keys
         self.query_one("#learning-title", TitleBar).update(f"Learning · {d.title}")
-        self.query_one("#learning-status", Static).update(d.status_text())
+        show_text(self.query_one("#learning-status", Static), d.status_text())
         bar = self.query_one("#cem-progress", ProgressBar)
         bar.update(total=max(1, d.cem_total), progress=d.cem_done)
         bar.display = d.cem_total > 0
@@ -98,17 +99,17 @@ class LearningScreen(ConsoleScreen):
         if key == self._picture_key or time.monotonic() - self._picture_at < PICTURE_PERIOD_S:
             return
         self._picture_key, self._picture_busy, self._picture_at = key, True, time.monotonic()
-        self._read_picture(last)
+        self._read_picture(last, self.query_one("#last-frame", HalfBlockImage).box)
 
     @work(thread=True, exclusive=True, group="pictures", exit_on_error=False)
-    def _read_picture(self, record: TrialRecord) -> None:
-        self.post_message(PictureReady(read_picture(self.controller.session.log, record)))
+    def _read_picture(self, record: TrialRecord, box: tuple[int, int]) -> None:
+        self.post_message(PictureReady(read_picture(self.controller.session.log, record, box)))
 
     @on(PictureReady)
     def _show_picture(self, message: PictureReady) -> None:
         self._picture_busy = False
-        self.query_one("#last-caption", Label).update(message.picture.caption)
-        self.query_one("#last-frame", HalfBlockImage).set_frame(message.picture.image)
+        show_text(self.query_one("#last-caption", Label), message.picture.caption)
+        self.query_one("#last-frame", HalfBlockImage).set_frame(message.picture.image, message.picture.drawn)
 
     # -- operator actions -----------------------------------------------------------------------
     def action_toggle_arms(self) -> None:

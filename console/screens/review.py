@@ -21,7 +21,7 @@ from console.components.plots import CoveragePlot
 from console.components.title import TitleBar
 from console.messages import EvaluateSession, PictureReady
 from console.pictures import read_picture
-from console.screens.base import ConsoleScreen
+from console.screens.base import ConsoleScreen, show_text
 from console.viewmodel import Dashboard
 from core.protocols import TrialRecord
 
@@ -75,9 +75,9 @@ class ReviewScreen(ConsoleScreen):
 
     def _show_dashboard(self, d: Dashboard) -> None:
         self.query_one("#review-title", TitleBar).update(f"Review · {d.title}")
-        self.query_one("#review-summary", Static).update(d.summary_text())
-        self.query_one("#review-settings", Static).update(d.settings_text())
-        self.query_one("#review-table1", Static).update(d.table1_text())
+        show_text(self.query_one("#review-summary", Static), d.summary_text())
+        show_text(self.query_one("#review-settings", Static), d.settings_text())
+        show_text(self.query_one("#review-table1", Static), d.table1_text())
         self.query_one("#review-arms-view", ArmsView).show(d)
         self.query_one("#review-plot", CoveragePlot).set_points(d.points)
         self._show_trials()
@@ -133,18 +133,18 @@ class ReviewScreen(ConsoleScreen):
             return
         self._wanted = record.idx
         self.query_one("#trial-caption", Label).update(f"trial {record.idx}: reading its frame…")
-        self._read_picture(record)
+        self._read_picture(record, self.query_one("#trial-frame", HalfBlockImage).box)
 
     @work(thread=True, exclusive=True, group="pictures", exit_on_error=False)
-    def _read_picture(self, record: TrialRecord) -> None:
-        self.post_message(PictureReady(read_picture(self.controller.session.log, record)))
+    def _read_picture(self, record: TrialRecord, box: tuple[int, int]) -> None:
+        self.post_message(PictureReady(read_picture(self.controller.session.log, record, box)))
 
     @on(PictureReady)
     def _show_picture(self, message: PictureReady) -> None:
         if message.picture.idx != self._wanted:
             return  # paged on meanwhile: that trial's picture is on its way
         self.query_one("#trial-caption", Label).update(message.picture.caption)
-        self.query_one("#trial-frame", HalfBlockImage).set_frame(message.picture.image)
+        self.query_one("#trial-frame", HalfBlockImage).set_frame(message.picture.image, message.picture.drawn)
 
     @on(Button.Pressed, "#evaluate")
     def action_evaluate(self) -> None:
