@@ -6,10 +6,12 @@ the default) or "none" (the operator sets and confirms the grasp by hand); on th
 (``robot.sim.gripper``, the default) or "none".  The executor verifies the grasp around every cycle
 with whichever it is (``robot.executor``).
 
-The twin: ``robot.sim.world.TwinWorld`` (cloth physics + simulated arm) driven by the same
-``robot.executor.ArmFlingExecutor`` (plan -> safety check -> arm) as the real robot, and measured by the
-same vision code as a real camera: ``robot.sim.camera.OverheadCamera`` renders the scene, wrapped in
-``vision.camera.CallableSource`` (vision may not import robot), into ``vision.coverage.CameraCoverageSensor``.
+The twin: ``robot.sim.rig.TwinRig`` (built once there for the console and the studies):
+``robot.sim.world.TwinWorld`` (cloth physics + simulated arm) driven by ``TwinFlingExecutor``, the same
+``robot.executor.ArmFlingExecutor`` (plan -> safety check -> arm) as the real robot's plus the runner's
+trial seeds, and measured by the same vision code as a real camera: ``robot.sim.camera.OverheadCamera``
+renders the scene, wrapped here in ``vision.camera.CallableSource`` (vision may not import robot), into
+``vision.coverage.CameraCoverageSensor``.
 Nothing here computes coverage; it comes from the rendered frame.
 """
 
@@ -165,11 +167,9 @@ def open_camera(spec: str):
 
 
 def build_twin(options: BackendOptions, garment: str, seed: int) -> Backend:
-    from dataclasses import replace
-
-    from robot.sim.camera import CameraConfig, OverheadCamera, TableMarker
     from robot.sim.garments import get_garment
-    from robot.sim.world import TwinConfig, TwinFlingExecutor, TwinWorld
+    from robot.sim.rig import TwinRig
+    from robot.sim.world import TwinConfig
     from vision.camera import CallableSource
     from vision.table import TableRegion
 
@@ -179,44 +179,30 @@ def build_twin(options: BackendOptions, garment: str, seed: int) -> Backend:
         raise BackendError(f"garment {garment!r} is not in the twin's library: {exc}") from exc
     sim_config = TwinConfig(**options.twin_overrides)
 
-    worlds: list[TwinWorld] = []
+    rigs: list[TwinRig] = []  # the one rig (shared with the studies), on _motion_stack's limits
 
     def make_arm(config, checker):
-        worlds.append(TwinWorld(spec, seed, config, sim_config, limits=checker.limits))
-        return worlds[0].arm  # the SimArm: the same Arm interface as the UR5 driver
+        rigs.append(TwinRig.build(spec, seed, sim_config, config, checker))
+        return rigs[0].world.arm  # the SimArm: the same Arm interface as the UR5 driver
 
     def make_gripper(arm):
         from robot.sim.gripper import TwinGripper
 
-        return TwinGripper(worlds[0]) if options.gripper_kind == "twin" else _manual_gripper()
+        return TwinGripper(rigs[0].world) if options.gripper_kind == "twin" else _manual_gripper()
 
     # The twin's executor takes the runner's trial seeds (core.protocols.SeededExecutor): each cycle's
     # garment state and frame noise come from its seed, so a resumed session redoes the same trials.
     _, gripper, executor, limits_text = _motion_stack(
-        make_arm, make_gripper,
-        lambda arm, config, checker, grip: TwinFlingExecutor(worlds[0], checker, grip))
-    world = worlds[0]
-    camera = OverheadCamera(CameraConfig(markers=tuple(TableMarker(i, xy)
-                                                       for i, xy in enumerate(TWIN_CORNER_MARKERS_M))))
-    camera.prepare()
-    rng = np.random.default_rng(seed + 1)  # the calibration frames'
-    if options.camera in (None, "twin"):
-        source = CallableSource(lambda: camera.render(world.scene(), world.frame_rng),
-                                name="twin overhead camera")
-    else:
-        source = open_camera(options.camera)
-
-    def flat_frame() -> np.ndarray:
-        scene = world.scene()
-        return camera.render(replace(scene, vertices_m=world.flat_state(), occluders=()), rng)
-
-    def table_region(frame_size: tuple[int, int]):
-        return TableRegion(camera.table_to_pixel(TWIN_TABLE_BOX_M), frame_size)
-
+        make_arm, make_gripper, lambda arm, config, checker, grip: rigs[0].executor(grip))
+    rig = rigs[0]
+    twin_camera = options.camera in (None, "twin")
+    source = (CallableSource(rig.frame, name="twin overhead camera") if twin_camera
+              else open_camera(options.camera))
     return Backend(
         kind="twin", label=options.label, executor=executor, source=source,
-        make_sensor=_sensor_factory(source), default_region=table_region,
-        flat_frame=flat_frame if options.camera in (None, "twin") else None, recover=None,
+        make_sensor=_sensor_factory(source),
+        default_region=lambda frame_size: TableRegion(rig.table_corners_px(), frame_size),
+        flat_frame=rig.flat_frame if twin_camera else None, recover=None,
         limits_text=limits_text, closers=[source.close], gripper=gripper,
     )
 

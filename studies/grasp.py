@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from core.params import ParamSpace
-from robot.sim.garments import TSHIRT_GRASP_STUDY
+from core.vocabulary import TSHIRT_GRASP_STUDY
 from studies import paper
 from studies.driver import Results, StudyContext
 from studies.protocol import fixed_mab
@@ -33,7 +33,7 @@ def _key(grasp: str, seed: int) -> str:
 def _specs(ctx: StudyContext) -> list[RunSpec]:
     space = ParamSpace.paper()
     return [RunSpec(NAME, _key(g, s), GARMENT, fixed_mab(space, ctx.preset.grasp_trials, s).to_dict(),
-                    grasp=g, end="learning", twin=ctx.twin, labels={"grasp": g})
+                    grasp=g, twin=ctx.twin, labels={"grasp": g})
             for g in TSHIRT_GRASP_STUDY for s in range(ctx.seeds)]
 
 

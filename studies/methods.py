@@ -15,7 +15,6 @@ from studies.stats import welch_p
 NAME = "methods"
 TITLE = "Learning methods on one T-shirt (paper Fig. 4)"
 PAPER_REF = "Fig. 4 and section 'Comparison of Learning Methods'"
-GARMENT = "tshirt-test"
 REFERENCE = "MAB+CEM"
 RIVALS = ("CEM (3 repeats)", "BO (3 repeats)", "Random")  # the claim names these three
 
@@ -27,9 +26,9 @@ def _key(method: str, seed: int, dims: int = 7) -> str:
 def specs(ctx: StudyContext, study: str, methods, dims: int) -> list[RunSpec]:
     p = ctx.preset
     space = ParamSpace.paper(dims)
-    return [RunSpec(study, _key(m, s, dims), GARMENT,
+    return [RunSpec(study, _key(m, s, dims), p.method_garment,
                     method_config(m, space, p.budget, p.mab_trials, p.cem(p.cem_iterations), s).to_dict(),
-                    end="learning", twin=ctx.twin, labels={"method": m, "dims": dims})
+                    twin=ctx.twin, labels={"method": m, "dims": dims})
             for m in methods for s in range(ctx.seeds)]
 
 
@@ -43,7 +42,8 @@ def estimate(ctx: StudyContext) -> int:
 
 def setup_lines(ctx: StudyContext) -> list[str]:
     p = ctx.preset
-    return [f"{ctx.describe()}; twin garment {GARMENT} (back collar), twin settings {ctx.twin or 'default'}",
+    return [f"{ctx.describe()}; twin garment {p.method_garment} (default grasp), twin settings "
+            f"{ctx.twin or 'default'}",
             f"budget {p.budget} trials per method (paper {paper.METHOD_BUDGET}); MAB+CEM: {p.mab_trials} MAB "
             f"trials (EI stop off) + {p.cem_iterations} CEM iterations of {p.cem_samples} x 3 (paper "
             f"{paper.MAB_CEM_SPLIT[0]} + {paper.MAB_CEM_SPLIT[1]})",

@@ -24,7 +24,6 @@ TABLE1 = {
     "longsleeve": {"uninformed": (48, 57, 5, 60, 5, 0.060), "all": (37, 54, 6, 61, 5, 4e-4),
                    "category": (14, 57, 4, 60, 4, 0.018)},
 }
-PRIOR_KINDS = ("uninformed", "all", "category")
 PRIOR_LABELS = {"uninformed": "Uninf.", "all": "All", "category": "Cat."}
 # Abstract and Table 1: the Category prior needs 57-87 % fewer MAB trials than the uninformed one.
 CATEGORY_REDUCTION_PCT = (57, 87)

@@ -1,23 +1,26 @@
 """Study ``priors`` (paper Table 1 and Fig. 6, sections "Adapting to New Garments" and "Training and
 Testing Across Different Garments").
 
-Stage 1, training: each training garment (``<category>-train-i``) runs the training protocol (MAB, a
-fixed number of trials, no CEM).  Fig. 6 is the per-category arm means +- std across garments.
+Stage 1, training: each training garment (``<category>-train-i``) runs the training protocol
+(``SessionConfig.training``: MAB only, a fixed number of trials, EI stop off, no CEM).  Fig. 6 is the
+per-category arm means +- std across garments.
 Stage 2, tests: each category's test garment under the Uninformed, All-Garment and Category priors —
 built from *this study's* training sessions only (``sessions.priors.prior_for(session_ids=...)``), so
-other sessions in the store never leak in — runs MAB to EI < 1.5 % (or the cap), then the MAB-best
-action and the MAB+CEM action are each flung N times (``studies.protocol.evaluation_configs``), and
-Welch's t-test compares the two.  Repeated over seeds."""
+other sessions in the store never leak in — runs one session per seed: MAB to EI < 1.5 % (or the cap),
+then CEM in the chosen cell; the session then evaluates the MAB-best and the final (MAB+CEM) actions N
+times each (``SessionRunner.start_evaluation``, as ``flinglab evaluate`` does), and Welch's t-test
+compares the two (``core.evaluation.welch``).  Seeds are pooled: the MAB trial counts are averaged, the
+evaluation flings of all seeds form each column."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from core.params import ParamSpace
-from core.protocols import Phase
+from core.vocabulary import PRIOR_KINDS
 from studies import paper
 from studies.driver import Results, StudyContext
-from studies.protocol import evaluation_configs, training_config
+from studies.protocol import TABLE1_EVALUATION, table1_config, training_config
 from studies.report import Claim, Plot, StudyReport, Table
 from studies.spec import RunSpec
 from studies.stats import mean_std, welch_p
@@ -25,22 +28,22 @@ from studies.stats import mean_std, welch_p
 NAME = "priors"
 TITLE = "Priors from training garments (paper Table 1, Fig. 6)"
 PAPER_REF = "Table 1, Fig. 6 and section 'Training and Testing Across Different Garments'"
-ACTIONS = ("MAB", "+CEM")
+MAB_BEST, FINAL = TABLE1_EVALUATION  # Table 1's "MAB" and "+CEM" columns
 
 
 def _train_key(category: str, i: int) -> str:
     return f"train/{category}-train-{i}"
 
 
-def _test_key(category: str, prior: str, action: str, seed: int) -> str:
-    return f"test/{category}/{prior}/{action}/seed-{seed}"
+def _test_key(category: str, prior: str, seed: int) -> str:
+    return f"test/{category}/{prior}/seed-{seed}"
 
 
 def _train_specs(ctx: StudyContext) -> list[RunSpec]:
     p = ctx.preset
     space = ParamSpace.paper()
     return [RunSpec(NAME, _train_key(c, i), f"{c}-train-{i}",
-                    training_config(space, p.train_trials, i).to_dict(), end="learning", twin=ctx.twin,
+                    training_config(space, p.train_trials, i).to_dict(), twin=ctx.twin,
                     labels={"category": c})
             for c in p.categories for i in range(1, p.train_garments + 1)]
 
@@ -54,15 +57,15 @@ def _test_specs(ctx: StudyContext, results: Results) -> list[RunSpec]:
     cem = p.cem(p.test_cem_iterations)
     out = []
     for c in p.categories:
-        for kind in paper.PRIOR_KINDS:
+        for kind in PRIOR_KINDS:
             prior = prior_for(results.store, space.n_arms, kind, c if kind == "category" else None,
                               session_ids=train_ids)
-            for s in range(ctx.seeds):
-                configs = evaluation_configs(space, None if kind == "uninformed" else prior, p.test_mab_cap,
-                                             cem, p.test_cem_repeats, p.evaluations, s)
-                out += [RunSpec(NAME, _test_key(c, kind, a, s), f"{c}-test", configs[a].to_dict(),
-                                twin=ctx.twin, labels={"category": c, "prior": kind, "action": a})
-                        for a in ACTIONS]
+            out += [RunSpec(NAME, _test_key(c, kind, s), f"{c}-test",
+                            table1_config(space, None if kind == "uninformed" else prior, p.test_mab_cap, cem,
+                                          p.test_cem_repeats, s).to_dict(),
+                            evaluate=TABLE1_EVALUATION, evaluations=p.evaluations, twin=ctx.twin,
+                            labels={"category": c, "prior": kind})
+                    for s in range(ctx.seeds)]
     return out
 
 
@@ -74,8 +77,8 @@ def estimate(ctx: StudyContext) -> int:
     p = ctx.preset
     train = sum(s.expected_trials() for s in _train_specs(ctx))
     cem_trials = p.test_cem_iterations * p.cem_samples * p.test_cem_repeats
-    per_seed = (p.test_mab_cap + p.evaluations) * 2 + cem_trials
-    return train + len(p.categories) * len(paper.PRIOR_KINDS) * ctx.seeds * per_seed
+    per_seed = p.test_mab_cap + cem_trials + len(TABLE1_EVALUATION) * p.evaluations
+    return train + len(p.categories) * len(PRIOR_KINDS) * ctx.seeds * per_seed
 
 
 def _fig6(ctx: StudyContext, results: Results) -> tuple[Table, Plot]:
@@ -120,47 +123,40 @@ def _fig6(ctx: StudyContext, results: Results) -> tuple[Table, Plot]:
 def analyse(ctx: StudyContext, results: Results) -> StudyReport:
     p = ctx.preset
     fig6_table, fig6_plot = _fig6(ctx, results)
-    rows, trials, evals, replay = [], {}, {}, [0, 0]
+    rows, trials, evals = [], {}, {}
     for c in p.categories:
-        for kind in paper.PRIOR_KINDS:
-            n_mab, at_cap, cov = [], 0, {a: [] for a in ACTIONS}
+        for kind in PRIOR_KINDS:
+            n_mab, at_cap, cov = [], 0, {a: [] for a in TABLE1_EVALUATION}
             for s in range(ctx.seeds):
-                runs = {a: results[_test_key(c, kind, a, s)] for a in ACTIONS}
-                mab_phase = {a: runs[a].coverages(Phase.MAB) for a in ACTIONS}
-                replay[0] += mab_phase["MAB"] == mab_phase["+CEM"]
-                replay[1] += 1
-                n_mab.append(len(mab_phase["MAB"]))
-                at_cap += len(mab_phase["MAB"]) >= p.test_mab_cap
-                for a in ACTIONS:
-                    cov[a] += runs[a].coverages(Phase.EXECUTION)
-            (m1, s1), (m2, s2) = mean_std(cov["MAB"]), mean_std(cov["+CEM"])
+                plan = results[_test_key(c, kind, s)].plan
+                n_mab.append(plan.bandit.n_trials)
+                at_cap += plan.bandit.n_trials >= p.test_mab_cap
+                for a in TABLE1_EVALUATION:
+                    cov[a] += plan.evaluation.coverages[a]
+            (m1, s1), (m2, s2) = mean_std(cov[MAB_BEST]), mean_std(cov[FINAL])
             pt = paper.TABLE1[c][kind]
             trials[c, kind] = float(np.mean(n_mab))
-            evals[c, kind] = (cov["MAB"], cov["+CEM"])
+            evals[c, kind] = (cov[MAB_BEST], cov[FINAL])
             rows.append((c, paper.PRIOR_LABELS[kind], trials[c, kind], f"{at_cap}/{ctx.seeds}", pt[0], m1, s1,
-                         m2, s2,
-                         welch_p(cov["MAB"], cov["+CEM"]), pt[1] / 100, pt[3] / 100, pt[5]))
+                         m2, s2, welch_p(cov[FINAL], cov[MAB_BEST]), pt[1] / 100, pt[3] / 100, pt[5]))
     table1 = Table("Test garments: MAB trials to EI < 1.5 % and the evaluated actions",
                    ("category", "prior", "# MAB (twin)", "at cap", "# MAB (paper)", "MAB mean", "MAB std",
                     "+CEM mean", "+CEM std", "p (twin)", "MAB (paper)", "+CEM (paper)", "p (paper)"), rows,
                    (None, None, ".1f", None, "d", ".1%", ".1%", ".1%", ".1%", ".3g", ".0%", ".0%", ".3g"),
                    csv_name="table1",
                    note=f"Twin: MAB trials averaged over {ctx.seeds} seed(s) (at cap: seeds whose MAB hit "
-                        f"the cap of {p.test_mab_cap} before EI < 1.5 %: their count is a lower bound), each "
-                        "action flung "
-                        f"{p.evaluations} times per seed (paper: 20 repetitions, 20 flings); p: Welch's "
-                        "t-test, MAB-best against MAB+CEM flings.")
+                        f"the cap of {p.test_mab_cap} before EI < 1.5 %: their count is a lower bound); each "
+                        f"session's MAB-best and final actions flung {p.evaluations} times each, interleaved "
+                        "(evaluation trials), the flings of all seeds pooled (paper: 20 repetitions, 20 "
+                        "flings); p: Welch's t-test, MAB+CEM against MAB-best flings, two-sided.")
     report = StudyReport(NAME, TITLE, PAPER_REF, [
         f"{ctx.describe()}; categories: {', '.join(p.categories)}",
         f"training: {p.train_garments} garment(s) per category (paper 5) x {p.train_trials} MAB trials "
-        "(paper 50), no CEM",
-        f"tests: MAB to EI < 1.5 % capped at {p.test_mab_cap} (paper 50), CEM {p.test_cem_iterations} "
-        f"iteration(s) x {p.cem_samples} samples x {p.test_cem_repeats} repeat(s) (paper 2 x 5 x 3), "
-        f"{p.evaluations} evaluation flings per action (paper 20)",
-        "evaluations through today's runner API (the runner's own evaluation runs are not in yet): the "
-        "MAB-best action in a `mab` session and the MAB+CEM action in a `mab+cem` session, same seed and "
-        "prior; "
-        f"their MAB phases were identical trial for trial in {replay[0]} of {replay[1]} pairs"])
+        "(paper 50): the training protocol (MAB only, EI stop off, no CEM)",
+        f"tests: one session per category, prior and seed: MAB to EI < 1.5 % capped at {p.test_mab_cap} "
+        f"(paper 50), CEM {p.test_cem_iterations} iteration(s) x {p.cem_samples} samples x "
+        f"{p.test_cem_repeats} repeat(s) (paper 2 x 5 x 3), then {p.evaluations} evaluation flings of "
+        "each of its MAB-best and final actions (paper 20)"])
     report.sections.append(("Training (Fig. 6)", [fig6_plot, fig6_table]))
     report.sections.append(("Test garments (Table 1)", [table1]))
     report.claims += _claims(ctx, trials, evals)
@@ -176,18 +172,22 @@ def _claims(ctx: StudyContext, trials: dict, evals: dict) -> list[Claim]:
     capped = [c for c in cats if trials[c, "uninformed"] >= ctx.preset.test_mab_cap]
     note = (f"; the uninformed MAB hit the cap of {ctx.preset.test_mab_cap} in {', '.join(capped)}: "
             "there the reduction is a lower bound") if capped else ""
+    # Both priors at the cap in every seed: that category cannot tell them apart (undecided, not "no").
+    both = {c for c in capped if trials[c, "category"] >= ctx.preset.test_mab_cap}
+    fewer = True if all(v > 0 for v in cut.values()) else (
+        None if all(v > 0 or c in both for c, v in cut.items()) else False)
     claims = [Claim("the Category prior needs 57-87 % fewer MAB trials (EI < 1.5 %)", f"{plo}-{phi} % fewer",
                     f"{lo:.0%} to {hi:.0%} fewer (" + ", ".join(f"{c} {v:.0%}" for c, v in cut.items()) + ")",
-                    all(v > 0 for v in cut.values()),
+                    fewer,
                     "reproduced when fewer in every category; the range is shown beside the paper's" + note),
                 Claim("... at equal coverage (MAB-best action, Category vs Uninformed)", "no significant "
                       "difference",
                       f"{len(equal)} of {len(cats)} categories without a significant difference",
                       len(equal) == len(cats), "Welch p >= 0.05 in every category")]
-    better = [(c, k) for c in cats for k in paper.PRIOR_KINDS
+    better = [(c, k) for c in cats for k in PRIOR_KINDS
               if np.mean(evals[c, k][1]) > np.mean(evals[c, k][0])]
     sig = [(c, k) for c, k in better if welch_p(*evals[c, k]) < 0.05]
-    n = len(cats) * len(paper.PRIOR_KINDS)
+    n = len(cats) * len(PRIOR_KINDS)
     claims.append(Claim("CEM improves on the MAB-best action", "higher mean in 12 of 18 rows, significant "
                         "(p < 0.05) in 8",
                         f"higher mean in {len(better)} of {n} rows, significant in {len(sig)}",

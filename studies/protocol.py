@@ -1,23 +1,20 @@
-"""The paper's protocols as session configurations, on today's ``core.runner`` API.
+"""The paper's protocols as session configurations (``core.runner.SessionConfig``), one function per
+protocol, each a session as the console or ``flinglab run`` would run it:
 
-The runner's own learning protocol (training runs, evaluation runs) is being built beside this one.
-Until it lands, the protocols are expressed with what ``SessionConfig`` offers, each in one function named for
-the protocol, so that switching a study over is a change here only:
-
-- :func:`training_config` — paper, "Training and Testing Across Different Garments": MAB with 16
-  actions for exactly N_train trials, no CEM.  Today: ``algorithm="mab"`` with ``min_trials =
-  max_trials = N`` (the EI stop cannot fire before the cap), and the run ends when learning ends
-  (``RunSpec.end="learning"``: the study closes the session as finished before the execution phase).
-- :func:`evaluation_configs` — Table 1: the MAB-best action and the MAB+CEM action each executed N
-  times.  Today an evaluation is the session's execution phase with a rule that cannot stop before
-  its budget (:func:`fixed_executions`), so the MAB-best column comes from a ``mab`` session and the
-  +CEM column from a ``mab+cem`` session with the same seed and prior.  The twin is deterministic for
-  a seed, so both sessions' MAB phases are the same trials (the analysis checks it, trial by trial);
-  the price is running that MAB phase twice.
+- :func:`training_config` — "Training and Testing Across Different Garments": a training garment's
+  run, ``SessionConfig.training`` (MAB only, exactly N_train trials, EI stop off, no CEM, no execution).
+- :func:`table1_config` and :data:`TABLE1_EVALUATION` — Table 1: a test garment's one session, MAB to
+  EI < 1.5 % (or the cap), then CEM in the chosen cell and no execution; the run then evaluates the
+  MAB-best and the final (MAB+CEM) actions N times each through ``SessionRunner.start_evaluation``
+  (``core.evaluation``: interleaved flings, Welch's t-test), as ``flinglab evaluate`` does.
 - :func:`method_config` — Figs. 4 and 5: MAB+CEM (fixed-length MAB, then CEM), CEM and BO with or
   without 3 repeats, random; one trial budget.
+- :func:`fixed_mab` — MAB for a fixed number of trials (Table 2's grasp points) and, with
+  :data:`STOPPING_EVALUATION`, Fig. 7's data: a_best flung N times in evaluation trials.
 
-The random baseline runs with ``repeats=1`` (the paper samples a fresh random action every trial).
+No run executes (the runner's execution phase): the studies measure learning and evaluate actions.
+The random baseline runs with ``baseline_repeats=1`` whatever is asked (the paper samples a fresh
+random action every trial; ``core.runner`` never repeats it).
 """
 
 from __future__ import annotations
@@ -28,11 +25,12 @@ from core.bandit import ArmPrior, TrainingStopRule
 from core.cem import CEMConfig
 from core.params import ParamSpace
 from core.runner import SessionConfig
+from core.vocabulary import EVALUATION_ACTIONS
 
 EI_THRESHOLD = 0.015  # paper: EI < 1.5 %
 PAPER_REPEATS = 3
-# z large enough that no coverage reaches mu + z sigma: the rule stops at its budget, nothing earlier.
-_NEVER_Z = 1e6
+TABLE1_EVALUATION = EVALUATION_ACTIONS  # ("mab-best", "final"): Table 1's MAB and +CEM columns
+STOPPING_EVALUATION = ("mab-best",)  # Fig. 7: the executions of a_best
 
 # Fig. 4's methods, in the paper's legend order: name -> (algorithm, repeats)
 METHODS: dict[str, tuple[str, int]] = {
@@ -45,20 +43,26 @@ METHODS: dict[str, tuple[str, int]] = {
 }
 
 
-def fixed_executions(n: int) -> dict:
-    """An execution rule that flings exactly ``n`` times (an evaluation of the executed action)."""
-    return {"rule": "zscore", "z": _NEVER_Z, "budget": int(n)}
-
-
 def fixed_mab(space: ParamSpace, n_trials: int, seed: int, prior: ArmPrior | None = None) -> SessionConfig:
-    """MAB for exactly ``n_trials`` trials (EI stop off); end the run with ``end="learning"``."""
-    return SessionConfig(space=space, algorithm="mab", prior=prior, seed=int(seed),
-                         stop=TrainingStopRule(EI_THRESHOLD, max_trials=n_trials, min_trials=n_trials))
+    """MAB for exactly ``n_trials`` trials (EI stop off), no execution: a test-protocol session (a
+    training run is :func:`training_config`, which feeds the prior library)."""
+    return SessionConfig(space=space, algorithm="mab", prior=prior, seed=int(seed), execution=None,
+                         stop=TrainingStopRule(ei_threshold=None, max_trials=n_trials))
 
 
 def training_config(space: ParamSpace, n_trials: int, seed: int) -> SessionConfig:
     """A training garment's run (paper: MAB, N_train = 50 trials, no CEM)."""
-    return fixed_mab(space, n_trials, seed)
+    return SessionConfig.training(n_trials=n_trials, space=space, seed=int(seed))
+
+
+def table1_config(space: ParamSpace, prior: ArmPrior | None, mab_cap: int, cem: CEMConfig, cem_repeats: int,
+                seed: int) -> SessionConfig:
+    """A test garment's session for Table 1: MAB with the EI stop at 1.5 % (cap ``mab_cap``), then
+    ``cem`` with ``cem_repeats`` trials per candidate in the chosen cell, no execution; evaluate it with
+    :data:`TABLE1_EVALUATION`."""
+    return SessionConfig(space=space, algorithm="mab+cem", prior=prior, seed=int(seed), execution=None,
+                         stop=TrainingStopRule(EI_THRESHOLD, max_trials=mab_cap), cem=cem,
+                         cem_repeats=cem_repeats)
 
 
 def method_config(method: str, space: ParamSpace, budget: int, mab_trials: int, cem: CEMConfig,
@@ -70,23 +74,4 @@ def method_config(method: str, space: ParamSpace, budget: int, mab_trials: int, 
     if algorithm == "mab+cem":
         return replace(fixed_mab(space, mab_trials, seed), algorithm="mab+cem", cem_repeats=repeats, cem=cem)
     return SessionConfig(space=space, algorithm=algorithm, baseline_repeats=repeats, baseline_trials=budget,
-                         cem=cem, seed=int(seed))
-
-
-def evaluation_configs(space: ParamSpace, prior: ArmPrior | None, mab_cap: int, cem: CEMConfig,
-                       cem_repeats: int, evaluations: int, seed: int) -> dict[str, SessionConfig]:
-    """Table 1's two evaluated actions for one test garment, prior and seed: ``"MAB"`` (the MAB-best
-    arm's centre) and ``"+CEM"`` (the CEM-refined action), each flung ``evaluations`` times after MAB
-    with the EI stop at 1.5 % (cap ``mab_cap``)."""
-    base = SessionConfig(space=space, algorithm="mab", prior=prior, seed=int(seed),
-                         stop=TrainingStopRule(EI_THRESHOLD, max_trials=mab_cap),
-                         execution=fixed_executions(evaluations))
-    # One model fling: these executions never stop early, so the execution model only has to exist.
-    return {"MAB": base, "+CEM": replace(base, algorithm="mab+cem", cem=cem, cem_repeats=cem_repeats,
-                                         model_trials=1)}
-
-
-def stopping_config(space: ParamSpace, mab_trials: int, executions: int, seed: int) -> SessionConfig:
-    """Fig. 7's data: MAB for ``mab_trials`` trials, then the best arm flung ``executions`` times (the
-    rules are applied afterwards, to bootstrap resamples of those flings)."""
-    return replace(fixed_mab(space, mab_trials, seed), execution=fixed_executions(executions))
+                         cem=cem, seed=int(seed), execution=None)

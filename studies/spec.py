@@ -2,9 +2,11 @@
 
 A run is one ordinary learning session on the twin: a garment, a grasp point, a session configuration
 (``core.runner.SessionConfig`` as plain data; its ``seed`` seeds the learner *and* the twin's world) and
-where the run ends.  Everything a run produces follows from its spec, so a spec is also the run's
-identity: a study restarted in the same store skips the runs whose spec it finds there, and refuses a
-run key whose stored spec differs (another preset or seed count in the same folder).
+the evaluation it ends with, if any (``core.runner.SessionRunner.start_evaluation``: the paper's Table 1
+flings of the MAB-best and final actions, as ``flinglab evaluate`` runs them).  Everything a run
+produces follows from its spec, so a spec is also the run's identity: a study restarted in the same
+store skips the runs whose spec it finds there, and refuses a run key whose stored spec differs
+(another preset or seed count in the same folder).
 """
 
 from __future__ import annotations
@@ -13,8 +15,9 @@ import json
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 
+from core.vocabulary import BANDIT_ALGORITHMS, EVALUATION_ACTIONS
+
 STUDY_NAMES = ("methods", "params", "grasp", "priors", "stopping")  # the order of `study all`
-RUN_ENDS = ("done", "learning")  # the session's own end; or once learning (MAB, CEM, baseline) is over
 
 
 @dataclass(frozen=True)
@@ -24,15 +27,24 @@ class RunSpec:
     garment: str  # a twin garment (robot.sim.garments)
     config: dict  # core.runner.SessionConfig.to_dict()
     grasp: str | None = None  # None: the garment's default (paper)
-    end: str = "done"
+    # Once the session has finished: evaluation flings of these actions (core.vocabulary.
+    # EVALUATION_ACTIONS), ``evaluations`` of each, interleaved (core.evaluation).
+    evaluate: tuple[str, ...] = ()
+    evaluations: int = 0
     twin: dict = field(default_factory=dict)  # robot.sim.world.TwinConfig overrides
     labels: dict = field(default_factory=dict)  # what the analysis groups by: method, prior, ...
 
     def __post_init__(self) -> None:
-        if self.end not in RUN_ENDS:
-            raise ValueError(f"run {self.key!r}: end must be one of {', '.join(RUN_ENDS)}, got {self.end!r}")
         from core.runner import SessionConfig
 
+        object.__setattr__(self, "evaluate", tuple(self.evaluate))  # a list after a JSON round trip
+        unknown = [a for a in self.evaluate if a not in EVALUATION_ACTIONS]
+        if unknown:
+            raise ValueError(f"run {self.key!r}: evaluation action(s) {', '.join(map(repr, unknown))} are "
+                             f"not among {', '.join(EVALUATION_ACTIONS)}")
+        if bool(self.evaluate) != (self.evaluations > 0) or self.evaluations < 0:
+            raise ValueError(f"run {self.key!r}: evaluate {list(self.evaluate)} needs evaluations >= 1 (and "
+                             f"no evaluations without actions), got {self.evaluations!r}")
         SessionConfig.from_dict(self.config)  # a bad setting fails when the study is planned
 
     @property
@@ -52,17 +64,17 @@ class RunSpec:
         cem, stop = c["cem"], c["stop"]
         repeats = int(c.get("cem_repeats", c.get("repeats", 3)))  # "repeats" in specs stored before #11
         algorithm = c["algorithm"]
-        if algorithm in ("mab", "mab+cem"):
+        if algorithm in BANDIT_ALGORITHMS:
             n = int(stop["max_trials"])
             if algorithm == "mab+cem":
                 n += int(cem["iterations"]) * int(cem["samples"]) * repeats
+            if c.get("execution") is not None:
+                n += int(c["execution"].get("budget", 10)) * int(c["execution_episodes"])
+                if algorithm == "mab+cem":
+                    n += int(c.get("model_trials", 0))
         else:
             n = int(c["baseline_trials"])
-        if self.end == "done" and algorithm in ("mab", "mab+cem") and c.get("execution") is not None:
-            n += int(c["execution"].get("budget", 10)) * int(c["execution_episodes"])
-            if algorithm == "mab+cem":
-                n += int(c.get("model_trials", 0))
-        return n
+        return n + len(self.evaluate) * self.evaluations
 
 
 @dataclass(frozen=True)
@@ -94,6 +106,7 @@ class Preset:
     bootstrap: int  # resampled fling sequences per garment, seed and rule setting
     cem_samples: int = 5  # every CEM iteration: samples and elites (paper: 5 and 3)
     cem_elites: int = 3
+    method_garment: str = "tshirt-test"  # methods, params (paper: one T-shirt; tiny: the cheapest garment)
     twin: dict = field(default_factory=dict)  # TwinConfig overrides (tiny: a coarse mesh)
 
     def cem(self, iterations: int):
@@ -124,5 +137,6 @@ PRESETS: dict[str, Preset] = {
                    train_garments=2, train_trials=2, test_mab_cap=2, test_cem_iterations=1,
                    test_cem_repeats=1, evaluations=2, categories=("towel",),
                    stopping_garments=("towel-test",), stopping_mab_trials=2, stopping_executions=3,
-                   bootstrap=20, cem_samples=2, cem_elites=1, twin={"refine": 0.4}),
+                   bootstrap=20, cem_samples=2, cem_elites=1, method_garment="towel-test",
+                   twin={"refine": 0.4}),
 }

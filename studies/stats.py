@@ -1,7 +1,6 @@
 """The statistics the studies report: moving averages (Figs. 4, 5), post-convergence samples, Welch's
-t-test (Table 1: "t-tests comparing whether the mean coverage of the action identified by MAB+CEM
-significantly improves on the MAB-identified action"; the paper does not say which t-test: Welch's,
-as the two actions' spreads differ), and the bootstrap of execution-time stop rules (Fig. 7).
+t-test (Table 1's, ``core.evaluation.welch``: the one ``flinglab evaluate`` and Review report), and the
+bootstrap of execution-time stop rules (Fig. 7).
 """
 
 from __future__ import annotations
@@ -10,6 +9,8 @@ import math
 from collections.abc import Callable, Sequence
 
 import numpy as np
+
+from core.evaluation import welch
 
 MOVING_WINDOW = 10  # paper, Fig. 4: "moving window averaging (window size = 10)"
 POST_CONVERGENCE_FRAC = 0.2  # the last fifth of a run's budget is its post-convergence sample
@@ -41,13 +42,10 @@ def mean_std(x: Sequence[float]) -> tuple[float, float]:
 
 
 def welch_p(a: Sequence[float], b: Sequence[float]) -> float:
-    """Two-sided p of Welch's t-test; nan when either side has fewer than two values or no spread."""
-    from scipy.stats import ttest_ind
-
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    if a.size < 2 or b.size < 2 or (a.std() == 0 and b.std() == 0):
-        return math.nan
-    return float(ttest_ind(a, b, equal_var=False).pvalue)
+    """Two-sided p of Welch's t-test (``core.evaluation.welch``); nan where it is undefined (either side
+    with fewer than two values, or no spread at all)."""
+    test = welch(a, b)
+    return math.nan if test is None else test[1]
 
 
 def bootstrap_stopping(executions: Sequence[float], should_stop: Callable[[list[float], np.random.Generator],

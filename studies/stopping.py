@@ -2,22 +2,24 @@
 execution-time stop rules over a range of thresholds, applied to bootstrap resamples of the
 executions of one action.
 
-Per test garment and seed: MAB for a fixed number of trials finds ``a_best`` and its model N(mu,
-sigma^2) (the runner's execution model: the best arm's posterior mean and predictive std); the arm
-then flings ``a_best`` a fixed number of times.  Each rule (``core.stopping``, budget 10) is replayed
-on sequences drawn with replacement from those flings: flings used and the coverage where it stopped
-(the last fling's: the garment lies as that fling left it), averaged over resamples and garments."""
+Per test garment and seed: MAB for a fixed number of trials finds ``a_best`` (the highest posterior
+mean), then flings it a fixed number of times as evaluation trials (``SessionRunner.start_evaluation``,
+action ``mab-best``).  Every rule uses a_best's posterior as the learner left it after MAB (the
+session's last snapshot; evaluation flings do not update the bandit): N(mu, sigma^2) with mu its
+posterior mean and sigma its predictive std, the model the runner's execution phase uses.  Each rule
+(``core.stopping``, budget 10) is replayed on sequences drawn with replacement from those flings:
+flings used and the coverage where it stopped (the last fling's: the garment lies as that fling left
+it), averaged over resamples and garments."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from core.params import ParamSpace
-from core.protocols import Phase
 from core.stopping import make_rule
 from studies import paper
 from studies.driver import Results, StudyContext
-from studies.protocol import stopping_config
+from studies.protocol import STOPPING_EVALUATION, fixed_mab
 from studies.report import Claim, Plot, StudyReport, Table
 from studies.spec import RunSpec
 from studies.stats import bootstrap_stopping
@@ -42,9 +44,19 @@ def _key(garment: str, seed: int) -> str:
 def _specs(ctx: StudyContext) -> list[RunSpec]:
     p = ctx.preset
     space = ParamSpace.paper()
-    return [RunSpec(NAME, _key(g, s), g, stopping_config(space, p.stopping_mab_trials, p.stopping_executions,
-                                                          s).to_dict(), twin=ctx.twin, labels={"garment": g})
+    return [RunSpec(NAME, _key(g, s), g, fixed_mab(space, p.stopping_mab_trials, s).to_dict(),
+                    evaluate=STOPPING_EVALUATION, evaluations=p.stopping_executions, twin=ctx.twin,
+                    labels={"garment": g})
             for g in p.stopping_garments for s in range(ctx.seeds)]
+
+
+def a_best_model(plan) -> tuple[list[float], float, float]:
+    """(a_best's evaluation flings, mu, sigma) of a finished run's ``core.runner.SessionPlan``: the
+    bandit's posterior mean and predictive std of the arm it evaluated."""
+    (action,) = STOPPING_EVALUATION
+    arm = plan.evaluation.arms[action]
+    mean, _ = plan.bandit.posterior()
+    return list(plan.evaluation.coverages[action]), float(mean[arm]), float(plan.bandit.predictive_std()[arm])
 
 
 def stages(ctx: StudyContext):
@@ -58,11 +70,7 @@ def estimate(ctx: StudyContext) -> int:
 def sweep(ctx: StudyContext, results: Results) -> list[tuple]:
     """(rule, threshold, mean flings, mean coverage at stop, mean single-fling coverage) per setting."""
     rng = np.random.default_rng(BOOT_SEED)
-    data = []
-    for spec in _specs(ctx):
-        run = results[spec.key]
-        mu, sigma = run.plan.exec_model
-        data.append((run.coverages(Phase.EXECUTION), mu, sigma))
+    data = [a_best_model(results[spec.key].plan) for spec in _specs(ctx)]
     rows = []
     for rule, (setting, values) in RULES.items():
         for v in values:
@@ -88,8 +96,9 @@ def analyse(ctx: StudyContext, results: Results) -> StudyReport:
                   f"seed, budget {paper.EXECUTION_BUDGET} flings.")
     report = StudyReport(NAME, TITLE, PAPER_REF, [
         f"{ctx.describe()}; garments: {', '.join(p.stopping_garments)}",
-        f"MAB {p.stopping_mab_trials} trials (EI stop off) then {p.stopping_executions} flings of a_best per "
-        "garment and seed (paper: the 20 executions of each test garment's best action)"])
+        f"MAB {p.stopping_mab_trials} trials (EI stop off) then {p.stopping_executions} evaluation flings of "
+        "a_best per garment and seed (paper: the 20 executions of each test garment's best action); mu, "
+        "sigma: a_best's posterior mean and predictive std from the bandit after MAB"])
     report.sections.append(("Stop rules", [_plot(rows), table]))
     at = {(r[0], r[1]): r for r in rows}
     z1, ei1, b1 = at["zscore", paper.FIG7_Z], at["one_step_ei", paper.FIG7_EI], at["budget_ei", paper.FIG7_EI]

@@ -5,21 +5,24 @@ The run writes an ordinary session (``core.runner.SessionRunner`` over the twin,
 trial through ``sessions.log.SqliteTrialLog``, exactly as the console runs one) into a store of its
 own in a temporary folder, and returns that session as plain data (``sessions.study_runs.session_rows``)
 for the study's process to import.  Nothing is shared between runs, so a worker on another machine
-needs no path to the study's files, and a run killed halfway leaves nothing behind.
+needs no path to the study's files.  A run killed halfway (SIGKILL: no ``finally``) leaves its
+folder, named for the process that owned it (``flinglab-run-<pid>-*``); the next run on that machine
+removes every such folder of this user whose process is gone (:func:`remove_stale_run_dirs`).
 """
 
 from __future__ import annotations
 
 import os
+import re
+import shutil
 import tempfile
 import time
 from pathlib import Path
 from typing import Protocol
 
-from core.protocols import Phase
-
-LEARNING_PHASES = (Phase.MAB, Phase.CEM, Phase.BASELINE)
 MAX_REDOS = 5  # a failed trial is redone (the runner's rule); this many in a row fail the run
+RUN_DIR_PREFIX = "flinglab-run-"
+_RUN_DIR = re.compile(re.escape(RUN_DIR_PREFIX) + r"(\d+)-")
 
 
 class RunFailed(RuntimeError):
@@ -42,13 +45,15 @@ def execute_run(spec_dict: dict, progress: TrialCounter | None = None) -> dict:
 
     spec = RunSpec.from_dict(spec_dict)
     config = SessionConfig.from_dict(spec.config)
+    remove_stale_run_dirs()
     t0, c0 = time.perf_counter(), time.process_time()
     from robot.sim.garments import get_garment
 
     garment = get_garment(spec.garment)
     grasp = spec.grasp or garment.default_grasp
     stack = twin_stack(spec.garment, grasp, spec.seed, spec.twin)
-    with tempfile.TemporaryDirectory(prefix="flinglab-run-") as tmp, Store(Path(tmp) / "run.sqlite") as store:
+    run_dir = tempfile.TemporaryDirectory(prefix=f"{RUN_DIR_PREFIX}{os.getpid()}-")
+    with run_dir as tmp, Store(Path(tmp) / "run.sqlite") as store:
         try:
             store.ensure_garment(garment.name, garment.category, garment.role)
             cal = store.add_calibration(garment.name, stack.calibration, table_region=stack.region,
@@ -67,13 +72,50 @@ def execute_run(spec_dict: dict, progress: TrialCounter | None = None) -> dict:
             "host": os.uname().nodename, "pid": os.getpid()}
 
 
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's: alive
+        return True
+    return True
+
+
+def remove_stale_run_dirs(root: str | os.PathLike | None = None) -> list[str]:
+    """Remove the run folders under ``root`` (the temp folder) left by killed runs: named
+    ``flinglab-run-<pid>-*``, owned by this user, and ``pid`` no longer running.  Returns their paths."""
+    removed = []
+    base = root if root is not None else tempfile.gettempdir()
+    try:
+        entries = list(os.scandir(base))
+    except OSError:
+        return removed
+    for entry in entries:
+        match = _RUN_DIR.match(entry.name)
+        if match is None or not entry.is_dir(follow_symlinks=False):
+            continue
+        try:
+            if entry.stat(follow_symlinks=False).st_uid != os.getuid():
+                continue
+        except OSError:
+            continue
+        if not _process_alive(int(match.group(1))):
+            shutil.rmtree(entry.path, ignore_errors=True)
+            removed.append(entry.path)
+    return removed
+
+
 def _run_to_end(runner, spec, progress: TrialCounter | None = None) -> str:
+    """Trials until the session finishes, then its evaluation (``spec.evaluate``) if it asks for one;
+    returns why the session ended."""
     redos = 0
     while True:
         if runner.finished:
-            return runner.plan.finish_reason
-        if spec.end == "learning" and runner.plan.phase not in LEARNING_PHASES:
-            return f"study: learning over ({runner.plan.phase_reason})"
+            if not spec.evaluate or runner.plan.evaluation is not None:
+                return runner.plan.phase_reason
+            runner.start_evaluation(spec.evaluate, spec.evaluations)
+            continue
         if runner.paused:
             redos += 1
             if redos > MAX_REDOS:

@@ -29,8 +29,10 @@ from studies.spec import PRESETS, STUDY_NAMES, RunSpec
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = PRESETS["tiny"]
-# The equality checks: the stopping study with three seeds is three runs of five trials.
-EQUAL = StudyContext(TINY, seeds=3)
+TINY_CTX = StudyContext(TINY, seeds=1)
+# The equality checks (pool, Ray, kill and restart) rerun the priors study of the shared tiny run: two
+# stages (the tests' priors come from the training sessions stored by the first), five runs.
+EQUAL = "priors"
 try:
     import matplotlib  # noqa: F401  (the optional extra flinglab[report])
 
@@ -67,83 +69,26 @@ def finished_runs(db: Path, study: str) -> int:
 
 
 @pytest.fixture(scope="module")
-def reference(tmp_path_factory) -> dict[str, str]:
-    out = tmp_path_factory.mktemp("reference")
-    outcome = run("stopping", EQUAL, out, InlineDispatcher())
-    assert outcome.runs_run == 3 and outcome.runs_skipped == 0
-    return report_files(out, "stopping")
-
-
-def test_pool_of_two_gives_the_same_report(tmp_path, reference):
-    outcome = run("stopping", EQUAL, tmp_path, PoolDispatcher(2))
-    assert outcome.runs_run == 3
-    assert report_files(tmp_path, "stopping") == reference
-
-
-# The slow ones get 15 minutes: at a load of 17-19 on two cores (other sessions' suites) the default 5
-# ran out while the runs were still making progress.
-@pytest.mark.slow
-@pytest.mark.timeout(900)
-def test_local_ray_gives_the_same_report(tmp_path, reference):
-    import importlib.util
-
-    if importlib.util.find_spec("ray") is None:  # not importorskip: Ray must first be imported loopback-only
-        pytest.skip("Ray is the optional extra flinglab[cluster]")
-    from studies.dispatch import RayDispatcher
-
-    outcome = run("stopping", EQUAL, tmp_path, RayDispatcher("local", num_cpus=2))
-    assert outcome.runs_run == 3
-    import ray
-
-    assert not ray.is_initialized()  # the dispatcher shut its instance down
-    assert report_files(tmp_path, "stopping") == reference
-
-
-@pytest.mark.slow
-@pytest.mark.timeout(900)
-def test_killed_study_restarts_to_the_same_report(tmp_path, reference):
-    out = tmp_path / "killed"
-    db = out / "studies.sqlite"
-    cmd = [sys.executable, "-m", "console.cli", "study", "stopping", "--preset", "tiny", "--seeds", "3",
-           "--workers", "2", "--out", str(out)]
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    # Its own process group: SIGKILL takes the pool's workers down with it, as a power cut would.
-    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, start_new_session=True, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 240
-    try:
-        while finished_runs(db, "stopping") < 1:
-            assert proc.poll() is None, f"the study ended before it was killed: {proc.stderr.read()}"
-            assert time.monotonic() < deadline, "no run finished within 240 s"
-            time.sleep(0.1)
-    finally:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait()
-    before = finished_runs(db, "stopping")
-    assert before < 3, "all runs had finished: the kill tested nothing"
-    done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr
-    assert f"{before} already done" in done.stderr.replace("\n", " ")
-    assert report_files(out, "stopping") == reference
-    with Store(db) as store:
-        assert len(study_runs(store, "stopping")) == 3
-        assert len(store.list_sessions()) == 3  # the runs killed in flight left no session behind
-
-
-@pytest.mark.slow
-@pytest.mark.timeout(900)
-def test_every_study_end_to_end_on_a_tiny_twin(tmp_path):
-    args = type("Args", (), {"name": "all", "preset": "tiny", "seeds": None, "out": str(tmp_path),
+def tiny_all(tmp_path_factory) -> Path:
+    """``flinglab study all --preset tiny --workers 1``, once for the module: the end-to-end checks read
+    its folder, and its priors report is the reference the pool, Ray and restart runs must reproduce."""
+    out = tmp_path_factory.mktemp("tiny-all")
+    args = type("Args", (), {"name": "all", "preset": "tiny", "seeds": None, "out": str(out),
                              "workers": 1, "ray": None, "estimate": False})()
     assert study_cli(args) == 0
-    index = (tmp_path / "README.md").read_text()
-    with Store(tmp_path / "studies.sqlite") as store:
+    return out
+
+
+@pytest.mark.slow
+def test_every_study_end_to_end_on_a_tiny_twin(tiny_all):
+    index = (tiny_all / "README.md").read_text()
+    with Store(tiny_all / "studies.sqlite") as store:
         for name in STUDY_NAMES:
-            report = (tmp_path / name / "report.md").read_text()
+            report = (tiny_all / name / "report.md").read_text()
             assert "## Claims" in report and "| paper's claim |" in report
-            assert (tmp_path / name / "claims.csv").read_text().count("\n") >= 2
+            assert (tiny_all / name / "claims.csv").read_text().count("\n") >= 2
             if HAVE_MATPLOTLIB:
-                assert list((tmp_path / name / "plots").glob("*.png")), f"{name}: no plot"
+                assert list((tiny_all / name / "plots").glob("*.png")), f"{name}: no plot"
             else:
                 assert "matplotlib is not installed" in report
             assert f"[{name}]({name}/report.md)" in index
@@ -159,7 +104,147 @@ def test_every_study_end_to_end_on_a_tiny_twin(tmp_path):
         # the same folder with another preset is refused before anything runs
         with pytest.raises(StudyError, match="other settings"):
             run_study(study_module("stopping"), StudyContext(PRESETS["quick"], 1), store, InlineDispatcher(),
-                      tmp_path)
+                      tiny_all)
+
+
+@pytest.mark.slow
+def test_priors_runs_follow_the_papers_protocol(tiny_all):
+    """Training garments: the training protocol; each test garment and prior: ONE session (MAB to the EI
+    stop, CEM, no execution) whose evaluation trials fling its MAB-best and final actions N times each,
+    and the report's Table 1 row is that session's (sessions.evaluation.table1_row, as Review shows)."""
+    from sessions.evaluation import table1_row
+
+    with Store(tiny_all / "studies.sqlite") as store:
+        runs = study_runs(store, "priors")
+        train = [r for k, r in runs.items() if k.startswith("train/")]
+        tests = {k: r for k, r in runs.items() if k.startswith("test/")}
+        assert len(train) == TINY.train_garments * len(TINY.categories)
+        assert len(tests) == 3 * len(TINY.categories)  # one session per prior kind
+        for r in train:
+            config = store.get_session(r.session_id).config
+            assert config["protocol"] == "train" and config["algorithm"] == "mab"
+            assert config["stop"]["ei_threshold"] is None and config["execution"] is None
+            with store.open_log(r.session_id, writer=False) as log:
+                phases = {t.phase for t in log.records()}
+            assert phases == {Phase.MAB}
+        csv_rows = (tiny_all / "priors" / "table1.csv").read_text().splitlines()[1:]
+        for key, r in sorted(tests.items()):
+            config = store.get_session(r.session_id).config
+            assert config["algorithm"] == "mab+cem" and config["execution"] is None
+            assert config["stop"]["ei_threshold"] == 0.015
+            with store.open_log(r.session_id, writer=False) as log:
+                phases = [t.phase for t in log.records() if t.counts]
+            assert phases[-2 * TINY.evaluations:] == [Phase.EVALUATION] * (2 * TINY.evaluations)
+            assert Phase.CEM in phases and Phase.EXECUTION not in phases
+            row = table1_row(store, r.session_id)
+            mab, final = row.summary.get("mab-best"), row.summary.get("final")
+            assert mab.n == final.n == TINY.evaluations and mab.params != final.params
+            # one seed: the report's row is this session's Table 1 row
+            category, prior = key.split("/")[1:3]
+            label = {"uninformed": "Uninf.", "all": "All", "category": "Cat."}[prior]
+            line = next(c for c in csv_rows if c.startswith(f"{category},{label},"))
+            cells = line.split(",")
+            assert float(cells[2]) == row.mab_trials
+            assert float(cells[5]) == pytest.approx(mab.mean, rel=1e-4)
+            assert float(cells[7]) == pytest.approx(final.mean, rel=1e-4)
+            assert float(cells[9]) == pytest.approx(row.summary.p, rel=1e-4)
+
+
+@pytest.mark.slow
+def test_stopping_reads_a_best_from_the_bandit(tiny_all):
+    """Fig. 7's mu and sigma are a_best's posterior mean and predictive std in the session's last
+    learner snapshot, and the bootstrap draws from its evaluation flings."""
+    from core.runner import SessionConfig, SessionPlan
+    from studies.stopping import a_best_model
+
+    with Store(tiny_all / "studies.sqlite") as store:
+        (run,) = study_runs(store, "stopping").values()
+        with store.open_log(run.session_id, writer=False) as log:
+            snapshot = log.latest_snapshot()
+            flings = [t.coverage for t in log.records() if t.counts and t.phase is Phase.EVALUATION]
+        plan = SessionPlan.from_state(SessionConfig.from_dict(store.get_session(run.session_id).config),
+                                      snapshot["plan"])
+    bandit = plan.bandit
+    arm = bandit.best_arm()
+    executions, mu, sigma = a_best_model(plan)
+    assert executions == flings and len(flings) == TINY.stopping_executions
+    assert plan.evaluation.arms["mab-best"] == arm
+    assert mu == bandit.posterior()[0][arm] and sigma == bandit.predictive_std()[arm]
+
+
+@pytest.mark.slow
+def test_pool_of_two_gives_the_same_report(tmp_path, tiny_all):
+    outcome = run(EQUAL, TINY_CTX, tmp_path, PoolDispatcher(2))
+    assert outcome.runs_run == 5
+    assert report_files(tmp_path, EQUAL) == report_files(tiny_all, EQUAL)
+
+
+# The slow ones get 15 minutes: at a load of 17-19 on two cores (other sessions' suites) the default 5
+# ran out while the runs were still making progress.
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_local_ray_gives_the_same_report(tmp_path, tiny_all):
+    import importlib.util
+
+    if importlib.util.find_spec("ray") is None:  # not importorskip: Ray must first be imported loopback-only
+        pytest.skip("Ray is the optional extra flinglab[cluster]")
+    from studies.dispatch import RayDispatcher
+
+    outcome = run(EQUAL, TINY_CTX, tmp_path, RayDispatcher("local", num_cpus=2))
+    assert outcome.runs_run == 5
+    import ray
+
+    assert not ray.is_initialized()  # the dispatcher shut its instance down
+    assert report_files(tmp_path, EQUAL) == report_files(tiny_all, EQUAL)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_killed_study_restarts_to_the_same_report(tmp_path, tiny_all):
+    out = tmp_path / "killed"
+    db = out / "studies.sqlite"
+    scratch = tmp_path / "tmp"  # the runs' temporary folders, to see what the kill left behind
+    scratch.mkdir()
+    cmd = [sys.executable, "-m", "console.cli", "study", EQUAL, "--preset", "tiny", "--workers", "2",
+           "--out", str(out)]
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "TMPDIR": str(scratch)}
+    # Its own process group: SIGKILL takes the pool's workers down with it, as a power cut would.
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 240
+    try:
+        while finished_runs(db, EQUAL) < 1:
+            assert proc.poll() is None, f"the study ended before it was killed: {proc.stderr.read()}"
+            assert time.monotonic() < deadline, "no run finished within 240 s"
+            time.sleep(0.1)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    before = finished_runs(db, EQUAL)
+    assert before < 5, "all runs had finished: the kill tested nothing"
+    done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert f"{before} already done" in done.stderr.replace("\n", " ")
+    assert report_files(out, EQUAL) == report_files(tiny_all, EQUAL)
+    with Store(db) as store:
+        assert len(study_runs(store, EQUAL)) == 5
+        assert len(store.list_sessions()) == 5  # the runs killed in flight left no session behind
+    # nor a folder: the restart's runs removed those of the killed workers
+    assert not list(scratch.glob("flinglab-run-*")), list(scratch.iterdir())
+
+
+def test_stale_run_folders_of_dead_processes_are_removed(tmp_path):
+    from studies.worker import remove_stale_run_dirs
+
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    (tmp_path / f"flinglab-run-{dead.pid}-abc" / "x").mkdir(parents=True)
+    (tmp_path / f"flinglab-run-{os.getpid()}-def").mkdir()  # alive: this process
+    (tmp_path / "flinglab-run-ghi").mkdir()  # no owner in its name: not ours to judge
+    removed = remove_stale_run_dirs(tmp_path)
+    assert removed == [str(tmp_path / f"flinglab-run-{dead.pid}-abc")]
+    left = sorted(p.name for p in tmp_path.iterdir())
+    assert left == [f"flinglab-run-{os.getpid()}-def", "flinglab-run-ghi"]
 
 
 def test_paper_preset_says_its_expected_run_time(tmp_path, capsys):
@@ -168,9 +253,9 @@ def test_paper_preset_says_its_expected_run_time(tmp_path, capsys):
     assert main(["study", "priors", "--preset", "paper", "--estimate", "--out", str(tmp_path)]) == 0
     err = capsys.readouterr().err
     assert "expected run time: about" in err and "s per T-shirt trial" in err
-    # 30 training garments x 50 trials, then 6 test garments x 3 priors x 20 seeds x two sessions of at
-    # most 50 MAB trials and 20 evaluation flings, one with 2 x 5 x 3 CEM trials between
-    assert "at most 62,700 trials" in err, err
+    # 30 training garments x 50 trials, then 6 test garments x 3 priors x 20 seeds x one session of at
+    # most 50 MAB trials, 2 x 5 x 3 CEM trials and 2 x 20 evaluation flings
+    assert "at most 44,700 trials" in err, err
     assert not (tmp_path / "studies.sqlite").exists()  # nothing ran
 
 
@@ -239,18 +324,21 @@ def test_import_run_moves_a_finished_session_and_refuses_duplicates(tmp_path):
 
 def test_run_spec_refuses_a_bad_config_and_counts_its_trials():
     from core.params import ParamSpace
-    from studies.protocol import evaluation_configs, training_config
+    from studies.protocol import TABLE1_EVALUATION, table1_config, training_config
 
     space = ParamSpace.paper()
-    spec = RunSpec("priors", "k", "towel-test", training_config(space, 50, 0).to_dict(), end="learning")
+    spec = RunSpec("priors", "k", "towel-test", training_config(space, 50, 0).to_dict())
     assert spec.expected_trials() == 50
-    configs = evaluation_configs(space, None, 50, TINY.cem(2), 3, 20, 0)
-    cem_run = RunSpec("priors", "k", "towel-test", configs["+CEM"].to_dict())
-    assert cem_run.expected_trials() == 50 + 2 * 2 * 3 + 1 + 20  # MAB, CEM, one model fling, executions
+    test = RunSpec("priors", "k", "towel-test", table1_config(space, None, 50, TINY.cem(2), 3, 0).to_dict(),
+                   evaluate=TABLE1_EVALUATION, evaluations=20)
+    assert test.expected_trials() == 50 + 2 * 2 * 3 + 2 * 20  # MAB, CEM, both actions' evaluations
+    assert RunSpec.from_dict(test.to_dict()) == test
     with pytest.raises(ValueError, match="algorithm"):
         RunSpec("x", "k", "towel-test", {**spec.config, "algorithm": "magic"})
-    with pytest.raises(ValueError, match="end must be"):
-        RunSpec("x", "k", "towel-test", spec.config, end="never")
+    with pytest.raises(ValueError, match="evaluation action"):
+        RunSpec("x", "k", "towel-test", spec.config, evaluate=("best",), evaluations=2)
+    with pytest.raises(ValueError, match="evaluations >= 1"):
+        RunSpec("x", "k", "towel-test", spec.config, evaluate=TABLE1_EVALUATION)
 
 
 def test_priors_can_be_built_from_chosen_sessions_only(tmp_path):
