@@ -138,5 +138,5 @@ PRESETS: dict[str, Preset] = {
                    test_cem_repeats=1, evaluations=2, categories=("towel",),
                    stopping_garments=("towel-test",), stopping_mab_trials=2, stopping_executions=3,
                    bootstrap=20, cem_samples=2, cem_elites=1, method_garment="towel-test",
-                   twin={"refine": 0.4}),
+                   twin={"refine": 0.25}),
 }

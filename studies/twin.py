@@ -7,21 +7,28 @@ The twin is ``robot.sim.rig.TwinRig``, the one the console's twin backend builds
 ``vision`` measures coverage from the frame after an auto-calibration on the garment laid flat (as the
 console's headless run calibrates).  The session seed fixes the world and, through the runner's trial
 seeds, every reset and frame, so one (garment, grasp, seed, twin settings) gives one sequence of
-outcomes on any machine.  Two differences,
-both for studies: the sensor keeps no images (thousands of trials), and its camera timeout is long,
-because a timeout on a loaded machine would turn into a failed trial and a redo that the same run
-elsewhere would not have.
+outcomes on any machine.  Three differences, all for studies: the sensor keeps no images (thousands of
+trials); its camera timeout is long, because a timeout on a loaded machine would turn into a failed
+trial and a redo that the same run elsewhere would not have; and a process fits each flat frame's
+calibration once (the same frame, the same fit).
 """
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
+import numpy as np
+
 from core.protocols import CoverageReading, CoverageSensor, FlingExecutor
 
 CAMERA_TIMEOUT_S = 120.0
+# Auto-calibrations by (garment, flat frame, region), per process: the runs of one garment and seed render
+# the same flat frame (a study's methods share both), and fitting it takes about a second.
+CALIBRATIONS_KEPT = 16
+_CALIBRATIONS: dict[tuple, tuple[Any, Any]] = {}
 
 
 @dataclass
@@ -62,7 +69,13 @@ def twin_stack(garment: str, grasp: str | None, seed: int, overrides: Mapping | 
     source = CallableSource(rig.frame, name="twin overhead camera")
     try:
         region = TableRegion(rig.table_corners_px(), rig.frame_size)
-        calibration, quality = auto_calibrate(rig.flat_frame(), region, garment=garment)
+        flat = rig.flat_frame()
+        key = (garment, hashlib.sha256(flat.tobytes()).hexdigest(), np.asarray(region.polygon_px).tobytes())
+        if key not in _CALIBRATIONS:
+            _CALIBRATIONS[key] = auto_calibrate(flat, region, garment=garment)
+            while len(_CALIBRATIONS) > CALIBRATIONS_KEPT:
+                _CALIBRATIONS.pop(next(iter(_CALIBRATIONS)))
+        calibration, quality = _CALIBRATIONS[key]
         sensor = _NoImages(CameraCoverageSensor(source, calibration, region, timeout_s=CAMERA_TIMEOUT_S))
     except BaseException:
         source.close()
