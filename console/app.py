@@ -134,6 +134,12 @@ class FlingLabApp(App[int]):
         gc.unfreeze()  # what settle_heap froze is collected again (at exit: finalised, not leaked)
 
     @property
+    def closing(self) -> bool:
+        """Shutting down: a screen switched to meanwhile (the session finished as the console closed)
+        mounts while its widgets are being pruned, and must not look for them."""
+        return not self.is_running
+
+    @property
     def robot_busy(self) -> bool:
         return any(w.group == ROBOT_GROUP and w.is_running for w in self.workers)
 

@@ -41,7 +41,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--garment", default="towel-test", help="twin garment")
     parser.add_argument("--compare", metavar="JSON", default=None,
                         help="an earlier run's --json output (e.g. of another commit, run under the same "
-                             "load): adds its figures and the ratios of this run's to them")
+                             "load): adds its figures and the ratios of this run's to them "
+                             "(default: no comparison)")
 
 
 class RepaintClock:

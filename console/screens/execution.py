@@ -31,6 +31,8 @@ class ExecutionScreen(ConsoleScreen):
         yield Footer()
 
     def on_mount(self) -> None:
+        if self.lab.closing:
+            return
         self.query_one("#best-action", DataTable).add_columns("parameter", "value", "unit")
         self.query_one("#execution-table", DataTable).add_columns("fling", "coverage", "best so far", "note")
         self._shown: tuple = ()

@@ -60,6 +60,8 @@ class LearningScreen(ConsoleScreen):
         yield Footer()
 
     def on_mount(self) -> None:
+        if self.lab.closing:
+            return
         self._log_epoch, self._log_written = -1, 0
         self._picture_key: tuple | None = None  # the trial (and its amendments) shown or being read
         self._picture_busy, self._picture_at = False, 0.0

@@ -68,6 +68,8 @@ class ReviewScreen(ConsoleScreen):
         yield Footer()
 
     def on_mount(self) -> None:
+        if self.lab.closing:
+            return
         self._trials: list[TrialRecord] = []
         self._wanted: int | None = None  # the trial whose picture should be on screen
         self.query_one("#trials-table", DataTable).add_columns("#", "phase", "arm", "result", "marked")
