@@ -1,8 +1,9 @@
 """``flinglab study NAME [--preset quick|paper|tiny] [--seeds N] [--out DIR] [--workers N]
 [--ray ADDRESS|local] [--db PATH]``.
 
-Writes ``DIR/<study>/report.md`` (with ``plots/``, CSVs and ``run.json``) and, for ``all``,
-``DIR/README.md`` with every study's claims; the runs' sessions go to ``DIR/studies.sqlite`` (or
+Writes ``DIR/<study>/report.md`` (with ``plots/``, CSVs and ``run.json``) and ``DIR/README.md``, the
+index of every study reported in DIR: where, on which commit, how long and under what load it ran, and
+its claims; the runs' sessions go to ``DIR/studies.sqlite`` (or
 ``--db``), tagged with the study: ``flinglab --db DIR/studies.sqlite`` opens them in the console,
 ``flinglab export SESSION --db ...`` exports one.  Rerun the same command to resume after a kill.
 
@@ -71,7 +72,6 @@ def study_cli(args) -> int:
                   "); Ctrl-C stops it, the same command resumes it")
     if args.estimate:
         return 0
-    outcomes = []
     dispatcher = None
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -81,13 +81,11 @@ def study_cli(args) -> int:
             for module in modules:
                 t0 = time.perf_counter()
                 outcome = run_study(module, ctx, store, dispatcher, out, console=err, log=err.print)
-                outcomes.append(outcome)
                 wall = time.perf_counter() - t0
                 err.print(f"[b green]{module.NAME}[/b green]: {outcome.report} · {wall:.0f} s, "
                           f"{outcome.runs_run} run(s) / {outcome.trials_run} trials run, "
                           f"{outcome.runs_skipped} already done")
-        if args.name == "all":
-            err.print(f"index: {write_index(out, outcomes, ctx)}")
+        err.print(f"index: {write_index(out)}")
     except KeyboardInterrupt:
         err.print("[yellow]interrupted: finished runs are kept; run the same command to resume[/yellow]")
         return 130
@@ -100,13 +98,36 @@ def study_cli(args) -> int:
     return 0
 
 
-def write_index(out, outcomes, ctx) -> str:
-    """``OUT/README.md``: every study's claims, with links to the reports."""
-    from studies.report import claims_table, table_markdown
+def write_index(out) -> str:
+    """``OUT/README.md``: every study reported in ``OUT`` (this run's and earlier ones'), with where and
+    how long it ran (``run.json``: commit, wall time, trials, load average at its start and end) and its
+    claims (``claims.csv``), linked to the reports."""
+    import csv
+    import json
+    from pathlib import Path
 
-    parts = [f"# FlingLab studies ({ctx.describe()})", ""]
-    for o in outcomes:
-        parts += [f"## [{o.name}]({o.name}/report.md)", "", table_markdown(claims_table(o.claims)), ""]
+    from studies.report import Table, table_markdown
+
+    out = Path(out)
+    parts, runs = ["# FlingLab studies", ""], []
+    for name in STUDY_NAMES:
+        folder = out / name
+        if not (folder / "report.md").exists():
+            continue
+        info = json.loads((folder / "run.json").read_text()) if (folder / "run.json").exists() else {}
+        load = [f"{la[0]:.1f}" for la in (info.get("load_average_start"), info.get("load_average")) if la]
+        runs.append((f"[{name}]({name}/report.md)", info.get("preset"), info.get("seeds"),
+                     info.get("trials_run"), info.get("runs_skipped"), info.get("wall_s"),
+                     info.get("runs_cpu_s"), " → ".join(load), info.get("dispatcher"),
+                     info.get("flinglab_commit")))
+        with (folder / "claims.csv").open(newline="") as f:
+            rows = list(csv.reader(f))
+        claims = Table("Claims", rows[0], rows[1:])
+        parts += [f"## [{name}]({name}/report.md)", "", table_markdown(claims), ""]
+    table = Table("Runs (the last invocation of each study; run.json)", (
+        "study", "preset", "seeds", "trials run", "runs skipped", "wall (s)", "CPU in runs (s)",
+        "load (1-min, start → end)", "where", "commit"), runs)
+    parts[2:2] = [table_markdown(table), ""]
     path = out / "README.md"
     path.write_text("\n".join(parts).rstrip() + "\n")
     return str(path)

@@ -158,6 +158,7 @@ def run_study(module: Any, ctx: StudyContext, store: Store, dispatcher, out_dir:
 
     name = module.NAME
     t0 = time.perf_counter()
+    load_start = list(os.getloadavg())
     results = Results(store, name)
     ran = skipped = trials = 0
     where: dict[str, dict] = {}
@@ -200,7 +201,8 @@ def run_study(module: Any, ctx: StudyContext, store: Store, dispatcher, out_dir:
         "study": name, "preset": ctx.preset.name, "seeds": ctx.seeds, "wall_s": round(wall, 1),
         "runs_run": ran, "runs_skipped": skipped, "trials_run": trials, "dispatcher": dispatcher.label,
         "runs_cpu_s": round(sum(w["cpu_s"] for w in where.values()), 1),
-        "load_average": list(os.getloadavg()), "flinglab_commit": _commit(), "database": str(store.path),
+        "load_average_start": load_start, "load_average": list(os.getloadavg()),
+        "flinglab_commit": _commit(), "database": str(store.path),
         "runs": where,
     }, indent=2) + "\n")
     return StudyOutcome(name, path, wall, ran, skipped, trials, report.claims)

@@ -91,12 +91,14 @@ def test_every_study_end_to_end_on_a_tiny_twin(tiny_all):
                 assert list((tiny_all / name / "plots").glob("*.png")), f"{name}: no plot"
             else:
                 assert "matplotlib is not installed" in report
-            assert f"[{name}]({name}/report.md)" in index
+            assert f"## [{name}]({name}/report.md)" in index
             runs = study_runs(store, name)
             assert runs, f"{name}: no run recorded"
             for run in runs.values():
                 info = store.get_session(run.session_id)
                 assert info.status == "finished" and info.n_counted > 0
+        # the index: where, how long and on which commit each study ran
+        assert index.count("| tiny | 1 |") == len(STUDY_NAMES)
         sessions = store.list_sessions()
         assert len(sessions) == sum(len(study_runs(store, n)) for n in STUDY_NAMES)
         # an ordinary session: exportable like any other
