@@ -9,8 +9,12 @@ protocol, each a session as the console or ``flinglab run`` would run it:
   (``core.evaluation``: interleaved flings, Welch's t-test), as ``flinglab evaluate`` does.
 - :func:`method_config` — Figs. 4 and 5: MAB+CEM (fixed-length MAB, then CEM), CEM and BO with or
   without 3 repeats, random; one trial budget.
-- :func:`fixed_mab` — MAB for a fixed number of trials (Table 2's grasp points) and, with
-  :data:`STOPPING_EVALUATION`, Fig. 7's data: a_best flung N times in evaluation trials.
+- :func:`fixed_mab` — MAB for a fixed number of trials (Table 2's grasp points).
+- :func:`mab_to_ei` with :data:`STOPPING_EVALUATION` — Fig. 7's data: a test garment's MAB to EI <
+  1.5 % finds a_best ("the best action identified by the online learning procedure"), which is then
+  flung N times in evaluation trials.  The EI stop matters: a fixed short MAB leaves arms unpulled, and
+  an unpulled arm keeps its prior mean N(0.5, 1), above every pulled arm of a garment that covers less
+  than half the table, so "a_best" would be an arm never tried, with sigma ~ 1.
 
 No run executes (the runner's execution phase): the studies measure learning and evaluate actions.
 The random baseline runs with ``baseline_repeats=1`` whatever is asked (the paper samples a fresh
@@ -43,10 +47,10 @@ METHODS: dict[str, tuple[str, int]] = {
 }
 
 
-def fixed_mab(space: ParamSpace, n_trials: int, seed: int, prior: ArmPrior | None = None) -> SessionConfig:
+def fixed_mab(space: ParamSpace, n_trials: int, seed: int) -> SessionConfig:
     """MAB for exactly ``n_trials`` trials (EI stop off), no execution: a test-protocol session (a
     training run is :func:`training_config`, which feeds the prior library)."""
-    return SessionConfig(space=space, algorithm="mab", prior=prior, seed=int(seed), execution=None,
+    return SessionConfig(space=space, algorithm="mab", seed=int(seed), execution=None,
                          stop=TrainingStopRule(ei_threshold=None, max_trials=n_trials))
 
 
@@ -55,14 +59,18 @@ def training_config(space: ParamSpace, n_trials: int, seed: int) -> SessionConfi
     return SessionConfig.training(n_trials=n_trials, space=space, seed=int(seed))
 
 
+def mab_to_ei(space: ParamSpace, mab_cap: int, seed: int, prior: ArmPrior | None = None) -> SessionConfig:
+    """A test garment's MAB with the EI stop at 1.5 % (cap ``mab_cap``), no execution."""
+    return SessionConfig(space=space, algorithm="mab", prior=prior, seed=int(seed), execution=None,
+                         stop=TrainingStopRule(EI_THRESHOLD, max_trials=mab_cap))
+
+
 def table1_config(space: ParamSpace, prior: ArmPrior | None, mab_cap: int, cem: CEMConfig, cem_repeats: int,
-                seed: int) -> SessionConfig:
-    """A test garment's session for Table 1: MAB with the EI stop at 1.5 % (cap ``mab_cap``), then
-    ``cem`` with ``cem_repeats`` trials per candidate in the chosen cell, no execution; evaluate it with
-    :data:`TABLE1_EVALUATION`."""
-    return SessionConfig(space=space, algorithm="mab+cem", prior=prior, seed=int(seed), execution=None,
-                         stop=TrainingStopRule(EI_THRESHOLD, max_trials=mab_cap), cem=cem,
-                         cem_repeats=cem_repeats)
+                  seed: int) -> SessionConfig:
+    """A test garment's session for Table 1: :func:`mab_to_ei`, then ``cem`` with ``cem_repeats`` trials
+    per candidate in the chosen cell; evaluate it with :data:`TABLE1_EVALUATION`."""
+    return replace(mab_to_ei(space, mab_cap, seed, prior), algorithm="mab+cem", cem=cem,
+                   cem_repeats=cem_repeats)
 
 
 def method_config(method: str, space: ParamSpace, budget: int, mab_trials: int, cem: CEMConfig,

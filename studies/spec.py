@@ -99,9 +99,9 @@ class Preset:
     test_cem_repeats: int
     evaluations: int
     categories: tuple[str, ...]
-    # stopping (Fig. 7): test garments, MAB trials before, executions of the best action
+    # stopping (Fig. 7): test garments, the MAB cap (EI stop at 1.5 %), executions of the best action
     stopping_garments: tuple[str, ...]
-    stopping_mab_trials: int
+    stopping_mab_cap: int
     stopping_executions: int
     bootstrap: int  # resampled fling sequences per garment, seed and rule setting
     cem_samples: int = 5  # every CEM iteration: samples and elites (paper: 5 and 3)
@@ -124,19 +124,19 @@ PRESETS: dict[str, Preset] = {
     "paper": Preset("paper", seeds=20, budget=210, mab_trials=50, cem_iterations=10, grasp_trials=50,
                     train_garments=5, train_trials=50, test_mab_cap=50, test_cem_iterations=2,
                     test_cem_repeats=3, evaluations=20, categories=_ALL,
-                    stopping_garments=tuple(f"{c}-test" for c in _ALL), stopping_mab_trials=50,
+                    stopping_garments=tuple(f"{c}-test" for c in _ALL), stopping_mab_cap=50,
                     stopping_executions=20, bootstrap=1000),
     # quick, sized from ~1.4-2.5 s of CPU per trial (towel .. dress) measured on this machine: about
     # 360 trials (methods, params), 320 (grasp), 550 (priors, three categories), 70 (stopping).
     "quick": Preset("quick", seeds=1, budget=60, mab_trials=15, cem_iterations=3, grasp_trials=40,
                     train_garments=2, train_trials=16, test_mab_cap=20, test_cem_iterations=1,
                     test_cem_repeats=1, evaluations=3, categories=("towel", "tshirt", "jeans"),
-                    stopping_garments=("tshirt-test", "towel-test"), stopping_mab_trials=16,
+                    stopping_garments=("tshirt-test", "towel-test"), stopping_mab_cap=40,
                     stopping_executions=20, bootstrap=400),
     "tiny": Preset("tiny", seeds=1, budget=3, mab_trials=2, cem_iterations=1, grasp_trials=2,
                    train_garments=2, train_trials=2, test_mab_cap=2, test_cem_iterations=1,
                    test_cem_repeats=1, evaluations=2, categories=("towel",),
-                   stopping_garments=("towel-test",), stopping_mab_trials=2, stopping_executions=3,
+                   stopping_garments=("towel-test",), stopping_mab_cap=2, stopping_executions=3,
                    bootstrap=20, cem_samples=2, cem_elites=1, method_garment="towel-test",
                    twin={"refine": 0.25}),
 }

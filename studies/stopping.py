@@ -2,14 +2,14 @@
 execution-time stop rules over a range of thresholds, applied to bootstrap resamples of the
 executions of one action.
 
-Per test garment and seed: MAB for a fixed number of trials finds ``a_best`` (the highest posterior
-mean), then flings it a fixed number of times as evaluation trials (``SessionRunner.start_evaluation``,
-action ``mab-best``).  Every rule uses a_best's posterior as the learner left it after MAB (the
-session's last snapshot; evaluation flings do not update the bandit): N(mu, sigma^2) with mu its
-posterior mean and sigma its predictive std, the model the runner's execution phase uses.  Each rule
-(``core.stopping``, budget 10) is replayed on sequences drawn with replacement from those flings:
-flings used and the coverage where it stopped (the last fling's: the garment lies as that fling left
-it), averaged over resamples and garments."""
+Per test garment and seed: MAB to EI < 1.5 % (or its cap) finds ``a_best`` (the highest posterior
+mean; ``studies.protocol.mab_to_ei`` says why the EI stop), then flings it a fixed number of times as
+evaluation trials (``SessionRunner.start_evaluation``, action ``mab-best``).  Every rule uses a_best's
+posterior as the learner left it after MAB (the session's last snapshot; evaluation flings do not
+update the bandit): N(mu, sigma^2) with mu its posterior mean and sigma its predictive std, the model
+the runner's execution phase uses.  Each rule (``core.stopping``, budget 10) is replayed on sequences
+drawn with replacement from those flings: flings used and the coverage where it stopped (the last
+fling's: the garment lies as that fling left it), averaged over resamples and garments."""
 
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ from core.params import ParamSpace
 from core.stopping import make_rule
 from studies import paper
 from studies.driver import Results, StudyContext
-from studies.protocol import STOPPING_EVALUATION, fixed_mab
+from studies.protocol import STOPPING_EVALUATION, mab_to_ei
 from studies.report import Claim, Plot, StudyReport, Table
 from studies.spec import RunSpec
 from studies.stats import bootstrap_stopping
@@ -44,7 +44,7 @@ def _key(garment: str, seed: int) -> str:
 def _specs(ctx: StudyContext) -> list[RunSpec]:
     p = ctx.preset
     space = ParamSpace.paper()
-    return [RunSpec(NAME, _key(g, s), g, fixed_mab(space, p.stopping_mab_trials, s).to_dict(),
+    return [RunSpec(NAME, _key(g, s), g, mab_to_ei(space, p.stopping_mab_cap, s).to_dict(),
                     evaluate=STOPPING_EVALUATION, evaluations=p.stopping_executions, twin=ctx.twin,
                     labels={"garment": g})
             for g in p.stopping_garments for s in range(ctx.seeds)]
@@ -96,9 +96,10 @@ def analyse(ctx: StudyContext, results: Results) -> StudyReport:
                   f"seed, budget {paper.EXECUTION_BUDGET} flings.")
     report = StudyReport(NAME, TITLE, PAPER_REF, [
         f"{ctx.describe()}; garments: {', '.join(p.stopping_garments)}",
-        f"MAB {p.stopping_mab_trials} trials (EI stop off) then {p.stopping_executions} evaluation flings of "
+        f"MAB to EI < 1.5 % (cap {p.stopping_mab_cap}) then {p.stopping_executions} evaluation flings of "
         "a_best per garment and seed (paper: the 20 executions of each test garment's best action); mu, "
         "sigma: a_best's posterior mean and predictive std from the bandit after MAB"])
+    report.sections.append(("a_best and its model", [_a_best_table(ctx, results)]))
     report.sections.append(("Stop rules", [_plot(rows), table]))
     at = {(r[0], r[1]): r for r in rows}
     z1, ei1, b1 = at["zscore", paper.FIG7_Z], at["one_step_ei", paper.FIG7_EI], at["budget_ei", paper.FIG7_EI]
@@ -113,6 +114,23 @@ def analyse(ctx: StudyContext, results: Results) -> StudyReport:
                                f"rule 2 at 1 %: {ei1[2]:.2f}", b1[2] > max(z1[2], ei1[2]), "bootstrap means"))
     report.claims.append(_frontier_claim(rows))
     return report
+
+
+def _a_best_table(ctx: StudyContext, results: Results) -> Table:
+    rows = []
+    for spec in _specs(ctx):
+        plan = results[spec.key].plan
+        executions, mu, sigma = a_best_model(plan)
+        arm = plan.evaluation.arms[STOPPING_EVALUATION[0]]
+        rows.append((spec.garment, spec.seed, plan.bandit.n_trials, arm, int(plan.bandit.n[arm]), mu, sigma,
+                     float(np.mean(executions)), float(np.std(executions, ddof=1)) if len(executions) > 1
+                     else float("nan")))
+    return Table("a_best per garment: the bandit's model against its evaluation flings",
+                 ("garment", "seed", "MAB trials", "a_best arm", "its MAB pulls", "mu", "sigma",
+                  "flings mean", "flings std"), rows, (None, "d", "d", "d", "d", ".1%", ".1%", ".1%", ".1%"),
+                 csv_name="a_best",
+                 note="mu above the flings' mean is the winner's curse of the highest posterior mean; the "
+                      "rules' thresholds follow mu and sigma.")
 
 
 def _frontier_claim(rows) -> Claim:
