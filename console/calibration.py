@@ -3,14 +3,13 @@ ranges, the table region, the live preview, the auto-calibration and the 100 % r
 and hands the result (calibration, region, flat frame, quality) to the session that is started with it.
 
 Thread use: the preview and the calibrations run in the Camera screen's thread workers; the setters are
-called from the UI thread between them (one operator, one bench).  Camera reads take turns (``_camera``):
-a frame source serves one reader at a time, and a calibration that queued behind a preview's read
-would otherwise run out of its read timeout on a loaded machine.
+called from the UI thread between them (one operator, one bench).  The preview and a calibration may
+read the camera at once: a frame source serves concurrent readers (``vision.camera``), each with a
+frame grabbed after it asked.
 """
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from dataclasses import replace as dc_replace
@@ -57,7 +56,6 @@ class CalibrationBench:
         self.markers = None  # vision.table.ArucoSearch of the last preview frame (ArUco method)
         self._ranges = dict(DEFAULT_RANGES)
         self._last_frame_size: tuple[int, int] | None = None
-        self._camera = threading.Lock()
 
     def reset(self, garment: str) -> None:
         """A different garment: what was measured for the last one no longer holds."""
@@ -194,8 +192,7 @@ class CalibrationBench:
     # -- frames -----------------------------------------------------------------------------------
     def _grab(self) -> np.ndarray:
         backend = self._backend()
-        with self._camera:
-            frame = backend.source.read(2.0)
+        frame = backend.source.read(2.0)
         size = (frame.shape[1], frame.shape[0])
         if self._last_frame_size != size:
             self._last_frame_size = size
@@ -210,8 +207,7 @@ class CalibrationBench:
         if backend.flat_frame is None:
             return self._grab()
         self._grab()  # sets the frame size and the default region
-        with self._camera:
-            return backend.flat_frame()
+        return backend.flat_frame()
 
     def _from_ranges(self, keep_reference: bool):
         from vision.calibration import HSVCalibration, HSVRange

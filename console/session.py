@@ -31,11 +31,19 @@ class OpenSession:
     def read_only(self) -> bool:
         return self.final_status is not None
 
+    @property
+    def evaluating(self) -> bool:
+        """In its evaluation trials: the learning finished, and the session's status stays ``finished``
+        whatever the evaluation does (paused, resumed, interrupted), so the prior library keeps it."""
+        from core.protocols import Phase
+
+        return self.runner is not None and self.runner.plan.phase is Phase.EVALUATION
+
     def on_event(self, event: Any) -> None:
         """The runner's events: the status goes to the database, a copy of each record to listeners."""
         from core.runner import SessionFinished, SessionPaused, TrialFinished, TrialStarted
 
-        if isinstance(event, SessionPaused):
+        if isinstance(event, SessionPaused) and not self.evaluating:
             self.log.set_status("paused", event.reason)
         elif isinstance(event, SessionFinished):
             self.log.set_status("finished", event.view.finish_reason)
@@ -52,7 +60,8 @@ class OpenSession:
     def resume(self) -> None:
         """Clear a pause (after a stop, a protective stop recovered, or the operator's pause)."""
         self.runner.unpause()
-        self.log.set_status("running")
+        if not self.evaluating:
+            self.log.set_status("running")
 
     def pause(self) -> None:
         """Pause after the trial in motion (it finishes and is committed first)."""
@@ -75,7 +84,6 @@ class OpenSession:
             self.runner.start_evaluation(tuple(actions), n)
         except ValueError as exc:
             raise SettingsError(f"evaluate session {self.id}: {exc}") from exc
-        self.log.set_status("running")
 
     # -- amending the last trial (between trials) -------------------------------------------------
     def mark_last_invalid(self, reason: str) -> TrialRecord:

@@ -304,7 +304,9 @@ class Store:
         """The trial log of a session.  ``writer=True`` takes the single-writer lock (raises
         :class:`sessions.lock.SessionLocked` naming the holder; ``take_over=True`` takes a stale lock
         left by a dead process) and marks the session ``running``.  A finished session takes a writer
-        only with ``evaluate=True``: its evaluation trials (``core.evaluation``) are appended to it."""
+        only with ``evaluate=True``: its evaluation trials (``core.evaluation``) are appended to it, and
+        it stays ``finished`` (its learning is done, and stays in the prior library, ``sessions.priors``,
+        through the evaluation and after one that was interrupted)."""
         session_id = int(session_id)
         info = self.get_session(session_id)
         if not writer:
@@ -316,7 +318,8 @@ class Store:
                                 else ""), self.path)
         lock = SessionLock.acquire(self.db, self.path, self.data_dir, session_id, take_over=take_over)
         try:
-            self.set_session_status(session_id, "running")
+            if info.status != "finished":
+                self.set_session_status(session_id, "running")
         except BaseException:
             lock.release(self.db)
             raise

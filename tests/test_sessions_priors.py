@@ -82,3 +82,55 @@ def test_listed_by_category_and_fed_to_build_prior(library):
     assert prior_for(library, 16, "uninformed") == ArmPrior.uninformed(16)
     with pytest.raises(ValueError, match="no training records for category 'dress'"):
         prior_for(library, 16, "category", "dress")
+
+
+def test_an_evaluation_of_a_finished_session_keeps_it_in_the_prior_library(tmp_path):
+    """Table 1's evaluation trials are appended to a finished training session: while they run, when
+    the operator pauses them, and after a run that died mid-evaluation, the session is still finished
+    and its MAB trials still build the priors."""
+    from console.session import OpenSession
+    from core.runner import SessionConfig, SessionRunner
+    from sessions.testing import drive, synthetic_pair
+
+    config = SessionConfig.training(n_trials=6)  # the paper's 16-arm grid
+    with Store(tmp_path / "lab.sqlite") as store:
+        store.add_garment("towel-1", "towel", "train")
+        sid = store.create_session("towel-1", config, backend="twin")
+        with store.open_log(sid) as log:
+            drive(SessionRunner(config, *synthetic_pair(0, [], move_s=0.0), log))
+            log.set_status("finished", "learning done")
+        learned = arm_stats(store, n_arms=16)
+        assert sum(s.n for s in learned) >= 1
+
+        def evaluation_run():
+            log = store.open_log(sid, evaluate=True)
+            session = OpenSession(sid, "towel-1", None, log)
+            session.runner = SessionRunner(config, *synthetic_pair(0, log.records(), move_s=0.0), log,
+                                           on_event=session.on_event)
+            return session
+
+        session = evaluation_run()
+        session.start_evaluation(("final",), 3)
+        assert session.evaluating
+        session.step()
+        session.pause()
+        session.step()  # the pause takes effect between trials
+        assert store.get_session(sid).status == "finished"
+        assert arm_stats(store, n_arms=16) == learned  # evaluation trials are no arm statistics
+        session.resume()
+        session.step()
+        assert store.get_session(sid).status == "finished"
+        session.log.close()  # the console died mid-evaluation: nothing else was written
+        assert store.get_session(sid).status == "finished" and arm_stats(store, n_arms=16) == learned
+
+        session = evaluation_run()  # evaluated again: the evaluation goes on to its end
+        session.start_evaluation(("final",), 3)
+        while not session.runner.finished:
+            if session.runner.paused:  # a failed fling pauses for a person
+                session.resume()
+            session.step()
+        session.close()
+        info = store.get_session(sid)
+        assert info.status == "finished" and arm_stats(store, n_arms=16) == learned
+        done = [r for r in store.open_log(sid, writer=False).records() if r.phase is Phase.EVALUATION]
+        assert len(done) == 3

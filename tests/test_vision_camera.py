@@ -1,6 +1,7 @@
 """Frame sources: replay from folders and video files, the grab timeout, frozen/black/dead detection."""
 
 import threading
+import time
 
 import cv2
 import numpy as np
@@ -168,3 +169,77 @@ def test_read_after_close_and_bad_health_limits_are_refused(tmp_path):
         src.read(1)
     with pytest.raises(ValueError, match="frozen_reads must be >= 2 or None"):
         CallableSource(lambda: _frames(1)[0], health=HealthLimits(frozen_reads=1))
+
+
+def test_two_reader_threads_each_get_a_frame_grabbed_after_they_asked():
+    """The preview and a calibration (or a measurement) read one source from two threads: every read
+    returns a whole, checked frame whose grab started after that read began, and none fails."""
+    lock = threading.Lock()
+    starts = []  # perf_counter at each grab's start, by grab number
+    rng = np.random.default_rng(5)
+
+    def grab():
+        with lock:
+            n = len(starts)
+            starts.append(time.perf_counter())
+        time.sleep(0.002)  # a grab takes time: readers overlap with grabs in flight
+        frame = rng.integers(30, 220, (24, 32, 3), dtype=np.uint8)
+        frame[0, 0] = (n % 256, n // 256, 0)  # which grab it was
+        return frame
+
+    src = CallableSource(grab, name="shared cam", health=HealthLimits(frozen_reads=2))
+    reads: dict[str, list[tuple[float, int]]] = {"a": [], "b": []}
+    errors = []
+    go = threading.Barrier(2)
+
+    def reader(key: str) -> None:
+        go.wait()
+        try:
+            for _ in range(40):
+                asked = time.perf_counter()
+                frame = src.read(timeout_s=10)
+                reads[key].append((asked, int(frame[0, 0, 0]) + 256 * int(frame[0, 0, 1])))
+                assert not frame.flags.writeable  # shared between readers: nobody may draw on it
+        except BaseException as exc:  # reported below, from the test's thread
+            errors.append(exc)
+
+    threads = [threading.Thread(target=reader, args=(k,)) for k in reads]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(60)
+    src.close()
+    assert not errors, errors
+    for key, got in reads.items():
+        assert len(got) == 40, key
+        grabs = [n for _, n in got]
+        assert grabs == sorted(grabs) and len(set(grabs)) == 40, f"{key}: a frame came twice or out of order"
+        for asked, n in got:
+            assert starts[n] >= asked, f"{key}: grab {n} started before the read that returned it"
+    assert len(starts) <= 80  # each read starts at most one grab; readers that asked together share one
+
+
+def test_a_reader_behind_a_blocked_grab_waits_for_it_then_for_its_own():
+    """While one reader's grab blocks, a second reader neither takes that grab's frame (taken before it
+    asked) nor fails as long as the blocked grab returns within its timeout."""
+    release, started = threading.Event(), threading.Event()
+    frames = iter(_frames(3))
+
+    def grab():
+        started.set()
+        release.wait(10)
+        return next(frames)
+
+    src = CallableSource(grab, name="slow cam")
+    first = {}
+    t = threading.Thread(target=lambda: first.update(frame=src.read(timeout_s=10)))
+    t.start()
+    assert started.wait(10)
+    second = {}
+    u = threading.Thread(target=lambda: second.update(frame=src.read(timeout_s=10)))
+    u.start()
+    release.set()
+    t.join(10)
+    u.join(10)
+    src.close()
+    assert not np.array_equal(first["frame"], second["frame"])  # the second reader's own, later grab

@@ -13,7 +13,6 @@ The digital twin's camera lives in ``robot.sim`` and vision may not import robot
 
 from __future__ import annotations
 
-import queue
 import re
 import threading
 from collections.abc import Callable
@@ -94,56 +93,80 @@ class FrameHealth:
 
 
 class _GrabWorker:
-    """Runs a blocking grab function in a daemon thread so the caller can give up after a timeout.
+    """Runs a blocking grab function in a daemon thread, so a caller can give up after a timeout, and
+    serves any number of reader threads at once.
 
-    A grab that timed out keeps its thread; the next ``call`` first waits (within its own timeout) for
-    that grab to return, discards its stale frame and starts a fresh grab.  Daemon thread: a driver
-    call that never returns does not keep the process alive at exit.
+    Each ``call`` returns the result of a grab that *started after the call began* (never a frame
+    taken before it was asked for: the coverage measured after a fling must not see the garment in
+    motion).  Readers that ask together share one grab; a reader that asks while a grab is in flight
+    waits for that one to return (at most ``timeout_s``: "still blocked"), then for the next (at most
+    ``timeout_s`` again: "no frame within").  A grab that timed out keeps its thread and its result
+    goes to nobody.  Daemon thread: a driver call that never returns does not keep the process alive.
     """
 
     def __init__(self, fn: Callable[[], np.ndarray], name: str, on_exit: Callable[[], None]):
         self._fn = fn
         self._name = name
         self._on_exit = on_exit
-        self._requests: queue.Queue[object] = queue.Queue()
-        self._results: queue.Queue[tuple[bool, object]] = queue.Queue()
-        self._busy = False
+        self._cond = threading.Condition()
+        self._requested = 0  # the highest grab number a reader waits for
+        self._started = 0  # grabs started so far (grab n is the n-th)
+        self._done = 0  # the newest grab that returned, and its outcome
+        self._result: tuple[bool, object] = (False, None)
+        self._closing = self._exited = False
         self._thread = threading.Thread(target=self._loop, name=f"grab-{name}", daemon=True)
         self._thread.start()
 
     def _loop(self) -> None:
-        while self._requests.get() is not None:
+        while True:
+            with self._cond:
+                while self._requested <= self._started and not self._closing:
+                    self._cond.wait()
+                if self._closing:
+                    break
+                self._started += 1
+                n = self._started
             try:
-                self._results.put((True, self._fn()))
-            except BaseException as exc:  # handed to the caller's thread, re-raised there
-                self._results.put((False, exc))
+                result = (True, self._fn())
+            except BaseException as exc:  # handed to the readers' threads, re-raised there
+                result = (False, exc)
+            with self._cond:
+                self._done, self._result = n, result
+                self._cond.notify_all()
         self._on_exit()  # here, after any grab in flight: never release a device mid-read
+        with self._cond:
+            self._exited = True
+            self._cond.notify_all()
 
     def call(self, timeout_s: float) -> np.ndarray:
         if timeout_s <= 0:
             raise ValueError(f"timeout_s must be > 0, got {timeout_s}")
-        if self._busy:
-            try:
-                self._results.get(timeout=timeout_s)  # the stale result of a grab that timed out
-            except queue.Empty:
+        with self._cond:
+            need = self._started + 1  # the next grab to start: it starts after this call
+            self._requested = max(self._requested, need)
+            self._cond.notify_all()
+            in_flight = self._done < self._started  # a grab from before this call
+            if in_flight and not self._wait_for(lambda: self._started >= need, timeout_s):
                 raise CameraError(f"{self._name}: capture still blocked: the previous grab has not "
-                                  f"returned after a further {timeout_s:g} s") from None
-            self._busy = False
-        self._requests.put(True)
-        self._busy = True
-        try:
-            ok, value = self._results.get(timeout=timeout_s)
-        except queue.Empty:
-            raise CameraError(f"{self._name}: no frame within {timeout_s:g} s: the capture is blocked "
-                              "(camera frozen, unplugged or busy)") from None
-        self._busy = False
+                                      f"returned after a further {timeout_s:g} s")
+            if not self._wait_for(lambda: self._done >= need, timeout_s):
+                raise CameraError(f"{self._name}: no frame within {timeout_s:g} s: the capture is blocked "
+                                  "(camera frozen, unplugged or busy)")
+            ok, value = self._result
         if not ok:
             raise value  # type: ignore[misc]
         return value  # type: ignore[return-value]
 
+    def _wait_for(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
+        """Under the lock: wait until ``predicate`` holds (True) or ``timeout_s`` passes or the worker
+        has exited (False)."""
+        return self._cond.wait_for(lambda: predicate() or self._exited, timeout_s) and predicate()
+
     def close(self) -> None:
         """Stop the thread once any grab in flight returns, then call ``on_exit``."""
-        self._requests.put(None)
+        with self._cond:
+            self._closing = True
+            self._cond.notify_all()
 
 
 @runtime_checkable
@@ -163,22 +186,28 @@ class _ThreadedSource:
 
     def __init__(self, health: HealthLimits):
         self._health = FrameHealth(health, self.name)
-        self._worker = _GrabWorker(self._grab, self.name, self._release)
+        self._worker = _GrabWorker(self._checked_grab, self.name, self._release)
         self._closed = False
 
     def _grab(self) -> np.ndarray:
         raise NotImplementedError
 
-    def read(self, timeout_s: float = 2.0) -> np.ndarray:
-        if self._closed:
-            raise CameraError(f"{self.name}: read after close()")
-        frame = self._worker.call(timeout_s)
+    def _checked_grab(self) -> np.ndarray:
+        """One grab, validated and health-checked once (in the grab thread), whoever shares it."""
+        frame = self._grab()
         try:
             check_frame(frame, f"{self.name}: frame")
         except ValueError as exc:
             raise CameraError(str(exc)) from exc
         self._health.check(frame)
+        frame.flags.writeable = False  # readers that share a grab share the array: none may draw on it
         return frame
+
+    def read(self, timeout_s: float = 2.0) -> np.ndarray:
+        """The next frame (read-only: copy it to draw on it); any number of threads may read at once."""
+        if self._closed:
+            raise CameraError(f"{self.name}: read after close()")
+        return self._worker.call(timeout_s)
 
     def _release(self) -> None:
         """Free the underlying device; runs once in the grab thread after close()."""
