@@ -7,6 +7,10 @@ time from just before ``pilot.press`` to the first repaint of the table showing 
 same process, is the baseline; the ratio says what the streaming robot worker costs the UI.  The arm
 grid (the Learning screen's default view) is measured the same way while trials stream.
 
+Before the presses, trials stream for ``QUIET_S`` with nobody typing, and the event loop's thread CPU
+time per trial is reported: what streaming costs the UI's thread, nearly independent of the machine's
+load (the latencies are not: on a loaded machine the scheduler's delays dominate them).
+
 ``--compare`` sets an earlier run's figures beside these (run both under the same load: the load
 average is part of the figures), and ``meets_target`` says whether both streaming p99s are within
 issue 14's 34 ms.
@@ -32,6 +36,7 @@ BENCH_TWIN = {"refine": 0.6}
 BENCH_SESSION = {"stop": {"max_trials": 200, "ei_threshold": 1e-6}}
 
 
+QUIET_S = 20.0  # trials stream, nobody types: the event loop's own CPU per trial
 TARGET_P99_MS = 34.0  # issue 14's "Done when": key to repaint p99 while trials stream
 MEASUREMENTS = ("streaming", "streaming_grid", "idle_baseline")
 
@@ -94,6 +99,12 @@ async def _bench(presses: int, garment: str, db: Path) -> dict:
         await wait_until(pilot, lambda: len(app.records) >= 2, 120, "trials to stream")
         grid = app.screen.query_one("#arm-grid", ArmGrid)
         table = app.screen.query_one("#arm-table", ArmTable)
+        # What streaming costs the event loop, in CPU (the UI runs on this thread): wall-clock latency
+        # on a loaded machine is mostly the scheduler's; this is the work behind it.
+        cpu0, wall0, n_quiet = time.thread_time(), time.perf_counter(), len(app.records)
+        await pilot.pause(QUIET_S)
+        loop_cpu_s, quiet_trials = time.thread_time() - cpu0, len(app.records) - n_quiet
+        quiet_wall_s = time.perf_counter() - wall0
         n0 = len(app.records)
         t0 = time.perf_counter()
         streaming_grid = await _latencies(pilot, grid, presses)
@@ -112,6 +123,9 @@ async def _bench(presses: int, garment: str, db: Path) -> dict:
         "idle_baseline": _ms(summarise_s(idle)),
         "median_ratio_streaming_vs_idle": float(
             summarise_s(streaming)["median_us"] / summarise_s(idle)["median_us"]),
+        "event_loop_cpu_while_streaming": {
+            "ms_per_trial": 1e3 * loop_cpu_s / max(1, quiet_trials), "fraction": loop_cpu_s / quiet_wall_s,
+            "trials": quiet_trials, "seconds": round(quiet_wall_s, 2)},
         "trials_streamed_during_measurement": trials_during,
         "measurement_wall_s": round(wall, 2),
         "garment": garment,
@@ -140,6 +154,10 @@ def compare(before: dict, after: dict) -> dict:
     """Per measurement: the earlier run's median and p99, this run's, and this run's over the earlier
     (below 1: faster now)."""
     out = {"before_load_average_1min": before.get("load_average_1min")}
+    cpu = "event_loop_cpu_while_streaming"
+    if cpu in before and cpu in after:
+        out[cpu] = {"ms_per_trial": [before[cpu]["ms_per_trial"], after[cpu]["ms_per_trial"]],
+                    "ratio": after[cpu]["ms_per_trial"] / before[cpu]["ms_per_trial"]}
     for m in MEASUREMENTS:
         if m in before and m in after:
             b, a = before[m], after[m]

@@ -106,23 +106,29 @@ class Dashboard:
                 + (f"\n{self.reason}" if self.reason else ""))
 
     def summary_text(self) -> str:
+        """Review's overview, a few lines at 80 columns (the title bar names the session): how it ended,
+        the trials, the best arm and the execution."""
         counted = [p.coverage for p in self.points if p.counts and p.coverage is not None]
         by_phase: dict[str, int] = {}
         for p in self.points:
             by_phase[p.phase] = by_phase.get(p.phase, 0) + 1
         phases = ", ".join(f"{k} {v}" for k, v in by_phase.items()) or "none"
-        best_action = ", ".join(f"{n}={v:.3g}{u and ' ' + u}" for n, v, u in self.best_action) or "—"
         done = [c for c in self.execution_coverages if c is not None]
         return "\n".join([
-            f"{self.title} · {self.state}" + (f" · {self.reason}" if self.reason else ""),
-            f"trials {len(self.points)} ({phases}); counted {len(counted)}; "
-            f"mean coverage {_pct(sum(counted) / len(counted)) if counted else '—'}, "
+            f"[b]{self.state}[/b]" + (f" · {self.reason}" if self.reason else ""),
+            f"trials {len(self.points)} ({phases}) · counted {len(counted)}: "
+            f"mean {_pct(sum(counted) / len(counted)) if counted else '—'}, "
             f"max {_pct(max(counted)) if counted else '—'}",
-            f"best arm {self.best_arm if self.best_arm is not None else '—'} · best action: {best_action}",
-            f"execution ({self.execution_rule or '—'}): {len(done)} flings, "
-            f"best {_pct(max(done)) if done else '—'}",
+            f"best arm {self.best_arm if self.best_arm is not None else '—'} · execution: {len(done)} "
+            f"flings, best {_pct(max(done)) if done else '—'} · d: best action and settings",
         ])
 
+    def details_text(self) -> str:
+        """Review's details: the best action in full, the execution rule, every setting."""
+        best_action = ", ".join(f"{n}={v:.3g}{u and ' ' + u}" for n, v, u in self.best_action) or "—"
+        return "\n\n".join(line for line in (
+            f"best action: {best_action}", f"execution rule: {self.execution_rule or '—'}",
+            self.settings_text()) if line)
 
     def settings_text(self) -> str:
         return "settings: " + " · ".join(f"{k} {v}" for k, v in self.settings) if self.settings else ""

@@ -454,6 +454,22 @@ async def test_review_pages_through_every_trials_frame_and_mask(tmp_path):
         await pilot.press("p")
         await wait_until(pilot, lambda: app.current_mode == "review", 60, "the review")
         screen = app.screen
+        # The overview at 80x24: the summary, the Table 1 row and all 16 arms at once, above the buttons.
+        grid = screen.query_one("#review-grid", ArmGrid)
+        await wait_until(pilot, lambda: grid.row_count == 4, what="the grid")
+        above = screen.query_one("#export-status").region.y
+        summary = screen.query_one("#review-summary", Static)
+        table1 = screen.query_one("#review-table1", Static)
+        for widget in (summary, table1, grid):
+            assert widget.region.height > 0 and widget.region.bottom <= above, widget
+        assert grid.size.height >= grid.virtual_size.height == 10 and grid.region.right <= 80
+        assert "finished" in text_of(summary) and text_of(table1).startswith("Table 1")
+        await pilot.press("d")  # the details: the best action in full and every setting
+        details = screen.query_one("#review-settings", Static)
+        await wait_until(pilot, lambda: details.region.height > 0, what="the details")
+        assert "best action: v23_max=" in text_of(details) and "settings: protocol" in text_of(details)
+        await pilot.press("d")
+        assert screen.query_one("#review-views").current == "review-overview"
         caption = screen.query_one("#trial-caption", Label)
         image = screen.query_one("#trial-frame", HalfBlockImage)
         await pilot.press("f")

@@ -52,7 +52,8 @@ async def test_twin_flow_new_session_to_review_and_export(tmp_path):
         app.switch_mode("review")
         await pilot.pause()
         summary = str(app.screen.query_one("#review-summary", Static).render())
-        assert "finished" in summary and "best action" in summary
+        details = str(app.screen.query_one("#review-settings", Static).render())
+        assert "finished" in summary and "best action: v23_max=" in details
         await pilot.press("g")  # the arms as a table
         arms = app.screen.query_one("#review-arms", ArmTable).rows_shown
         assert sum(a.n for a in arms) == len(mab)  # every MAB trial is in the posterior

@@ -6,8 +6,12 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, cast
 
+from textual import work
 from textual.screen import Screen
 from textual.widgets import Static
+
+from console.messages import PictureReady
+from console.pictures import read_picture
 
 if TYPE_CHECKING:
     from console.app import FlingLabApp
@@ -22,6 +26,15 @@ class ConsoleScreen(Screen):
     @property
     def controller(self) -> Controller:
         return self.lab.controller
+
+
+class PictureScreen(ConsoleScreen):
+    """A screen that shows trials' stored frames (Learning: the last; Review: any): read and drawn for
+    a ``HalfBlockImage`` of ``box`` cells in a thread worker, delivered as ``PictureReady``."""
+
+    @work(thread=True, exclusive=True, group="pictures", exit_on_error=False)
+    def fetch_picture(self, record, box: tuple[int, int]) -> None:
+        self.post_message(PictureReady(read_picture(self.controller.session.log, record, box)))
 
 
 

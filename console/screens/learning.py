@@ -9,7 +9,7 @@ from __future__ import annotations
 import time
 from typing import ClassVar
 
-from textual import on, work
+from textual import on
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, Vertical
@@ -21,15 +21,14 @@ from console.components.modals import ConfirmModal, CorrectCoverageModal, Correc
 from console.components.plots import CoveragePlot
 from console.components.title import TitleBar
 from console.messages import AbortSession, CorrectLastCoverage, MarkLastInvalid, PictureReady, TogglePause
-from console.pictures import read_picture
-from console.screens.base import ConsoleScreen, show_text
+from console.screens.base import PictureScreen, show_text
 from console.viewmodel import Dashboard, EventLog, SessionState
-from core.protocols import TrialRecord, TrialStatus
+from core.protocols import TrialStatus
 
 PICTURE_PERIOD_S = 1.0  # the last trial's picture is read at most this often (a PNG decode per trial)
 
 
-class LearningScreen(ConsoleScreen):
+class LearningScreen(PictureScreen):
     BINDINGS: ClassVar[list[BindingType]] = [
         Binding("p", "toggle_pause", "Pause/resume", id="learning.pause"),
         Binding("a", "abort", "Abort", id="learning.abort"),
@@ -101,11 +100,7 @@ class LearningScreen(ConsoleScreen):
         if key == self._picture_key or time.monotonic() - self._picture_at < PICTURE_PERIOD_S:
             return
         self._picture_key, self._picture_busy, self._picture_at = key, True, time.monotonic()
-        self._read_picture(last, self.query_one("#last-frame", HalfBlockImage).box)
-
-    @work(thread=True, exclusive=True, group="pictures", exit_on_error=False)
-    def _read_picture(self, record: TrialRecord, box: tuple[int, int]) -> None:
-        self.post_message(PictureReady(read_picture(self.controller.session.log, record, box)))
+        self.fetch_picture(last, self.query_one("#last-frame", HalfBlockImage).box)
 
     @on(PictureReady)
     def _show_picture(self, message: PictureReady) -> None:

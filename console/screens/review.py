@@ -1,7 +1,7 @@
-"""Review: the session's summary and every setting it ran with, its Table 1 row (evaluation runs of
-the MAB-best and final actions, which Evaluate starts), its coverage history and final posteriors (grid
-or table, g), every trial's frame with its mask laid over it (f shows them; [ and ] page, or move in the
-list of trials), and export to CSV/JSON."""
+"""Review: the session's summary, its Table 1 row (evaluation runs of the MAB-best and final actions,
+which Evaluate starts), its final posteriors (grid or table, g) and coverage history -- all of it at
+80x24 --, the best action in full and every setting it ran with (d), every trial's frame with its mask
+laid over it (f shows them; [ and ] page, or move in the list of trials), and export to CSV/JSON."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from typing import ClassVar
 from textual import on, work
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
-from textual.containers import Horizontal, Vertical
+from textual.containers import Horizontal, Vertical, VerticalScroll
 from textual.message import Message
 from textual.widgets import Button, ContentSwitcher, DataTable, Footer, Input, Label, Static
 
@@ -20,13 +20,12 @@ from console.components.halfblock import HalfBlockImage
 from console.components.plots import CoveragePlot
 from console.components.title import TitleBar
 from console.messages import EvaluateSession, PictureReady
-from console.pictures import read_picture
-from console.screens.base import ConsoleScreen, show_text
+from console.screens.base import PictureScreen, show_text
 from console.viewmodel import Dashboard
 from core.protocols import TrialRecord
 
 
-class ReviewScreen(ConsoleScreen):
+class ReviewScreen(PictureScreen):
     class Exported(Message):
         """The export worker's outcome, in words."""
 
@@ -37,7 +36,8 @@ class ReviewScreen(ConsoleScreen):
     BINDINGS: ClassVar[list[BindingType]] = [
         Binding("x", "export('csv')", "Export CSV", id="review.export_csv"),
         Binding("j", "export('json')", "Export JSON", id="review.export_json"),
-        Binding("f", "toggle_frames", "Frames/summary", id="review.frames"),
+        Binding("f", "toggle_frames", "Frames", id="review.frames"),
+        Binding("d", "toggle_details", "Details", id="review.details"),
         Binding("left_square_bracket", "page(-1)", "Prev trial", key_display="[", id="review.previous"),
         Binding("right_square_bracket", "page(1)", "Next trial", key_display="]", id="review.next"),
         Binding("g", "toggle_arms", "Grid/table", id="review.arms"),
@@ -46,13 +46,16 @@ class ReviewScreen(ConsoleScreen):
 
     def compose(self) -> ComposeResult:
         yield TitleBar("Review", id="review-title")
+        # Three views, so each fits 80x24: the overview (how it went, the Table 1 row, every arm, the
+        # coverage history), the details (d: the best action in full and every setting), the frames (f).
         with ContentSwitcher(initial="review-overview", id="review-views"):
             with Vertical(id="review-overview"):
                 yield Static("", id="review-summary")
-                yield Static("", id="review-settings")
                 yield Static("", id="review-table1")
                 yield ArmsView(grid_id="review-grid", table_id="review-arms", id="review-arms-view")
                 yield CoveragePlot(id="review-plot")
+            with VerticalScroll(id="review-details"):
+                yield Static("", id="review-settings")
             with Horizontal(id="review-trials"):
                 yield DataTable(id="trials-table", cursor_type="row", zebra_stripes=True)
                 with Vertical(id="trial-picture"):
@@ -78,7 +81,7 @@ class ReviewScreen(ConsoleScreen):
     def _show_dashboard(self, d: Dashboard) -> None:
         self.query_one("#review-title", TitleBar).update(f"Review · {d.title}")
         show_text(self.query_one("#review-summary", Static), d.summary_text())
-        show_text(self.query_one("#review-settings", Static), d.settings_text())
+        show_text(self.query_one("#review-settings", Static), d.details_text())
         show_text(self.query_one("#review-table1", Static), d.table1_text())
         self.query_one("#review-arms-view", ArmsView).show(d)
         self.query_one("#review-plot", CoveragePlot).set_points(d.points)
@@ -102,12 +105,19 @@ class ReviewScreen(ConsoleScreen):
         if trials:
             table.move_cursor(row=min(max(row, 0), len(trials) - 1))
 
-    def action_toggle_frames(self) -> None:
+    def _toggle_view(self, view: str) -> str:
+        """Show ``view``, or the overview if it is showing; returns the view now shown."""
         views = self.query_one("#review-views", ContentSwitcher)
-        views.current = "review-trials" if views.current == "review-overview" else "review-overview"
-        if views.current == "review-trials":
+        views.current = "review-overview" if views.current == view else view
+        return views.current
+
+    def action_toggle_frames(self) -> None:
+        if self._toggle_view("review-trials") == "review-trials":
             self.query_one("#trials-table", DataTable).focus()
             self._want_picture()
+
+    def action_toggle_details(self) -> None:
+        self._toggle_view("review-details")
 
     def action_page(self, step: int) -> None:
         views = self.query_one("#review-views", ContentSwitcher)
@@ -135,11 +145,7 @@ class ReviewScreen(ConsoleScreen):
             return
         self._wanted = record.idx
         self.query_one("#trial-caption", Label).update(f"trial {record.idx}: reading its frame…")
-        self._read_picture(record, self.query_one("#trial-frame", HalfBlockImage).box)
-
-    @work(thread=True, exclusive=True, group="pictures", exit_on_error=False)
-    def _read_picture(self, record: TrialRecord, box: tuple[int, int]) -> None:
-        self.post_message(PictureReady(read_picture(self.controller.session.log, record, box)))
+        self.fetch_picture(record, self.query_one("#trial-frame", HalfBlockImage).box)
 
     @on(PictureReady)
     def _show_picture(self, message: PictureReady) -> None:
