@@ -235,6 +235,32 @@ def test_killed_study_restarts_to_the_same_report(tmp_path, tiny_all):
     assert not list(scratch.glob("flinglab-run-*")), list(scratch.iterdir())
 
 
+def test_a_study_run_is_the_session_flinglab_run_makes(tmp_path):
+    """The twin as a session sees it: a study's run and ``flinglab run`` (the console's twin backend, its
+    auto-calibration, the runner's trial seeds) with the same garment, settings and seed give the same
+    configuration and bit-identical coverages."""
+    from console.cli import build_parser
+    from console.headless import run_headless
+    from core.params import ParamSpace
+    from studies.protocol import fixed_mab
+    from studies.worker import execute_run
+
+    db = tmp_path / "run.sqlite"
+    args = build_parser().parse_args([
+        "--db", str(db), "run", "--garment", "towel-test", "--algorithm", "mab", "--mab-trials", "3",
+        "--ei-threshold", "off", "--execution-rule", "none", "--seed", "5"])
+    assert run_headless(args, twin_overrides=TINY.twin) == 0
+    with Store(db) as store:
+        (info,) = store.list_sessions()
+        config = store.get_session(info.id).config
+        with store.open_log(info.id, writer=False) as log:
+            console_run = [r.coverage for r in log.records()]
+    spec = RunSpec("grasp", "k", "towel-test", fixed_mab(ParamSpace.paper(), 3, 5).to_dict(), twin=TINY.twin)
+    assert spec.config == config
+    study_run = [t["coverage"] for t in execute_run(spec.to_dict())["rows"]["trials"]]
+    assert len(console_run) == 3 and study_run == console_run
+
+
 def test_stale_run_folders_of_dead_processes_are_removed(tmp_path):
     from studies.worker import remove_stale_run_dirs
 
