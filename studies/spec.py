@@ -15,7 +15,7 @@ import json
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 
-from core.vocabulary import BANDIT_ALGORITHMS, EVALUATION_ACTIONS
+from core.vocabulary import BANDIT_ALGORITHMS, CATEGORIES, EVALUATION_ACTIONS
 
 STUDY_NAMES = ("methods", "params", "grasp", "priors", "stopping")  # the order of `study all`
 
@@ -118,13 +118,12 @@ class Preset:
         return json.loads(json.dumps(asdict(self)))
 
 
-_ALL = ("towel", "tshirt", "longsleeve", "dress", "sweatpants", "jeans")
 
 PRESETS: dict[str, Preset] = {
     "paper": Preset("paper", seeds=20, budget=210, mab_trials=50, cem_iterations=10, grasp_trials=50,
                     train_garments=5, train_trials=50, test_mab_cap=50, test_cem_iterations=2,
-                    test_cem_repeats=3, evaluations=20, categories=_ALL,
-                    stopping_garments=tuple(f"{c}-test" for c in _ALL), stopping_mab_cap=50,
+                    test_cem_repeats=3, evaluations=20, categories=CATEGORIES,
+                    stopping_garments=tuple(f"{c}-test" for c in CATEGORIES), stopping_mab_cap=50,
                     stopping_executions=20, bootstrap=1000),
     # quick, sized from ~1.4-2.5 s of CPU per trial (towel .. dress) measured on this machine: about
     # 360 trials (methods, params), 320 (grasp), 550 (priors, three categories), 70 (stopping).
