@@ -190,3 +190,31 @@ def test_markers_that_cannot_be_printed_or_do_not_lie_on_the_table_are_refused()
         CameraConfig(markers=(TableMarker(1, (1.2, 0.5)),))
     with pytest.raises(ValueError, match="not an OpenCV ArUco dictionary"):
         CameraConfig(markers=(TableMarker(1, (0.0, 0.5)),), marker_dictionary="DICT_9X9")
+
+
+def test_the_twin_camera_has_no_wall_clock_deadline_while_a_real_one_keeps_its_own(cam):
+    """A twin frame that takes longer than the read's timeout to render (a busy CPU) is still the frame
+    of the simulated moment; a real camera's source with the same slow grab still times out."""
+    import time
+
+    from core.protocols import CameraError
+    from vision.camera import CallableSource, SimulatedSource
+
+    scene = flat_grid(0.5, 0.7, 26, 36, centre_xy_m=(0.1, 0.6), z_m=0.002)
+
+    def slow_render():
+        time.sleep(0.3)  # longer than the 0.05 s deadline below
+        return cam.render(scene, np.random.default_rng(3))
+
+    twin = SimulatedSource(slow_render, name="twin overhead camera")
+    np.testing.assert_array_equal(twin.read(timeout_s=0.05), cam.render(scene, np.random.default_rng(3)))
+    real = CallableSource(slow_render, name="slow cam")
+    with pytest.raises(CameraError, match=r"slow cam: no frame within 0\.05 s"):
+        real.read(timeout_s=0.05)
+    real.close()
+    black = SimulatedSource(lambda: np.zeros((90, 120, 3), np.uint8), name="twin overhead camera")
+    with pytest.raises(CameraError, match="twin overhead camera: black frame"):
+        black.read()
+    twin.close()
+    with pytest.raises(CameraError, match="read after close"):
+        twin.read()

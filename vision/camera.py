@@ -7,8 +7,9 @@ frame is black.  The grab itself runs in a worker thread, so a driver call that 
 hang the caller: ``read`` gives up after ``timeout_s``.
 
 The digital twin's camera lives in ``robot.sim`` and vision may not import robot
-(docs/ARCHITECTURE.md), so the console plugs it in as ``CallableSource(camera_render_fn)``;
-``open_source("twin")`` says so.
+(docs/ARCHITECTURE.md), so the console plugs it in as ``SimulatedSource(camera_render_fn)``;
+``open_source("twin")`` says so.  A simulated camera has no wall-clock deadline: its frames come on the
+simulation's clock (:class:`SimulatedSource`).
 """
 
 from __future__ import annotations
@@ -307,6 +308,51 @@ class CallableSource(_ThreadedSource):
 
     def _grab(self) -> np.ndarray:
         return self._fn()
+
+
+
+class SimulatedSource:
+    """Frames rendered by a simulation, e.g. the twin's ``lambda: camera.render(world.scene(), rng)``.
+
+    A simulated camera runs on the simulation's clock: the frame shows the scene as it is when the
+    render is asked for, however long the CPU then takes to draw it, so ``read`` renders in the
+    caller's thread and has no wall-clock deadline (``timeout_s`` is accepted for the
+    :class:`FrameSource` interface and ignored).  A deadline there would measure the machine's load,
+    not the camera: on a busy machine it failed twin trials that were then redone.  The frames are still
+    validated and checked for black and frozen streams, as a real camera's are; the real sources keep
+    their grab deadline (``_GrabWorker``).
+    """
+
+    def __init__(self, fn: Callable[[], np.ndarray], name: str = "simulated camera",
+                 health: HealthLimits | None = None):
+        if not callable(fn):
+            raise ValueError(f"SimulatedSource needs a callable, got {type(fn).__name__}")
+        self.name = name
+        self._fn = fn
+        self._health = FrameHealth(health or HealthLimits(), name)
+        self._closed = False
+
+    def read(self, timeout_s: float = 2.0) -> np.ndarray:
+        if timeout_s <= 0:
+            raise ValueError(f"timeout_s must be > 0, got {timeout_s}")
+        if self._closed:
+            raise CameraError(f"{self.name}: read after close()")
+        frame = self._fn()
+        try:
+            check_frame(frame, f"{self.name}: frame")
+        except ValueError as exc:
+            raise CameraError(str(exc)) from exc
+        self._health.check(frame)
+        return frame
+
+    def close(self) -> None:
+        self._closed = True
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 _MODE = re.compile(r"^(?P<dev>.+?)@(?P<w>\d+)x(?P<h>\d+)(?:@(?P<fps>\d+(?:\.\d+)?))?$")
