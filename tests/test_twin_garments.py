@@ -53,7 +53,9 @@ def test_fabrics_are_plausible():
     for g in garment_library():
         m = g.material
         assert 0.08 <= m.mass_per_area_kg_m2 <= 0.5, g.name
-        assert 1e-6 <= m.bend_rigidity_n_m <= 2e-4, g.name
+        # bending length c = (B / w)^(1/3) of the cantilever test: 1.5 cm (limp knits) to 6 cm (denim)
+        c_m = (m.bend_rigidity_n_m / (m.mass_per_area_kg_m2 * 9.81)) ** (1 / 3)
+        assert 0.015 <= c_m <= 0.06, (g.name, c_m)
     heavy = np.mean([g.material.bend_rigidity_n_m for g in garment_library() if g.category == "jeans"])
     light = np.mean([g.material.bend_rigidity_n_m for g in garment_library() if g.category == "tshirt"])
     assert heavy > 5 * light  # denim is far stiffer than jersey

@@ -21,7 +21,11 @@ Construction (the paper leaves all of it open):
   grasp point into the garment) in the layer(s) named by the grasp point, each as barycentric weights
   in a rest triangle, so the same cloth is held on a coarse and on a refined mesh.
 - Fabrics: mass per area of one layer, tensile rigidity (see ``robot.sim.cloth.ClothConfig`` for why
-  it is that of a loose knit), bending rigidity from Kawabata-style ranges.  Variation within a
+  it is that of a loose knit), and bending rigidity from the fabric's **bending length** ``c``, the
+  cantilever measure of drape stiffness (Peirce 1930; ASTM D1388, ISO 9073-7): ``B = w c**3`` with
+  ``w`` the fabric's weight per area (N/m^2).  Each category's ``c`` lies in the range textile data give
+  for its fabric (``_CATS``); within those ranges it was calibrated against the paper's Table 1 (the
+  twin's coverage rises with ``c`` for the light fabrics, see ``_CATS``).  Variation within a
   category: size ±12 %, mass ±15 %, stiffness ×/÷ 1.5, drawn from a generator seeded by the garment's
   name so the library is the same on every machine.
 """
@@ -313,27 +317,46 @@ def _pants(waist: float, length: float, rise: float, hem: float, hip_flare: floa
     return outline, openings, grasp
 
 
+GRAVITY_M_S2 = 9.81
+
+
 @dataclass(frozen=True)
 class _Category:
     """Nominal size and fabric of a category, and how a member is drawn around it."""
 
     mass_kg_m2: float
     stretch_n_m: float
-    bend_n_m: float
+    bending_length_m: float  # c of the cantilever test; B = mass * g * c**3 (module docstring)
     spacing_m: float
     hues: tuple[tuple[float, float, float], ...]
 
+    @property
+    def bend_n_m(self) -> float:
+        return self.mass_kg_m2 * GRAVITY_M_S2 * self.bending_length_m**3
+
 
 _CATS = {
-    # Nominal fabrics (one layer): terry towel 0.4 kg/m^2, B 1e-4 N m (terry is stiff: ~1 gf cm^2/cm);
-    # cotton jersey 0.16, B 5e-6; fleece 0.28, B 1.5e-5; denim 0.4, B 8e-5.  Spacing: 300-500 vertices
-    # (a long sleeve at the T-shirt's 4.5 cm had 426-606; at 4.7 cm 398-536).
-    "towel": _Category(0.40, 120.0, 1.0e-4, 0.035, ((0.85, 0.2, 0.2), (0.2, 0.45, 0.85), (0.95, 0.8, 0.2))),
-    "tshirt": _Category(0.16, 70.0, 5.0e-6, 0.045, ((0.15, 0.3, 0.8), (0.2, 0.65, 0.3), (0.85, 0.35, 0.1))),
-    "longsleeve": _Category(0.18, 70.0, 6.0e-6, 0.047, ((0.55, 0.1, 0.5), (0.1, 0.55, 0.6), (0.7, 0.6, 0.1))),
-    "dress": _Category(0.13, 60.0, 3.0e-6, 0.05, ((0.8, 0.15, 0.45), (0.3, 0.2, 0.7), (0.2, 0.6, 0.5))),
-    "sweatpants": _Category(0.28, 80.0, 1.5e-5, 0.05, ((0.45, 0.45, 0.5), (0.1, 0.15, 0.4), (0.5, 0.1, 0.1))),
-    "jeans": _Category(0.40, 150.0, 8.0e-5, 0.05, ((0.15, 0.25, 0.55), (0.25, 0.35, 0.6), (0.1, 0.1, 0.2))),
+    # Nominal fabrics, one layer: mass per area (typical GSM of the garment type) and bending length c,
+    # with the range textile data give for that fabric in brackets (cantilever test, ASTM D1388 /
+    # Peirce; knits are the limpest, denim the stiffest).  Calibration (bench twin, 4 arms x 3 seeds,
+    # 2026-12-16): at the previous, Kawabata-style B (c 1.5 cm for jersey, 1.3 cm for the dress fabric,
+    # 1.9 cm for fleece) the T-shirt, dress, long sleeve and sweat pants landed as narrow strips, 25, 18,
+    # 20 and 39 % on average, 30-60 points under Table 1; coverage rose steadily with c (T-shirt: 37 %
+    # at c 2.5 cm, 47 % at 3.2 cm), while the towel and jeans, already stiff, did not move.  So the
+    # light fabrics sit at the stiff end of their ranges, the heavy ones in the middle.
+    # - towel: cotton terry, 400 g/m^2, c 3.0 cm [2.5-4]: B 1.06e-4 N m
+    # - tshirt: cotton single jersey, 160 g/m^2, c 3.0 cm [1.5-3]: B 4.2e-5 N m
+    # - longsleeve: cotton jersey, 180 g/m^2, c 3.0 cm [1.5-3]: B 4.8e-5 N m
+    # - dress: light woven (viscose / cotton lawn), 130 g/m^2, c 3.0 cm [2-3.5]: B 3.4e-5 N m
+    # - sweatpants: cotton-polyester fleece, 280 g/m^2, c 3.5 cm [2.5-4]: B 1.2e-4 N m
+    # - jeans: 12 oz denim, 400 g/m^2, c 4.0 cm [3.5-6]: B 2.5e-4 N m
+    # Spacing: 300-500 vertices (a long sleeve at the T-shirt's 4.5 cm had 426-606; at 4.7 cm 398-536).
+    "towel": _Category(0.40, 120.0, 0.030, 0.035, ((0.85, 0.2, 0.2), (0.2, 0.45, 0.85), (0.95, 0.8, 0.2))),
+    "tshirt": _Category(0.16, 70.0, 0.030, 0.045, ((0.15, 0.3, 0.8), (0.2, 0.65, 0.3), (0.85, 0.35, 0.1))),
+    "longsleeve": _Category(0.18, 70.0, 0.030, 0.047, ((0.55, 0.1, 0.5), (0.1, 0.55, 0.6), (0.7, 0.6, 0.1))),
+    "dress": _Category(0.13, 60.0, 0.030, 0.05, ((0.8, 0.15, 0.45), (0.3, 0.2, 0.7), (0.2, 0.6, 0.5))),
+    "sweatpants": _Category(0.28, 80.0, 0.035, 0.05, ((0.45, 0.45, 0.5), (0.1, 0.15, 0.4), (0.5, 0.1, 0.1))),
+    "jeans": _Category(0.40, 150.0, 0.040, 0.05, ((0.15, 0.25, 0.55), (0.25, 0.35, 0.6), (0.1, 0.1, 0.2))),
 }
 
 
