@@ -72,16 +72,14 @@ def _sequence(db: Path) -> list[tuple]:
 
 
 def test_sigkilled_and_resumed_twin_session_gives_the_uninterrupted_sequence(tmp_path):
+    # The uninterrupted session runs beside the killed one (two processes, independent databases).
     ref_db = tmp_path / "reference.sqlite"
     ref = _cli(ref_db)
-    _, err = ref.communicate(timeout=600)
-    assert ref.returncode == 0, err[-3000:]
-    reference = _sequence(ref_db)
-    assert len(reference) >= 6 and len({c for *_, c in reference}) == len(reference)
-
     db = tmp_path / "killed.sqlite"
-    rng = random.Random(12)
-    points = sorted(rng.sample(range(1, len(reference) - 1), 3))
+    rng = random.Random(14)  # two kills mid-trial, one right after a commit
+    # Kill points among the first 5 committed trials: the 4 MAB trials and the first execution fling
+    # always exist (checked below), so they need not wait for the reference's length.
+    points = sorted(rng.sample(range(1, 5), 3))
     kinds = [rng.random() < 0.7 for _ in points]  # mostly mid-trial, the harder case
     proc = _cli(db)
     for done, in_motion in zip(points, kinds, strict=True):
@@ -89,6 +87,10 @@ def test_sigkilled_and_resumed_twin_session_gives_the_uninterrupted_sequence(tmp
         proc = _cli(db, "--session", "1")
     _, err = proc.communicate(timeout=600)
     assert proc.returncode == 0, err[-3000:]
+    _, ref_err = ref.communicate(timeout=600)
+    assert ref.returncode == 0, ref_err[-3000:]
+    reference = _sequence(ref_db)
+    assert len(reference) >= 6 and len({c for *_, c in reference}) == len(reference)
     statuses = [status for _, status in _rows(db)]
     assert statuses.count("interrupted") == sum(kinds) >= 1  # the kills really came mid-trial
     assert _sequence(db) == reference
