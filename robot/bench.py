@@ -12,8 +12,13 @@
     cycle.  The interval between consecutive servoJ commands, as the emulator received them and as the
     driver sent them, against the control period (the baseline: what a perfect loop would give), and
     the watchdog expiries.
-(d) Stop latency: ``--stop-requests`` stops, each at a uniformly random point of a streamed shake;
-    the latency is from ``request_stop()`` to the last servoJ sent (0 if none went out after it).
+(d) Stop latency: ``--stop-requests`` stops per driver, each inside a streamed shake: the trigger waits
+    until the emulator has received a seeded uniformly random number of the shake's samples, so the
+    moveJ before the stream (whatever it takes) cannot swallow it.  The latency is from
+    ``request_stop()`` to the last servoJ sent (0 if none went out after it); also how many servoJ
+    went out after the request (the target: at most one), and the time from the request to the
+    emulator running the servoStop (an outside view of the same stop; the emulator runs commands at its
+    own ticks, one period apart).
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ from robot.primitives import plan_cycle, reset_configurations
 from robot.safety import SafetyChecker
 
 PLAN_TARGET_MS = 5.0
+PARTS = ("plan", "transfer", "stream", "stop")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -45,6 +51,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-stream", action="store_true", help="skip the emulator runs (c) and (d)")
     parser.add_argument("--stop-requests", type=int, default=100,
                         help="stops at random points of a stream, per driver (0 skips)")
+    parser.add_argument("--only", choices=PARTS, default=None,
+                        help="run one part: plan+check (a), plan transfer (b), streaming (c), stop latency (d)")
 
 
 def plan_figures(model: str, repeat: int) -> dict:
@@ -250,70 +258,103 @@ def _shake_from(config: MotionConfig, checker: SafetyChecker, q: np.ndarray):
         shake = replace(shake, trajectory=replace(tr, q_rad=np.vstack([q, tr.q_rad]),
                                                   qd_rad_s=np.vstack([zero, tr.qd_rad_s]),
                                                   qdd_rad_s2=np.vstack([zero, tr.qdd_rad_s2])))
-    return checker.check_plan(CyclePlan((*lead, shake), plan.dt_s), q), (lead[0].trajectory.duration_s
-                                                                         if lead else 0.0)
+    return checker.check_plan(CyclePlan((*lead, shake), plan.dt_s), q)
+
+
+def _settled_joints(arm, timeout_s: float = 5.0) -> np.ndarray:
+    """The joints once the arm has come to rest (a stopped stream decelerates for a while)."""
+    q = arm.joint_positions_rad()
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        time.sleep(0.02)
+        q_next = arm.joint_positions_rad()
+        if np.abs(q_next - q).max() < 1e-6:
+            return q_next
+        q = q_next
+    raise RuntimeError(f"the arm did not come to rest within {timeout_s} s after a stop")
+
+
+def _stop_at_servo_count(emu, n: int, arm, box: dict) -> None:
+    """Request the stop once the emulator has received ``n`` servoJ of this stream (its record was
+    cleared before the cycle): a point inside the stream, whatever the moveJ before it took."""
+    deadline = time.monotonic() + 60.0
+    while emu.counts()["servo"] < n:
+        if time.monotonic() > deadline or box.get("done"):
+            return
+        time.sleep(0.0005)
+    box["t"] = time.monotonic()  # the same clock as the driver's send stamps (CLOCK_MONOTONIC)
+    arm.request_stop()
 
 
 def stop_latency_figures(rate_hz: int, requests: int, in_process: bool, seed: int = 0) -> dict:
+    """``requests`` stops, the k-th when the emulator has received a seeded uniform number of the
+    stream's samples (1 .. all but the last); the latency is from ``request_stop()`` to the last servoJ
+    the driver sent (0 if none went out after it).  A stop that came after the stream had ended (the
+    trigger polls the emulator) is counted, not timed."""
     from robot.emulator.testing import EmulatorProcess
 
     controller, config = _stream_config(rate_hz)
+    config = replace(config, shake_repeats=1)  # a shorter stream: the same loop, more stops per minute
     checker = SafetyChecker(SafetyLimits.for_motion(config))
     q_up, _ = reset_configurations(config)
     rng = random.Random(seed)
-    latencies, after, missed = [], [], 0
-    # The emulator stands in for the UR controller, which has a real-time CPU of its own: it is given
-    # real-time scheduling (below the driver's), so that the load falls on the driver, not on it.
-    with EmulatorProcess(controller=controller, q0_rad=tuple(q_up.tolist()), realtime=True) as emu:
+    latencies, after, offsets, to_servo_stop, missed = [], [], [], [], 0
+    t0 = time.monotonic()
+    with EmulatorProcess(controller=controller, q0_rad=tuple(q_up.tolist())) as emu:
         arm = _make_arm(emu.host, checker, in_process)
         try:
-            attempts = 0
-            while len(latencies) < requests and attempts < 2 * requests:
-                attempts += 1
-                checked, lead_s = _shake_from(config, checker, arm.joint_positions_rad())
-                stream_s = checked.plan.segments[-1].trajectory.duration_s
-                # The stop is timed from the start of the execute call; a moveJ back that takes longer
-                # or shorter than planned can put it outside the stream: counted as missed, not timed.
-                delay_s = lead_s + rng.uniform(0.0, stream_s)
+            while len(latencies) + missed < requests:
+                checked = _shake_from(config, checker, _settled_joints(arm))
+                n_stream = checked.plan.segments[-1].trajectory.n_samples
+                k = rng.randrange(1, n_stream)
+                emu.clear()
                 box: dict = {}
-
-                def stop_later(delay_s=delay_s, box=box) -> None:
-                    time.sleep(delay_s)
-                    box["t"] = time.monotonic()
-                    arm.request_stop()
-
-                timer = threading.Thread(target=stop_later, daemon=True)
-                timer.start()
+                trigger = threading.Thread(target=_stop_at_servo_count, args=(emu, k, arm, box), daemon=True)
+                trigger.start()
                 result = arm.execute(checked)
-                timer.join()
+                box["done"] = True
+                trigger.join()
                 if result.failure not in (None, FailureCode.STOPPED):
                     raise RuntimeError(f"stop-latency run failed: {result.message}")
-                sends = arm.last_stream_send_times_s
-                if result.ok or not sends or sends[0] > box["t"]:
-                    missed += 1  # (after a stream that ended first, the next cycle takes the stop)
+                if result.ok or "t" not in box:
+                    missed += 1
+                    if "t" in box:
+                        arm.execute(checked)  # takes the pending stop (returns STOPPED, sends nothing)
                     continue
+                sends = np.asarray(arm.last_stream_send_times_s)
                 latencies.append(max(0.0, sends[-1] - box["t"]))
-                after.append(sum(t > box["t"] for t in sends))
+                stop_t = [c["t"] for c in emu.received()["commands"] if c["name"] == "servo_stop"]
+                to_servo_stop.append(stop_t[0] - box["t"])
+                after.append(int((sends > box["t"]).sum()))
+                offsets.append(k / n_stream)
         finally:
             arm.close()
     period = 1.0 / rate_hz
     lat = np.asarray(latencies)
-    out = {"driver": "in-process" if in_process else "own process", "requests": len(latencies),
-           "missed_stream": missed, "period_us": period * 1e6}
+    out = {"driver": "in-process" if in_process else "own process", "requests": requests,
+           "timed": len(latencies), "stream_ended_first": missed, "period_us": period * 1e6,
+           "wall_s": round(time.monotonic() - t0, 1)}
     if lat.size:
         out["latency"] = summarise_s(lat)
         out["p99_vs_period"] = float(np.percentile(lat, 99) / period)
-        out["max_servoj_after_request"] = int(max(after))
+        out["servoj_after_request"] = {str(n): after.count(n) for n in sorted(set(after))}
+        out["request_to_servo_stop_run"] = summarise_s(to_servo_stop)
+        out["stop_point_in_stream"] = {"min": round(min(offsets), 3), "max": round(max(offsets), 3)}
     return out
 
 
 def run(args: argparse.Namespace) -> dict:
+    only = getattr(args, "only", None)
+    parts = {only} if only else set(PARTS) - ({"stream", "stop"} if getattr(args, "no_stream", False) else set())
     repeat = max(int(getattr(args, "repeat", 200)), 200)
-    figures = {"plan_check_target_ms": PLAN_TARGET_MS,
-               "plan": [plan_figures(model, repeat) for model in ("ur5", "ur5e")],
-               "plan_transfer": transfer_figures(repeat)}
-    if not getattr(args, "no_stream", False):
-        rate = int(getattr(args, "rate", 500))
+    rate = int(getattr(args, "rate", 500))
+    figures: dict = {}
+    if "plan" in parts:
+        figures["plan_check_target_ms"] = PLAN_TARGET_MS
+        figures["plan"] = [plan_figures(model, repeat) for model in ("ur5", "ur5e")]
+    if "transfer" in parts:
+        figures["plan_transfer"] = transfer_figures(repeat)
+    if "stream" in parts:
         runs = [stream_figures(rate, in_process, loaded) for loaded in (False, True)
                 for in_process in (True, False)]
         figures["stream"] = runs
@@ -324,8 +365,7 @@ def run(args: argparse.Namespace) -> dict:
                                                                     / own["sent_interval"]["p99_us"])
             figures["loaded_sent_max_in_process_vs_own_process"] = (inproc["sent_interval"]["max_us"]
                                                                     / own["sent_interval"]["max_us"])
-        n = int(getattr(args, "stop_requests", 100))
-        if n > 0:
-            figures["stop_latency"] = [stop_latency_figures(rate, n, in_process)
-                                       for in_process in (False, True)]
+    n = int(getattr(args, "stop_requests", 100))
+    if "stop" in parts and n > 0:
+        figures["stop_latency"] = [stop_latency_figures(rate, n, in_process) for in_process in (False, True)]
     return figures

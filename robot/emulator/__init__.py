@@ -14,7 +14,7 @@ import sys
 def serve_forever(host: str = "127.0.0.1", controller: str = "cb3") -> int:
     """Run the emulator in the foreground until Ctrl-C (``flinglab emulate-ur --host``)."""
     # Imported here so that ``python -m robot.emulator.server`` does not find it imported already.
-    from robot.emulator.server import EmulatorServer, check_loopback
+    from robot.emulator.server import EmulatorServer, ask_for_realtime, check_loopback
 
     try:
         server = EmulatorServer(check_loopback(host), controller, record_limit=1000)  # nobody reads it
@@ -22,8 +22,9 @@ def serve_forever(host: str = "127.0.0.1", controller: str = "cb3") -> int:
         print(f"flinglab emulate-ur: {e}", file=sys.stderr)
         return 2
     hz = round(1.0 / server.model.period_s)
+    scheduling = ask_for_realtime()
     print(f"UR controller emulator ({controller}, {hz} Hz) on {server.host}: RTDE 30004, dashboard 29999, "
-          "script 30003, Robotiq gripper 63352. Ctrl-C stops it.", flush=True)
+          f"script 30003, Robotiq gripper 63352; {scheduling}. Ctrl-C stops it.", flush=True)
     try:
         server.serve()
     except KeyboardInterrupt:

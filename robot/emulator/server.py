@@ -36,6 +36,20 @@ EMULATOR_RT_PRIORITY = 10  # below the UR5 driver's (robot.ur5.RT_PRIORITY)
 _MAX_PENDING_OUT = 4 * 1024 * 1024  # a client that stops reading this long is dropped
 
 
+def ask_for_realtime() -> str:
+    """SCHED_FIFO below the UR5 driver's, where the OS allows; says what it got.  A UR controller runs
+    its control loop on a real-time CPU of its own, so it answers the driver within a period whatever
+    else the machine does.  The emulator shares this machine's cores: at normal priority, a busy machine
+    deschedules it for 100 ms and more, while ur_rtde's moveJ and kickWatchdog wait (sending nothing)
+    for the control script's answer, and the emulator's own watchdog then expires on a driver that only
+    waited for it."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(EMULATOR_RT_PRIORITY))
+    except (OSError, AttributeError) as e:
+        return f"normal scheduling (SCHED_FIFO refused: {e}; on a busy machine its answers may come late)"
+    return f"SCHED_FIFO priority {EMULATOR_RT_PRIORITY}"
+
+
 def check_loopback(host: str) -> str:
     """The address to bind, which must be an IPv4 address in 127.0.0.0/8 ("localhost" = 127.0.0.1)."""
     if host == "localhost":
@@ -471,8 +485,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--realtime", action="store_true", help="ask for SCHED_FIFO (ignored where refused)")
     args = parser.parse_args(argv)
     if args.realtime:
-        with contextlib.suppress(OSError, AttributeError):
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(EMULATOR_RT_PRIORITY))
+        ask_for_realtime()
     channel = JsonLineChannel(sys.stdin.fileno(), sys.stdout.fileno())
     try:
         server = EmulatorServer(args.host, args.controller, control=channel, **json.loads(args.options))

@@ -35,12 +35,13 @@ class EmulatorProcess:
 
     def __init__(self, host: str | None = None, controller: str = "cb3", *, unlock_delay_s: float = 5.0,
                  q0_rad: tuple[float, ...] | None = None, gripper_object: bool = False,
-                 start_timeout_s: float = 15.0, realtime: bool = False) -> None:
+                 start_timeout_s: float = 15.0, realtime: bool = True) -> None:
         self.host = check_loopback(host) if host is not None else _free_loopback_host()
         if controller not in ("cb3", "e-series"):
             raise ValueError(f"controller must be 'cb3' or 'e-series', got {controller!r}")
         self.controller = controller
-        self.realtime = realtime  # SCHED_FIFO (where allowed), below the UR5 driver's: a controller's own CPU
+        # SCHED_FIFO (where allowed), below the UR5 driver's: a controller's own CPU (server.ask_for_realtime)
+        self.realtime = realtime
         self._options = {"unlock_delay_s": unlock_delay_s, "q0_rad": q0_rad, "gripper_object": gripper_object}
         self._start_timeout_s = start_timeout_s
         self._proc = None
