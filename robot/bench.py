@@ -52,7 +52,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stop-requests", type=int, default=100,
                         help="stops at random points of a stream, per driver (0 skips)")
     parser.add_argument("--only", choices=PARTS, default=None,
-                        help="run one part: plan+check (a), plan transfer (b), streaming (c), stop latency (d)")
+                        help="run one part: plan+check (a), plan transfer (b), streaming (c), stop "
+                             "latency (d)")
 
 
 def plan_figures(model: str, repeat: int) -> dict:
@@ -298,7 +299,7 @@ def stop_latency_figures(rate_hz: int, requests: int, in_process: bool, seed: in
     checker = SafetyChecker(SafetyLimits.for_motion(config))
     q_up, _ = reset_configurations(config)
     rng = random.Random(seed)
-    latencies, after, offsets, to_servo_stop, missed = [], [], [], [], 0
+    latencies, after, offsets, to_servo_stop, lost, missed = [], [], [], [], [], 0
     t0 = time.monotonic()
     with EmulatorProcess(controller=controller, q0_rad=tuple(q_up.tolist())) as emu:
         arm = _make_arm(emu.host, checker, in_process)
@@ -314,6 +315,10 @@ def stop_latency_figures(rate_hz: int, requests: int, in_process: bool, seed: in
                 result = arm.execute(checked)
                 box["done"] = True
                 trigger.join()
+                if result.failure is FailureCode.CONNECTION_LOST:  # reported, not hidden: reconnect, go on
+                    lost.append(result.message)
+                    arm.reconnect()
+                    continue
                 if result.failure not in (None, FailureCode.STOPPED):
                     raise RuntimeError(f"stop-latency run failed: {result.message}")
                 if result.ok or "t" not in box:
@@ -333,7 +338,7 @@ def stop_latency_figures(rate_hz: int, requests: int, in_process: bool, seed: in
     lat = np.asarray(latencies)
     out = {"driver": "in-process" if in_process else "own process", "requests": requests,
            "timed": len(latencies), "stream_ended_first": missed, "period_us": period * 1e6,
-           "wall_s": round(time.monotonic() - t0, 1)}
+           "connection_lost": lost, "wall_s": round(time.monotonic() - t0, 1)}
     if lat.size:
         out["latency"] = summarise_s(lat)
         out["p99_vs_period"] = float(np.percentile(lat, 99) / period)
@@ -345,7 +350,8 @@ def stop_latency_figures(rate_hz: int, requests: int, in_process: bool, seed: in
 
 def run(args: argparse.Namespace) -> dict:
     only = getattr(args, "only", None)
-    parts = {only} if only else set(PARTS) - ({"stream", "stop"} if getattr(args, "no_stream", False) else set())
+    skipped = {"stream", "stop"} if getattr(args, "no_stream", False) else set()
+    parts = {only} if only else set(PARTS) - skipped
     repeat = max(int(getattr(args, "repeat", 200)), 200)
     rate = int(getattr(args, "rate", 500))
     figures: dict = {}

@@ -52,10 +52,7 @@ async def test_ur5_grasp_setup_learn_lose_the_grasp_regrasp_and_resume(tmp_path)
     q_up, _ = reset_configurations(MotionConfig())
     with EmulatorProcess(q0_rad=tuple(q_up.tolist())) as emu:
         app = create_app(robot="ur5", host=emu.host, camera=str(camera), db=str(tmp_path / "g.sqlite"),
-                         config_overrides={"stop": {"max_trials": 6}},
-                         # 2 Hz, not the product's 10 Hz: this test is about the grasp, and on the shared
-                         # 2-core machine the driver process was seen starved for 207 ms mid-stream
-                         ur5_overrides={"watchdog_min_hz": 2.0})
+                         config_overrides={"stop": {"max_trials": 6}})  # the product's 10 Hz watchdog
         async with app.run_test(size=(110, 36)) as pilot:
             await pilot.press("n")
             app.screen.query_one("#name", Input).value = "blue-towel-2"
@@ -124,6 +121,9 @@ async def test_ur5_grasp_setup_learn_lose_the_grasp_regrasp_and_resume(tmp_path)
                              and app.records[-1].coverage is not None, 90, "the redone trial")
             await pilot.press("ctrl+x")
             await wait_until(pilot, lambda: not app.robot_busy, 30, "the stop")
+        rec = emu.received()
+    assert {c["min_hz"] for c in rec["commands"] if c["name"] == "set_watchdog"} == {10.0}
+    assert "watchdog_expired" not in [e["event"] for e in rec["events"]]
     with Store(tmp_path / "g.sqlite") as store:
         records = store.open_log(1, writer=False).records()
     failed = next(i for i, r in enumerate(records) if r.failure is FailureCode.GARMENT_DROPPED)

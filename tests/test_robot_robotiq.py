@@ -142,7 +142,7 @@ def test_the_executor_verifies_the_grasp_around_a_ur_rtde_cycle():
     q_up, _ = reset_configurations(config)
     params = ParamSpace.paper().centre()
     with EmulatorProcess(q0_rad=tuple(q_up.tolist()), gripper_object=True) as emu:
-        arm = UR5Arm(emu.host, checker=checker, watchdog_min_hz=2.0)
+        arm = UR5Arm(emu.host, checker=checker)
         gripper = RobotiqGripper(emu.host)
         try:
             ex = ArmFlingExecutor(arm, config, checker, gripper)

@@ -118,7 +118,11 @@ def test_connect_takes_the_period_from_the_controller_or_the_caller(controller, 
 @pytest.mark.parametrize(("controller", "in_process"), [("cb3", False), ("e-series", False),
                                                         ("e-series", True)])
 def test_whole_cycle_reaches_the_emulator_exactly_as_planned(controller, in_process):
-    with rig(controller, in_process) as (emu, arm, config):
+    # In the test's own process (the bench's baseline) nothing guards the stream's timing: under load
+    # this process can be descheduled past the 10 Hz watchdog, which is why the product drives from a
+    # process of its own.  This test is about what arrives, so that variant runs without a watchdog.
+    unguarded = {"watchdog_min_hz": None} if in_process else {}
+    with rig(controller, in_process, **unguarded) as (emu, arm, config):
         checked = whole_cycle(arm, config)
         result = arm.execute(checked)
         assert result.ok, result.message
