@@ -51,6 +51,7 @@ from robot.ur5_driver import (
     LostCause,
     RecoveryError,
     StopFlag,
+    URArmBase,
     URConnectionError,
     URDriver,
     URSettings,
@@ -70,7 +71,7 @@ class _DriverGone(Exception):
     """The driver process exited or stopped answering."""
 
 
-class UR5Arm:
+class UR5Arm(URArmBase):
     """A UR5 (CB3, 125 Hz) or UR5e (e-Series, 500 Hz) through ur_rtde, driven from its own process.
 
     Keyword settings are :class:`~robot.ur5_driver.URSettings` (checked here, before any process
@@ -79,17 +80,12 @@ class UR5Arm:
 
     def __init__(self, host: str, *, checker: SafetyChecker | None = None, connect: bool = True,
                  **settings) -> None:
-        self.settings = URSettings(host, **settings)
-        self.host = self.settings.host
+        super().__init__(URSettings(host, **settings))
         self.checker = checker if checker is not None else SafetyChecker(SafetyLimits())
-        self._stop = StopFlag()
         self._proc = None
         self._conn = None
-        self._period_s: float | None = None
         self._busy = threading.Lock()  # one request on the pipe at a time
         self.realtime = ""  # what the driver process got: scheduling policy and core
-        self.lost_cause: LostCause | None = None  # of the last CONNECTION_LOST
-        self.last_stream_send_times_s: list[float] = []  # time.monotonic() of each servoJ of the last cycle
         self.last_plan_transfer_s: float | None = None  # execute: send start to plan unpickled in the driver
         if connect:
             self.connect()
@@ -218,13 +214,7 @@ class UR5Arm:
                     pass
             self._reap()
 
-    # ---- the Arm protocol -------------------------------------------------------------------------
-    @property
-    def control_period_s(self) -> float:
-        if self._period_s is None:
-            raise URConnectionError(f"not connected to {self.host}")
-        return self._period_s
-
+    # ---- the Arm protocol (control_period_s, request_stop: URArmBase) ------------------------------
     def joint_positions_rad(self) -> np.ndarray:
         """The joints the driver reads (waits for a running cycle to end)."""
         try:
@@ -232,9 +222,6 @@ class UR5Arm:
         except URConnectionError:
             self.lost_cause = LostCause.NETWORK if self._proc is not None else LostCause.DRIVER_EXITED
             raise
-
-    def request_stop(self) -> None:
-        self._stop.request()
 
     def execute(self, checked: CheckedPlan) -> ArmResult:
         if not isinstance(checked, CheckedPlan) or not is_approved(checked):

@@ -149,21 +149,40 @@ class _Abort(Exception):
         self.cause = cause
 
 
-class URDriver:
+class URArmBase:
+    """What the driver and its process's proxy (``robot.ur5.UR5Arm``) share: the settings, the stop
+    flag, and the parts of the Arm protocol that are answered without the controller."""
+
+    def __init__(self, settings: URSettings, stop: StopFlag | None = None) -> None:
+        self.settings = settings
+        self.host = settings.host
+        self._stop = stop if stop is not None else StopFlag()
+        self._period_s: float | None = None  # known once connected
+        self.lost_cause: LostCause | None = None  # of the last CONNECTION_LOST
+        self.last_stream_send_times_s: list[float] = []  # time.monotonic() of each servoJ of the last cycle
+
+    @property
+    def control_period_s(self) -> float:
+        if self._period_s is None:
+            raise URConnectionError(f"not connected to {self.host}")
+        return self._period_s
+
+    def request_stop(self) -> None:
+        self._stop.request()
+
+
+class URDriver(URArmBase):
     """A UR5 (CB3, 125 Hz) or UR5e (e-Series, 500 Hz) through ur_rtde, in the calling process; an
     :class:`robot.arm.Arm`.  ``checker`` must have the limits the plans were checked with."""
 
     def __init__(self, settings: URSettings, checker: SafetyChecker, *, stop: StopFlag | None = None,
                  parent_pid: int | None = None, connect: bool = True) -> None:
-        self.settings = settings
-        self.host = settings.host
+        super().__init__(settings, stop)
         self.checker = checker
-        self._stop = stop if stop is not None else StopFlag()
         self._parent_pid = parent_pid
         self._control = None
         self._receive = None
         self._dashboard = None
-        self._period_s: float | None = None
         self._lock = threading.Lock()  # one user of the ur_rtde clients at a time
         self._cycle = threading.Lock()  # one cycle at a time (a second is refused, not queued)
         self._closed = threading.Event()
@@ -172,8 +191,6 @@ class URDriver:
         self._last_fed_s = time.monotonic()  # the driver's last update of the command register
         self._longest_silence_s = 0.0  # ... and the longest gap between two, since the watchdog was armed
         self._seen_stopped = False  # the driver saw the control script stopped (since it was started)
-        self.lost_cause: LostCause | None = None  # of the last CONNECTION_LOST
-        self.last_stream_send_times_s: list[float] = []  # time.monotonic() of each servoJ of the last cycle
         if connect:
             self.connect()
 
@@ -284,13 +301,7 @@ class URDriver:
         with self._lock:
             self._drop_clients()
 
-    # ---- the Arm protocol -------------------------------------------------------------------------
-    @property
-    def control_period_s(self) -> float:
-        if self._period_s is None:
-            raise URConnectionError(f"not connected to {self.host}")
-        return self._period_s
-
+    # ---- the Arm protocol (control_period_s, request_stop: URArmBase) ------------------------------
     def joint_positions_rad(self) -> np.ndarray:
         # No client in a local of a frame that raises: a caller keeping the traceback would keep the
         # client, and its destructor (0.5 s, holding the GIL) would run whenever the caller lets go.
@@ -298,9 +309,6 @@ class URDriver:
             self.lost_cause = LostCause.NETWORK
             raise URConnectionError(f"no RTDE connection to {self.host}; reconnect first")
         return np.asarray(self._receive.getActualQ(), dtype=float)
-
-    def request_stop(self) -> None:
-        self._stop.request()
 
     def execute(self, checked: CheckedPlan) -> ArmResult:
         if not isinstance(checked, CheckedPlan):

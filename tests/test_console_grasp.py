@@ -121,9 +121,10 @@ async def test_ur5_grasp_setup_learn_lose_the_grasp_regrasp_and_resume(tmp_path)
                              and app.records[-1].coverage is not None, 90, "the redone trial")
             await pilot.press("ctrl+x")
             await wait_until(pilot, lambda: not app.robot_busy, 30, "the stop")
+            t_closing = time.monotonic()  # (closing the driver lets its watchdog expire: the script stops)
         rec = emu.received()
     assert {c["min_hz"] for c in rec["commands"] if c["name"] == "set_watchdog"} == {10.0}
-    assert "watchdog_expired" not in [e["event"] for e in rec["events"]]
+    assert not [e for e in rec["events"] if e["event"] == "watchdog_expired" and e["t"] < t_closing]
     with Store(tmp_path / "g.sqlite") as store:
         records = store.open_log(1, writer=False).records()
     failed = next(i for i, r in enumerate(records) if r.failure is FailureCode.GARMENT_DROPPED)
