@@ -29,7 +29,7 @@ from textual.reactive import var
 from textual.screen import Screen
 from textual.worker import get_current_worker
 
-from console.backends import Backend, BackendError, BackendOptions, build_backend
+from console.backends import Backend, BackendError, BackendOptions, build_backend, gripper_overrides_from_args
 from console.components.grasp import RegraspModal
 from console.components.modals import ConfirmModal, ConnectionLostModal, ErrorModal, ProtectiveStopModal
 from console.controller import Controller
@@ -517,7 +517,8 @@ def run_app(args) -> int:
     prepare_terminal()
     try:
         app = create_app(robot=args.robot, host=args.host, camera=args.camera, db=args.db,
-                         gripper=getattr(args, "gripper", None), log_level=args.log_level)
+                         gripper=getattr(args, "gripper", None),
+                         gripper_overrides=gripper_overrides_from_args(args), log_level=args.log_level)
     except BackendError as exc:
         print(f"flinglab: {exc}")
         return 2

@@ -28,6 +28,11 @@ BACKENDS = ("twin", "ur5")
 GRIPPERS = ("robotiq", "none")  # --gripper; not given: robotiq on a UR5, the twin's own jaws on the twin
 
 
+def gripper_overrides_from_args(args) -> dict:
+    """``--gripper-force`` / ``--gripper-speed`` as ``robot.robotiq.RobotiqConfig`` fields (those given)."""
+    return {k: v for k in ("force", "speed") if (v := getattr(args, f"gripper_{k}", None)) is not None}
+
+
 class BackendError(RuntimeError):
     """The robot or camera backend could not be built; the message names the option and the cause."""
 
@@ -57,6 +62,10 @@ class BackendOptions:
         if self.robot == "twin" and self.gripper == "robotiq":
             raise BackendError("--gripper robotiq talks to the Robotiq URCap of a real UR controller; the "
                                "twin has its own jaws (leave --gripper out) or use --gripper none")
+        if self.gripper_overrides and self.gripper_kind != "robotiq":
+            given = ", ".join(f"--gripper-{k}" for k in self.gripper_overrides)
+            raise BackendError(f"{given}: set the Robotiq's grip, and this run has no Robotiq (gripper: "
+                               f"{self.gripper_kind}); leave {given} out")
 
     @property
     def gripper_kind(self) -> str:

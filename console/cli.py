@@ -22,6 +22,7 @@ from collections.abc import Callable, Sequence
 
 from console.logs import LOG_LEVELS
 from core.vocabulary import EVALUATION_ACTIONS, GARMENT_ROLES
+from robot.robotiq import RobotiqConfig
 
 # bench target -> module with ``add_arguments(parser)`` and ``run(args) -> dict``.
 BENCH_TARGETS = {
@@ -71,6 +72,22 @@ def session_id(text: str) -> int:
     return value
 
 
+def robotiq_byte(name: str) -> Callable[[str], int]:
+    """An argparse type for a Robotiq register value (0-255); a bad one is reported naming the option."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number 0-255 (the Robotiq's {name})"
+                                             ) from None
+        if not 0 <= value <= 255:
+            raise argparse.ArgumentTypeError(f"{value} is outside 0-255 (the Robotiq's {name}: 0 is the "
+                                             f"lowest, 255 the highest)")
+        return value
+
+    return parse
+
+
 def _add_backend_options(p: argparse.ArgumentParser, *, top: bool = True) -> None:
     # A subcommand repeats the options (so they may follow it) without resetting what came before it.
     def default(value):
@@ -83,6 +100,12 @@ def _add_backend_options(p: argparse.ArgumentParser, *, top: bool = True) -> Non
     p.add_argument("--gripper", choices=("robotiq", "none"), default=default(None),
                    help="robotiq: the Robotiq URCap on the UR controller; none: the grasp is set and "
                         "confirmed by hand (default: robotiq with --robot ur5; the twin has its own jaws)")
+    grip = RobotiqConfig()
+    p.add_argument("--gripper-force", type=robotiq_byte("force"), default=default(None), metavar="0-255",
+                   help=f"Robotiq grip force (FOR; 0 weakest, 255 strongest; default {grip.force}, enough to "
+                        "hold a garment through a 3 rad/s fling)")
+    p.add_argument("--gripper-speed", type=robotiq_byte("speed"), default=default(None), metavar="0-255",
+                   help=f"Robotiq finger speed (SPE; 0 slowest, 255 fastest; default {grip.speed})")
     p.add_argument("--camera", default=default(None),
                    help="camera: 'twin', a device index or /dev path, a video file or an image folder "
                         "(default: twin on the twin; ur5 needs one)")
@@ -138,6 +161,11 @@ def _add_run(sub) -> None:
     _add_session_settings(run)
     run.add_argument("--session", type=session_id, default=None,
                      help="resume this session id instead of starting one (default: start a new one)")
+    run.add_argument("--grasp", choices=("ask", "check"), default=None,
+                     help="the grasp step on a UR5 with a sensing gripper, before the session starts or "
+                          "resumes and after the garment was lost: ask prompts on stdin (open, close, read; "
+                          "Enter goes on once the gripper reports the garment held); check refuses to go on "
+                          "unless it does (default: ask on a terminal, check without one)")
     run.add_argument("--json", action="store_true", help="print a JSON summary at the end")
 
 

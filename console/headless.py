@@ -3,10 +3,18 @@ progress on stderr, an optional JSON summary on stdout.
 
 Exit codes: 0 finished, 3 paused (a failed trial, e.g. a protective stop or a lost camera: the session
 is resumable with ``--session ID``), 2 bad options, 130 interrupted by Ctrl-C (also resumable).
+
+The grasp step (a real arm with a gripper that senses the grasp; the twin sets its own): before a session
+starts or resumes, and after a cycle that found the garment gone, ``--grasp ask`` (the default on a
+terminal, as over SSH) prompts on stdin: open, close, read, activate, Enter to go on once the gripper
+reports the garment held; ``--grasp check`` (the default without a terminal) only reads the gripper and
+refuses to go on unless it reports the garment held.  A refusal moves nothing: a new session is not
+created (exit 2), a resumed one stays paused (exit 3).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import time
@@ -14,7 +22,8 @@ from typing import Any
 
 from rich.console import Console
 
-from console.backends import BackendError, BackendOptions, build_backend
+from console import grasp
+from console.backends import BackendError, BackendOptions, build_backend, gripper_overrides_from_args
 from console.controller import Controller
 from console.events import describe_event
 from console.logs import setup_logging
@@ -29,6 +38,66 @@ RETIRED_OPTIONS = {
 }
 
 _log = logging.getLogger(__name__)
+GRASP_MODES = ("ask", "check")
+_GRASP_KEYS = {"o": "open", "c": "close", "r": "state", "a": "activate"}
+
+
+class GraspNotSet(RuntimeError):
+    """The grasp step ended without the gripper reporting the garment held; nothing moved."""
+
+
+def grasp_mode(args, stdin: Any = None) -> str:
+    """``--grasp``, else ask on a terminal and check without one."""
+    import sys
+
+    mode = getattr(args, "grasp", None)
+    if mode is None:
+        stream = stdin if stdin is not None else sys.stdin
+        mode = "ask" if stream is not None and stream.isatty() else "check"
+    return mode
+
+
+def grasp_step(gripper: Any, grasp_point: str, mode: str, err: Console, ask: Any = input) -> None:
+    """Return once the gripper reports the garment held (or nothing senses it: ``--gripper none``, the
+    operator confirmed the grasp by starting the run); raise :class:`GraspNotSet` saying why not.
+    ``ask(prompt)`` reads the operator's answer (``input``; EOF ends the step)."""
+    if not grasp.senses(gripper):
+        return
+    reading = grasp.read(gripper)
+    if mode == "check":
+        if reading.held:
+            err.print(f"grasp: {gripper.name} reports the garment held ({reading.text})")
+            return
+        raise GraspNotSet(f"grasp check: {gripper.name} does not report the garment held ({reading.text}); "
+                          "nothing moved. Set the grasp (open, place the grasp point between the jaws, "
+                          "close) with 'flinglab run --grasp ask' on a terminal, or in the console's Grasp "
+                          "step, then run again")
+    while True:
+        _, guidance = grasp.next_step(reading, gripper, grasp_point)
+        err.print(f"grasp: {reading.text}\n  {guidance}")
+        keys = "o open · c close · r read · a activate · q quit"
+        answer = None
+        with contextlib.suppress(EOFError):
+            answer = ask(f"[Enter] go on · {keys} > " if reading.held else f"{keys} > ").strip().lower()
+        if answer is None or answer in ("q", "quit"):
+            why = "no answer (end of input)" if answer is None else "the operator quit"
+            raise GraspNotSet(f"grasp step: {why} before the gripper reported the garment held "
+                              f"({reading.text}); nothing moved")
+        if answer == "" and reading.held:
+            return
+        action = _GRASP_KEYS.get(answer[:1]) if answer else None
+        if action is None:
+            err.print(f"  {keys}" + ("" if reading.held else " (Enter goes on once the garment is held)"))
+            continue
+        reading = grasp.read(gripper, action)
+
+
+def _grasp_gate(ctl: Controller, args, err: Console, ask: Any) -> None:
+    """The grasp step for a real arm (the twin's jaws hold its garment by themselves)."""
+    if ctl.options.robot == "twin":
+        return
+    garment = ctl.garment
+    grasp_step(ctl.gripper(), garment.grasp_point if garment else "", grasp_mode(args), err, ask)
 
 
 def settings_from_args(args) -> SessionSettings:
@@ -59,7 +128,7 @@ def garment_from_args(ctl: Controller, args) -> GarmentChoice:
     return GarmentChoice(args.garment, args.category, role, DEFAULT_GRASP[args.category])
 
 
-def prepare_new_session(ctl: Controller, args, err: Console | None = None) -> int:
+def prepare_new_session(ctl: Controller, args, err: Console | None = None, ask: Any = input) -> int:
     settings = settings_from_args(args)  # every option checked before the garment or the arm is touched
     garment = garment_from_args(ctl, args)
     ctl.choose_garment(garment, settings, names="flag")
@@ -71,6 +140,7 @@ def prepare_new_session(ctl: Controller, args, err: Console | None = None) -> in
         ctl.calibration.auto_calibrate()  # the twin lays its garment flat; the same vision code fits it
     else:
         ctl.calibration.use_stored(ctl.store)
+        _grasp_gate(ctl, args, err or Console(stderr=True), ask)  # before the session exists
     return ctl.start_new()
 
 
@@ -108,6 +178,21 @@ def summary(ctl: Controller, wall_s: float, status: str) -> dict:
     }
 
 
+def _regrasped(ctl: Controller, session, args, err: Console, ask: Any) -> bool:
+    """After a pause for want of a grasp (GRASP_LOST, GARMENT_DROPPED, GRIPPER_FAILED): with ``--grasp
+    ask``, the operator re-grasps at the prompt and the session resumes (the same action is redone);
+    True if it did.  Anything else stays paused."""
+    records = session.runner.records
+    if (session.runner.finished or not session.runner.paused or not records
+            or records[-1].failure not in grasp.REGRASP_TITLES or grasp_mode(args) != "ask"):
+        return False
+    err.print(f"[yellow]{grasp.REGRASP_TITLES[records[-1].failure]}: {records[-1].message}[/yellow]")
+    _grasp_gate(ctl, args, err, ask)
+    err.print("re-grasped: resuming, the same action is redone")
+    session.resume()
+    return True
+
+
 def open_for_resume(ctl: Controller, session_id: int, err: Console, *, evaluate: bool = False) -> None:
     """Open a session to resume it.  A lock left by a dead process on this host is taken over, saying so
     (asking ``--session`` is the operator's decision to resume); a live holder or one on another host
@@ -126,13 +211,14 @@ def open_for_resume(ctl: Controller, session_id: int, err: Console, *, evaluate:
 
 
 def run_headless(args, *, backend_factory=build_backend, config_overrides: dict | None = None,
-                 twin_overrides: dict | None = None) -> int:
+                 twin_overrides: dict | None = None, ask: Any = input) -> int:
     """The CLI's ``run``; the keyword arguments are for tests and benchmarks (a small twin, a short
-    session)."""
+    session, the grasp step's answers)."""
     err = Console(stderr=True)
     try:
         options = BackendOptions(robot=args.robot, host=args.host, camera=args.camera,
                                  gripper=getattr(args, "gripper", None),
+                                 gripper_overrides=gripper_overrides_from_args(args),
                                  twin_overrides=dict(twin_overrides or {}))
     except BackendError as exc:
         err.print(f"[red]flinglab: {exc}[/red]")
@@ -152,17 +238,27 @@ def run_headless(args, *, backend_factory=build_backend, config_overrides: dict 
                 err.print(f"session {session.id} is {session.final_status}: nothing to run")
                 status = "finished"
             elif session.runner.paused:
+                _grasp_gate(ctl, args, err, ask)  # a refusal leaves the session paused
                 err.print(f"resuming: {session.runner.paused_reason}")
                 session.resume()
         else:
-            prepare_new_session(ctl, args, err)
+            prepare_new_session(ctl, args, err, ask)
             session = ctl.session
             err.print(f"session {session.id}: {session.title}")
         if not session.read_only:
-            while session.step() is not None:
-                pass
+            while True:
+                while session.step() is not None:
+                    pass
+                if not _regrasped(ctl, session, args, err, ask):
+                    break
             status = "finished" if session.runner.finished else "paused"
         result = summary(ctl, time.perf_counter() - t0, status)
+    except GraspNotSet as exc:
+        _log.warning("headless run: %s", exc)
+        err.print(f"[red]flinglab: {exc}[/red]")
+        resumable = ctl.session is not None
+        ctl.close()
+        return 3 if resumable else 2
     except KeyboardInterrupt:
         _log.warning("headless run interrupted (Ctrl-C)")
         ctl.stop()
@@ -221,6 +317,7 @@ def evaluate_headless(args, *, backend_factory=build_backend, twin_overrides: di
         session_id = int(args.session)
         options = BackendOptions(robot=args.robot, host=args.host, camera=args.camera,
                                  gripper=getattr(args, "gripper", None),
+                                 gripper_overrides=gripper_overrides_from_args(args),
                                  twin_overrides=dict(twin_overrides or {}))
     except (SettingsError, BackendError) as exc:
         err.print(f"[red]flinglab: {exc}[/red]")

@@ -1,7 +1,8 @@
 """``flinglab bench robot [--json]``: what the UR5 motion path costs on this machine.
 
 (a) Planning: ``plan_cycle`` (Ruckig segments sampled at the control rate) + ``SafetyChecker.check_plan``
-    of one whole fling cycle, per robot model (target: < 5 ms median), timed over ``--repeat`` calls.
+    of one whole fling cycle, per robot model (target: < 5 ms median), timed over ``--repeat`` calls:
+    plan and check apart, their sum in wall and in CPU time, and the first call of a fresh checker.
 (b) Plan transfer to the driver process: the joint samples of one whole e-Series cycle as one pickled
     array over a pipe vs. through shared memory (created, filled, attached and copied out), and the
     whole ``CheckedPlan`` pickled as ``UR5Arm`` sends it; medians over ``--repeat`` crossings.
@@ -35,7 +36,7 @@ import numpy as np
 
 from core.params import ParamSpace
 from core.protocols import FailureCode
-from core.timing import summarise_s, time_calls
+from core.timing import summarise_s
 from robot.arm import CyclePlan, SegmentKind
 from robot.config import MotionConfig, SafetyLimits
 from robot.primitives import plan_cycle, reset_configurations
@@ -57,16 +58,33 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def plan_figures(model: str, repeat: int) -> dict:
+    """Plan + check of one whole cycle from q_up, ``repeat`` times, with the two parts timed apart: wall
+    time (what a session waits) and this thread's CPU time (what the code costs, whatever else the
+    machine runs).  The first call is reported apart: a fresh checker checks every segment; later plans
+    share the reset and shakes it has passed (``robot.safety``), as every trial of a session does."""
     config = MotionConfig(robot_model=model)
     checker = SafetyChecker(SafetyLimits.for_motion(config))
     params = ParamSpace().centre()
     q_up, _ = reset_configurations(config)
-    plan = plan_cycle(params, config)
-    timing = time_calls(lambda: checker.check_plan(plan_cycle(params, config), q_up), repeat=repeat)
+    t0 = time.perf_counter()
+    plan = checker.check_plan(plan_cycle(params, config), q_up).plan
+    first_s = time.perf_counter() - t0
+    parts: dict[str, list[float]] = {k: [] for k in ("plan", "check", "plan_and_check", "plan_and_check_cpu")}
+    for _ in range(repeat):
+        w0, c0 = time.perf_counter(), time.thread_time()
+        fresh = plan_cycle(params, config)
+        w1 = time.perf_counter()
+        checker.check_plan(fresh, q_up)
+        w2, c2 = time.perf_counter(), time.thread_time()
+        parts["plan"].append(w1 - w0)
+        parts["check"].append(w2 - w1)
+        parts["plan_and_check"].append(w2 - w0)
+        parts["plan_and_check_cpu"].append(c2 - c0)
+    figures = {k: summarise_s(v) for k, v in parts.items()}
     return {"model": model, "control_period_s": config.control_period_s,
             "samples": int(sum(s.trajectory.n_samples for s in plan.segments)),
-            "cycle_duration_s": round(plan.duration_s, 3), "plan_and_check": timing,
-            "median_vs_target": timing["median_us"] / (PLAN_TARGET_MS * 1e3)}
+            "cycle_duration_s": round(plan.duration_s, 3), "first_plan_and_check_us": first_s * 1e6,
+            **figures, "median_vs_target": figures["plan_and_check"]["median_us"] / (PLAN_TARGET_MS * 1e3)}
 
 
 def _stream_config(rate_hz: int) -> tuple[str, MotionConfig]:

@@ -157,3 +157,89 @@ async def test_twin_jaws_opened_at_the_grasp_step_hold_the_setup(tmp_path):
         await pilot.press("ctrl+n")
         await wait_until(pilot, lambda: showing(app, "SafetyScreen"), what="Safety check")
         assert app.screen.query_one("#check-grasp", Checkbox).value
+
+
+def test_headless_grasp_step_prompts_on_stdin_or_checks_and_refuses():
+    """``flinglab run --grasp ask|check`` on a UR5, against the emulated Robotiq: the prompt opens and
+    closes the jaws until the gripper reports the garment held (Enter before that does not go on); the
+    check refuses an empty gripper, and so do end of input and quit."""
+    import io
+
+    from rich.console import Console
+
+    from console.cli import build_parser
+    from console.headless import GraspNotSet, grasp_mode, grasp_step
+    from robot.robotiq import RobotiqGripper
+
+    out = io.StringIO()
+    err = Console(file=out, width=200)
+    with EmulatorProcess() as emu:
+        g = RobotiqGripper(emu.host)
+        try:
+            with pytest.raises(GraspNotSet, match=r"does not report the garment held.*nothing moved"):
+                grasp_step(g, "centre_top", "check", err)
+            # the operator closes on nothing, presses Enter (refused), opens, places the towel, closes
+            answers = iter([lambda: "c", lambda: "", lambda: "o",
+                            lambda: (emu.inject("gripper_object", present=True), "c")[1], lambda: ""])
+            prompts: list[str] = []
+
+            def ask(prompt: str) -> str:
+                prompts.append(prompt)
+                return next(answers)()
+
+            grasp_step(g, "centre_top", "ask", err, ask)
+            assert len(prompts) == 5 and prompts[-1].startswith("[Enter] go on")
+            assert not prompts[1].startswith("[Enter]")  # not held yet: Enter is not offered
+            assert "Enter goes on once the garment is held" in out.getvalue()
+            assert emu.state()["gripper"]["obj"] == 2  # closed on the towel
+            grasp_step(g, "centre_top", "check", err)  # held: the check goes on
+            assert "reports the garment held" in out.getvalue()
+            g.open()
+
+            def eof(prompt: str) -> str:
+                raise EOFError
+
+            with pytest.raises(GraspNotSet, match="end of input"):
+                grasp_step(g, "centre_top", "ask", err, eof)
+            with pytest.raises(GraspNotSet, match="operator quit"):
+                grasp_step(g, "centre_top", "ask", err, lambda prompt: "q")
+        finally:
+            g.disconnect()
+    parser = build_parser()
+
+    class Tty(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    assert grasp_mode(parser.parse_args(["run"]), stdin=Tty()) == "ask"
+    assert grasp_mode(parser.parse_args(["run"]), stdin=io.StringIO()) == "check"
+    assert grasp_mode(parser.parse_args(["run", "--grasp", "check"]), stdin=Tty()) == "check"
+    with pytest.raises(SystemExit):
+        parser.parse_args(["run", "--grasp", "maybe"])
+
+
+def test_headless_ur5_run_without_the_grasp_moves_nothing_and_stores_no_session(tmp_path, capsys):
+    """``flinglab --robot ur5 ... run --grasp check`` with empty jaws: refused before the session is
+    created (exit 2), naming what to do; the arm got no motion command."""
+    import cv2
+
+    from console.cli import main
+    from vision.calibration import auto_calibrate
+
+    camera = replay_folder(tmp_path / "camera")
+    db = tmp_path / "h.sqlite"
+    calibration, _ = auto_calibrate(cv2.imread(str(camera / "frame-00.png")), garment="blue-towel-2")
+    with Store(db) as store:  # calibrated in the console earlier (a person laid the towel flat)
+        store.ensure_garment("blue-towel-2", "towel", "test")
+        store.add_calibration("blue-towel-2", calibration)
+    q_up, _ = reset_configurations(MotionConfig())
+    with EmulatorProcess(q0_rad=tuple(q_up.tolist())) as emu:
+        rc = main(["--robot", "ur5", "--host", emu.host, "--camera", str(camera), "--db", str(db), "run",
+                   "--garment", "blue-towel-2", "--category", "towel", "--grasp", "check"])
+        rec = emu.received()
+    assert rc == 2
+    said = " ".join(capsys.readouterr().err.split())  # (rich wraps it to the terminal's width)
+    assert "does not report the garment held" in said and "--grasp ask" in said
+    assert [c["name"] for c in rec["commands"]] == ["set_watchdog"] and not rec["servo"]
+    with Store(db) as store:
+        assert store.list_sessions() == []

@@ -194,3 +194,37 @@ def _when(condition, action):
     finally:
         done.set()
         thread.join(5)
+
+
+def test_grip_force_and_speed_from_the_command_line_reach_the_gripper(emu, capsys):
+    """``--gripper-force`` / ``--gripper-speed``: checked by the parser, refused without a Robotiq, and
+    sent with every move (SET POS SPE FOR GTO)."""
+    from console.backends import BackendError, BackendOptions, _robotiq, gripper_overrides_from_args
+    from console.cli import build_parser
+
+    parser = build_parser()
+    args = parser.parse_args(["--robot", "ur5", "--host", emu.host, "--camera", "0", "--gripper-force", "40",
+                              "run", "--gripper-speed", "10"])
+    options = BackendOptions(robot="ur5", host=emu.host, camera="0",
+                             gripper_overrides=gripper_overrides_from_args(args))
+    assert options.gripper_overrides == {"force": 40, "speed": 10}
+    g = _robotiq(options)
+    try:
+        g.close()
+        snap = emu.state()["gripper"]
+        assert (snap["force"], snap["speed"]) == (40, 10)
+        g.open()
+    finally:
+        g.disconnect()
+    for bad, words in (("256", "outside 0-255"), ("-1", "outside 0-255"), ("hard", "not a whole number")):
+        with pytest.raises(SystemExit):
+            parser.parse_args(["--gripper-force", bad])
+        assert words in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        parser.parse_args(["run", "--gripper-speed", "300"])
+    assert "--gripper-speed: 300 is outside 0-255" in capsys.readouterr().err
+    with pytest.raises(BackendError, match=r"--gripper-force: .*no Robotiq"):
+        BackendOptions(robot="ur5", host=emu.host, camera="0", gripper="none",
+                       gripper_overrides={"force": 40})
+    with pytest.raises(ValueError, match="force must be a whole number 0-255"):
+        RobotiqConfig(force=300)

@@ -125,4 +125,5 @@ class EmulatedRobotiq:
     def snapshot(self) -> dict:
         return {"position": round(self.position), "requested": self.regs["POS"], "sta": self.sta,
                 "obj": self.obj, "flt": self.flt, "object_present": self.object_present,
-                "contact_position": self.contact_position}
+                "contact_position": self.contact_position, "speed": self.regs["SPE"],
+                "force": self.regs["FOR"]}
