@@ -54,7 +54,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="stops at random points of a stream, per driver (0 skips)")
     parser.add_argument("--only", choices=PARTS, default=None,
                         help="run one part: plan+check (a), plan transfer (b), streaming (c), stop "
-                             "latency (d)")
+                             "latency (d) (default: all of them)")
 
 
 def plan_figures(model: str, repeat: int) -> dict:
