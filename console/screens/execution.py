@@ -11,7 +11,7 @@ from textual.widgets import DataTable, Footer, Static
 
 from console.components.plots import CoveragePlot, PlotPoint
 from console.components.title import TitleBar
-from console.screens.base import ConsoleScreen
+from console.screens.base import ConsoleScreen, show_text
 from console.viewmodel import Dashboard
 
 
@@ -31,6 +31,8 @@ class ExecutionScreen(ConsoleScreen):
         yield Footer()
 
     def on_mount(self) -> None:
+        if self.lab.closing:
+            return
         self.query_one("#best-action", DataTable).add_columns("parameter", "value", "unit")
         self.query_one("#execution-table", DataTable).add_columns("fling", "coverage", "best so far", "note")
         self._shown: tuple = ()
@@ -38,7 +40,7 @@ class ExecutionScreen(ConsoleScreen):
 
     def _show_dashboard(self, d: Dashboard) -> None:
         self.query_one("#execution-title", TitleBar).update(f"Execution · {d.title}")
-        self.query_one("#execution-status", Static).update(d.execution_text())
+        show_text(self.query_one("#execution-status", Static), d.execution_text())
         key = (tuple(d.best_action), tuple(d.execution_coverages))
         if key == self._shown:
             return
