@@ -339,7 +339,6 @@ class CallableSource(_ThreadedSource):
         return self._fn()
 
 
-
 class SimulatedSource:
     """Frames rendered by a simulation, e.g. the twin's ``lambda: camera.render(world.scene(), rng)``.
 
@@ -359,9 +358,11 @@ class SimulatedSource:
         self.name = name
         self._fn = fn
         self._health = FrameHealth(health or HealthLimits(), name)
+        self._health_lock = threading.Lock()  # readers may render at once; the stream's checks take turns
         self._closed = False
 
     def read(self, timeout_s: float = 2.0) -> np.ndarray:
+        """A frame rendered now, in this thread; any number of threads may read at once."""
         if timeout_s <= 0:
             raise ValueError(f"timeout_s must be > 0, got {timeout_s}")
         if self._closed:
@@ -371,7 +372,8 @@ class SimulatedSource:
             check_frame(frame, f"{self.name}: frame")
         except ValueError as exc:
             raise CameraError(str(exc)) from exc
-        self._health.check(frame)
+        with self._health_lock:
+            self._health.check(frame)
         return frame
 
     def close(self) -> None:
