@@ -19,6 +19,7 @@ import contextlib
 import gc
 import logging
 import os
+import sys
 import threading
 from collections.abc import Callable
 from typing import Any, ClassVar
@@ -65,6 +66,7 @@ from sessions.lock import SessionLocked
 
 _log = logging.getLogger(__name__)
 STOP_KEY = "ctrl+x"
+UI_SWITCH_INTERVAL_S = 0.001  # sys.setswitchinterval while the console runs (on_mount says why)
 SHUTDOWN_WAIT_S = 15.0  # on exit, how long the arm may take to halt and its trial to commit
 ROBOT_GROUP = "robot"
 
@@ -107,10 +109,16 @@ class FlingLabApp(App[int]):
         self._loop_idle = threading.Event()
         self._loop_idle.set()
         self._abort_pending = False
+        self._switch_interval_s = sys.getswitchinterval()
         controller.listeners.append(self._from_worker)
 
     # -- lifecycle --------------------------------------------------------------------------------
     def on_mount(self) -> None:
+        # The robot and picture workers run Python between their GIL-free kernels; at CPython's 5 ms
+        # switch interval every wake-up of the event loop beside them waited up to 5 ms for the GIL
+        # (7 ms median, 20 ms p99 measured here, against 1.3 / 6 ms at 1 ms), several times per key.
+        self._switch_interval_s = sys.getswitchinterval()
+        sys.setswitchinterval(UI_SWITCH_INTERVAL_S)
         self.switch_mode("sessions")
 
     async def action_quit(self) -> None:
@@ -132,6 +140,7 @@ class FlingLabApp(App[int]):
         if await asyncio.to_thread(self._loop_idle.wait, SHUTDOWN_WAIT_S):
             self.controller.close()
         gc.unfreeze()  # what settle_heap froze is collected again (at exit: finalised, not leaked)
+        sys.setswitchinterval(self._switch_interval_s)
 
     @property
     def closing(self) -> bool:
