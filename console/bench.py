@@ -7,7 +7,7 @@ time from just before ``pilot.press`` to the first repaint of the table showing 
 same process, is the baseline; the ratio says what the streaming robot worker costs the UI.  The arm
 grid (the Learning screen's default view) is measured the same way while trials stream.
 
-Before the presses, trials stream for ``QUIET_S`` with nobody typing, and the event loop's thread CPU
+Before the presses, trials stream for ``--quiet-s`` with nobody typing, and the event loop's thread CPU
 time per trial is reported: what streaming costs the UI's thread, nearly independent of the machine's
 load (the latencies are not: on a loaded machine the scheduler's delays dominate them).
 
@@ -44,6 +44,8 @@ MEASUREMENTS = ("streaming", "streaming_grid", "idle_baseline")
 def add_arguments(parser) -> None:
     parser.add_argument("--presses", type=int, default=40, help="key presses per measurement (default 40)")
     parser.add_argument("--garment", default="towel-test", help="twin garment")
+    parser.add_argument("--quiet-s", type=float, default=QUIET_S,
+                        help="seconds of streaming with nobody typing, for the event loop's CPU per trial")
     parser.add_argument("--compare", metavar="JSON", default=None,
                         help="an earlier run's --json output (e.g. of another commit, run under the same "
                              "load): adds its figures and the ratios of this run's to them "
@@ -87,7 +89,7 @@ async def _latencies(pilot, table, presses: int) -> list[float]:
     return samples
 
 
-async def _bench(presses: int, garment: str, db: Path) -> dict:
+async def _bench(presses: int, garment: str, db: Path, quiet_s: float) -> dict:
     from console.app import create_app
     from console.components.arm_grid import ArmGrid
     from console.components.arm_table import ArmTable
@@ -102,7 +104,7 @@ async def _bench(presses: int, garment: str, db: Path) -> dict:
         # What streaming costs the event loop, in CPU (the UI runs on this thread): wall-clock latency
         # on a loaded machine is mostly the scheduler's; this is the work behind it.
         cpu0, wall0, n_quiet = time.thread_time(), time.perf_counter(), len(app.records)
-        await pilot.pause(QUIET_S)
+        await pilot.pause(quiet_s)
         loop_cpu_s, quiet_trials = time.thread_time() - cpu0, len(app.records) - n_quiet
         quiet_wall_s = time.perf_counter() - wall0
         n0 = len(app.records)
@@ -141,7 +143,7 @@ def _ms(s: dict) -> dict:
 def run(args) -> dict:
     load_before = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="flinglab-bench-console-") as tmp:
-        figures = asyncio.run(_bench(args.presses, args.garment, Path(tmp) / "bench.sqlite"))
+        figures = asyncio.run(_bench(args.presses, args.garment, Path(tmp) / "bench.sqlite", args.quiet_s))
     figures["load_average_1min"] = {"start": load_before[0], "end": os.getloadavg()[0]}
     figures["target_p99_ms"] = TARGET_P99_MS
     figures["meets_target"] = all(figures[m]["p99_ms"] <= TARGET_P99_MS for m in MEASUREMENTS[:2])
