@@ -22,7 +22,7 @@ from textual.widgets import Button, ContentSwitcher, Footer, Input, Label, Selec
 
 from console.calibration import HSV_FIELDS, REGION_METHODS, Preview
 from console.components.corner_editor import CornerEditor
-from console.components.halfblock import HalfBlockImage
+from console.components.halfblock import HalfBlockImage, HalfBlocks, half_blocks
 from console.components.title import TitleBar
 from console.messages import ShowSetupStep
 from console.screens.base import ConsoleScreen
@@ -59,9 +59,11 @@ class CameraScreen(ConsoleScreen):
     class PreviewReady(Message):
         """The preview worker grabbed a frame (``preview``) or failed (``error``)."""
 
-        def __init__(self, preview: Preview | None, error: Exception | None = None) -> None:
+        def __init__(self, preview: Preview | None, error: Exception | None = None,
+                     drawn: tuple[HalfBlocks, HalfBlocks] | None = None) -> None:
             super().__init__()
             self.preview, self.error = preview, error
+            self.drawn = drawn  # the frame and the mask drawn for their images (in the worker)
 
     class Calibrated(Message):
         """The calibration worker finished; ``error`` is None when it succeeded."""
@@ -121,12 +123,17 @@ class CameraScreen(ConsoleScreen):
         if self._preview_busy or self.lab.robot_busy:
             return  # never grab while the session loop owns the camera
         self._preview_busy = True
-        self._grab_preview()
+        self._grab_preview(self.query_one("#frame-image", HalfBlockImage).box,
+                           self.query_one("#mask-image", HalfBlockImage).box)
 
     @work(thread=True, exclusive=True, group="camera", exit_on_error=False)
-    def _grab_preview(self) -> None:
+    def _grab_preview(self, frame_box: tuple[int, int], mask_box: tuple[int, int]) -> None:
+        # Shrinking a camera frame and drawing its half blocks take tens of milliseconds each: here,
+        # not on the event loop (on a loaded machine that work, twice a second, kept it from ever idling)
         try:
-            self.post_message(self.PreviewReady(self.controller.calibration.preview()))
+            preview = self.controller.calibration.preview()
+            drawn = (half_blocks(preview.frame, frame_box), half_blocks(preview.overlay, mask_box))
+            self.post_message(self.PreviewReady(preview, drawn=drawn))
         except Exception as exc:  # CameraError and a bad calibration alike: show it, keep trying
             if str(exc) != self._last_preview_error:  # logged once, not twice a second
                 _log.warning("camera preview failed", exc_info=True)
@@ -142,8 +149,8 @@ class CameraScreen(ConsoleScreen):
         if preview is None:
             self.query_one("#camera-status", Label).update(f"camera: {message.error}")
             return
-        self.query_one("#frame-image", HalfBlockImage).set_frame(preview.frame)
-        self.query_one("#mask-image", HalfBlockImage).set_frame(preview.overlay)
+        self.query_one("#frame-image", HalfBlockImage).set_frame(preview.frame, message.drawn[0])
+        self.query_one("#mask-image", HalfBlockImage).set_frame(preview.overlay, message.drawn[1])
         cov = "n/a (no 100 % reference yet)" if preview.coverage is None else f"{preview.coverage:.1%}"
         self.query_one("#camera-status", Label).update(f"{self.controller.camera_label} · coverage now {cov}")
         self.query_one("#preview-warning", Label).update("  ".join(preview.warnings))
