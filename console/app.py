@@ -30,6 +30,7 @@ from textual.reactive import var
 from textual.screen import Screen
 from textual.worker import get_current_worker
 
+from console import grasp
 from console.backends import Backend, BackendError, BackendOptions, build_backend, gripper_overrides_from_args
 from console.components.grasp import RegraspModal
 from console.components.modals import ConfirmModal, ConnectionLostModal, ErrorModal, ProtectiveStopModal
@@ -484,8 +485,11 @@ class FlingLabApp(App[int]):
         if session is None:
             self.dashboard = Dashboard(state=self.state)
         else:
+            backend = self.controller.backend
+            checked = getattr(backend.executor, "last_grasp", None) if backend is not None else None
             self.dashboard = build_dashboard(self._view, self.records, session.runner.config.space,
-                                             title=session.title, state=self.state, message=self._message)
+                                             title=session.title, state=self.state, message=self._message,
+                                             gripper=grasp.check_line(checked))
 
 
 def settle_heap() -> None:

@@ -85,3 +85,17 @@ def next_step(reading: GraspReading, gripper: Any, grasp_point: str) -> tuple[st
         how = "(l: the twin hangs it there)" if hasattr(gripper, "place") else "and hold it there"
         return "place", f"Jaws open. Place the {point} between the jaws {how}, then close them (c)."
     return "open", "The jaws are closed on nothing: open them (o)."
+
+
+def check_line(check: Any) -> str:
+    """The executor's last grasp check (``robot.executor.GraspCheck``) in one line for the Learning
+    screen; "" before the first, and where nothing senses the grasp (``--gripper none``)."""
+    if check is None:
+        return ""
+    when = "after the last cycle" if check.after_cycle else "before the last cycle"
+    if check.state is None:
+        return f"gripper: [b]no answer[/b] {when}: {check.error}"
+    if check.state.object_held is None and not check.state.fault and check.state.activated:
+        return ""
+    return f"gripper: {check.state.describe()} (read {when})"
+

@@ -4,7 +4,7 @@ screens never reach into ``core.runner`` types themselves and tests can assert o
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import StrEnum
 
 from console.components.arm_grid import GridLayout, grid_layout
@@ -76,6 +76,7 @@ class Dashboard:
     settings: tuple[tuple[str, str], ...] = ()  # core.runner.SessionConfig.describe()
     mab_trials: int = 0
     evaluation: str = ""  # core.evaluation.EvaluationSummary.text(), once evaluation flings exist
+    gripper: str = ""  # console.grasp.check_line of the executor's last grasp check
 
     @property
     def paused(self) -> bool:
@@ -94,6 +95,8 @@ class Dashboard:
         ]
         if self.cem_text:
             lines.append(self.cem_text)
+        if self.gripper:
+            lines.append(self.gripper)
         if self.message:
             lines.append(self.message)
         return "\n".join(lines)
@@ -146,16 +149,18 @@ def plot_points(records: Sequence[TrialRecord]) -> tuple[PlotPoint, ...]:
 
 def build_dashboard(view, records: Sequence[TrialRecord], space: ParamSpace, *, title: str,
                     state: SessionState,
-                    execution_rule: str = "", message: str = "") -> Dashboard:
+                    execution_rule: str = "", message: str = "", gripper: str = "") -> Dashboard:
     """Everything on screen, from one ``core.runner.RunnerView`` (None before the first) and the log."""
     points = plot_points(records)
     exec_cov = tuple(r.coverage if r.status is TrialStatus.DONE else None
                      for r in records if r.phase is Phase.EXECUTION)
     if view is None:
         return Dashboard(title=title, state=state, points=points, execution_coverages=exec_cov,
-                         n_trials=len(records), message=message, execution_rule=execution_rule)
-    return _from_view(view, records, space, title=title, state=state, points=points, exec_cov=exec_cov,
-                      execution_rule=execution_rule, message=message)
+                         n_trials=len(records), message=message, execution_rule=execution_rule,
+                         gripper=gripper)
+    return replace(
+        _from_view(view, records, space, title=title, state=state, points=points, exec_cov=exec_cov,
+                   execution_rule=execution_rule, message=message), gripper=gripper)
 
 
 def _from_view(view, records, space, *, title, state, points, exec_cov, execution_rule, message) -> Dashboard:

@@ -29,12 +29,22 @@ from core.params import Params
 from core.protocols import FailureCode, FlingOutcome
 from robot.arm import Arm
 from robot.config import MotionConfig
-from robot.gripper import Gripper, GripperError
+from robot.gripper import Gripper, GripperError, GripperState
 from robot.kinematics import UnreachableError
 from robot.primitives import plan_cycle
 from robot.safety import SafetyChecker, SafetyViolation
 
 _log = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass(frozen=True)
+class GraspCheck:
+    """The executor's last reading of the gripper: its state (None when it did not answer: ``error``),
+    and whether it was read after a cycle or before one."""
+
+    state: GripperState | None
+    after_cycle: bool
+    error: str = ""
 
 
 class ArmFlingExecutor:
@@ -49,6 +59,7 @@ class ArmFlingExecutor:
         self.config = config
         self.checker = checker
         self.gripper = gripper
+        self.last_grasp: GraspCheck | None = None  # read by the console after each trial
 
     def _config_for_arm(self) -> MotionConfig:
         period = float(self.arm.control_period_s)
@@ -64,7 +75,9 @@ class ArmFlingExecutor:
         try:
             state = self.gripper.state()
         except GripperError as exc:
+            self.last_grasp = GraspCheck(None, after_cycle, str(exc))
             return FailureCode.GRIPPER_FAILED, f"the gripper did not answer {when}: {exc}"
+        self.last_grasp = GraspCheck(state, after_cycle)
         if state.fault or not state.activated:
             return FailureCode.GRIPPER_FAILED, f"gripper {when}: {state.describe()}"
         if state.object_held is None or state.object_held:

@@ -422,16 +422,18 @@ class URDriver(URArmBase):
             t_seg = time.monotonic()
             rows = seg.trajectory.q_rad.tolist()
             for k, q in enumerate(rows):
-                if self._take_stop():
-                    c.servoStop(s.stop_decel_rad_s2)
-                    raise _Abort(FailureCode.STOPPED, f"stopped by request in {seg.name} after {k} of "
-                                 f"{len(rows)} samples")
                 try:
                     self._check_state(streaming=True)
                 except _Abort as a:
                     if a.code is FailureCode.SPEED_SCALING:
                         c.servoStop(s.stop_decel_rad_s2)  # the arm still follows the stream: halt it
                     raise _Abort(a.code, f"{a} in {seg.name} at sample {k} of {len(rows)}", a.cause) from None
+                # The stop flag last, right before the sample: a request that came while the state was
+                # read sends nothing more either.
+                if self._take_stop():
+                    c.servoStop(s.stop_decel_rad_s2)
+                    raise _Abort(FailureCode.STOPPED, f"stopped by request in {seg.name} after {k} of "
+                                 f"{len(rows)} samples")
                 if not c.servoJ(q, 0.0, 0.0, dt, la, gain):
                     self._check_state(streaming=True)
                     raise _Abort(FailureCode.CONNECTION_LOST, f"the controller refused servoJ in {seg.name}",

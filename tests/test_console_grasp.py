@@ -29,6 +29,10 @@ def panel_text(app) -> str:
     return " ".join(str(panel.query_one(f"#{i}").render()) for i in ("gripper-state", "grasp-steps"))
 
 
+def learning_status(app) -> str:
+    return str(app.screen.query_one("#learning-status").render())
+
+
 def held(app) -> bool:
     panel = app.screen.query_one(GripperPanel)
     return panel.reading is not None and panel.reading.held is True
@@ -96,6 +100,9 @@ async def test_ur5_grasp_setup_learn_lose_the_grasp_regrasp_and_resume(tmp_path)
             await pilot.press("ctrl+g")
             await wait_until(pilot, lambda: any(r.coverage is not None for r in app.records), 90,
                              "the first trial's coverage")
+            # the Learning dashboard shows the executor's grasp check after each cycle
+            await wait_until(pilot, lambda: "· object held (read after the last cycle)"
+                             in learning_status(app), what="the gripper's reading on the Learning screen")
             base = emu.counts()["servo"]
             slip = when(lambda: emu.counts()["servo"] > base + 40,
                         lambda: (emu.inject("gripper_object", present=False), streamed.set()))
@@ -108,6 +115,7 @@ async def test_ur5_grasp_setup_learn_lose_the_grasp_regrasp_and_resume(tmp_path)
             assert "Garment lost during the cycle" in str(modal.query_one("#regrasp-title", Label).render())
             assert "lost the garment during the cycle" in str(modal.query_one("#regrasp-body").render())
             await wait_until(pilot, lambda: "no object held" in panel_text(app), what="the lost reading")
+            assert "no object held (read after the last cycle)" in app.dashboard.gripper
             assert modal.query_one("#resume", Button).disabled
             # re-grasp: open, place, close; then resume redoes the same action
             await pilot.press("o")
