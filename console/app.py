@@ -32,7 +32,7 @@ from textual.worker import get_current_worker
 
 from console import grasp
 from console.backends import Backend, BackendError, BackendOptions, build_backend, gripper_overrides_from_args
-from console.components.grasp import RegraspModal
+from console.components.grasp import GRIPPER_GROUP, RegraspModal
 from console.components.modals import ConfirmModal, ConnectionLostModal, ErrorModal, ProtectiveStopModal
 from console.controller import Controller
 from console.events import describe_event
@@ -42,6 +42,8 @@ from console.messages import (
     AbortSession,
     CorrectLastCoverage,
     EvaluateSession,
+    GripperCommand,
+    GripperRead,
     LoopEnded,
     LoopFailed,
     MarkLastInvalid,
@@ -97,6 +99,7 @@ class FlingLabApp(App[int]):
 
     dashboard: var[Dashboard] = var(Dashboard)
     events: var[EventLog] = var(EventLog)
+    gripper_reading: var[grasp.GraspReading | None] = var(None, always_update=True)
 
     def __init__(self, controller: Controller) -> None:
         super().__init__()
@@ -108,6 +111,8 @@ class FlingLabApp(App[int]):
         self._loop_idle = threading.Event()
         self._loop_idle.set()
         self._abort_pending = False
+        self._gripper_pending = 0  # gripper commands sent to the worker, not read back yet
+        self._gripper_moving = threading.Lock()  # one gripper action at a time
         controller.listeners.append(self._from_worker)
 
     # -- lifecycle --------------------------------------------------------------------------------
@@ -143,6 +148,31 @@ class FlingLabApp(App[int]):
     @property
     def robot_busy(self) -> bool:
         return any(w.group == ROBOT_GROUP and w.is_running for w in self.workers)
+
+    # -- the gripper (Grasp step, re-grasp dialog) --------------------------------------------------
+    @on(GripperCommand)
+    def _gripper_command(self, message: GripperCommand) -> None:
+        if message.action == "state":
+            if self.robot_busy or self._gripper_pending:
+                return  # the executor reads it around every cycle; a move in progress reports itself
+        elif self.robot_busy:
+            self.notify("The arm is moving: pause first (p); the gripper moves only between trials",
+                        severity="warning")
+            return
+        self._gripper_pending += 1
+        self._run_gripper(message.action)
+
+    @work(thread=True, group=GRIPPER_GROUP, name="gripper", exit_on_error=False)
+    def _run_gripper(self, action: str) -> None:
+        with self._gripper_moving:  # a real gripper takes about a second
+            reading = grasp.read(self.controller.gripper(), action)
+        self.post_message(GripperRead(reading, action))
+
+    @on(GripperRead)
+    def _gripper_read(self, message: GripperRead) -> None:
+        self._gripper_pending = max(0, self._gripper_pending - 1)
+        if self.is_running:
+            self.gripper_reading = message.reading
 
     # -- the flow ---------------------------------------------------------------------------------
     @on(ShowSetupStep)

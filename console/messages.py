@@ -107,3 +107,23 @@ class CorrectLastCoverage(Message):
         super().__init__()
         self.coverage = coverage
         self.note = note
+
+
+class GripperCommand(Message):
+    """Move or read the gripper (the Grasp step, the re-grasp dialog): ``action`` is "open", "close",
+    "place" (twin), "activate" or "state".  The App refuses a move while the arm runs a cycle, runs it
+    in its gripper worker, and sets ``FlingLabApp.gripper_reading``, which every gripper panel watches."""
+
+    def __init__(self, action: str) -> None:
+        super().__init__()
+        self.action = action
+
+
+class GripperRead(Message):
+    """The App's gripper worker read the gripper after ``action`` (``console.grasp.GraspReading``)."""
+
+    def __init__(self, reading: Any, action: str) -> None:
+        super().__init__()
+        self.reading = reading
+        self.action = action
+

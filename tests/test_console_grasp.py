@@ -14,6 +14,7 @@ from textual.widgets import Button, Checkbox, Input, Label, Select
 
 from console.app import create_app
 from console.components.grasp import GripperPanel, RegraspModal
+from console.messages import GripperCommand
 from console.testing import press_button, showing, sync, wait_until
 from core.protocols import FailureCode
 from robot.config import MotionConfig
@@ -154,8 +155,12 @@ async def test_twin_jaws_opened_at_the_grasp_step_hold_the_setup(tmp_path):
         await pilot.press("ctrl+n")
         await wait_until(pilot, lambda: showing(app, "GraspScreen"), what="the Grasp step")
         await wait_until(pilot, lambda: held(app), what="the twin's closed jaws holding the towel")
+        commands: list[str] = []  # the panel asks the App (typed messages); it never drives the gripper
+        post = app.post_message
+        app.post_message = lambda m: (isinstance(m, GripperCommand) and commands.append(m.action)) or post(m)
         await pilot.press("o")
         await wait_until(pilot, lambda: "▶ 2 place" in panel_text(app), what="open jaws")
+        assert "open" in commands
         world_held = app.controller.backend.gripper.world.holding
         await pilot.press("ctrl+n")
         assert type(app.screen).__name__ == "GraspScreen" and not world_held

@@ -4,10 +4,9 @@ during one.  The panel serves the Grasp screen of the setup too (``console.scree
 
 from __future__ import annotations
 
-import threading
 from typing import Any, ClassVar
 
-from textual import on, work
+from textual import on
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, Vertical
@@ -18,6 +17,7 @@ from textual.widgets import Button, Label, Static
 
 from console import grasp
 from console.grasp import GraspReading
+from console.messages import GripperCommand
 
 GRIPPER_GROUP = "gripper"
 POLL_S = 1.0  # the panel reads the gripper this often while it is shown and nothing moves
@@ -32,8 +32,9 @@ GRASP_BINDINGS: list[BindingType] = [
 
 
 class GripperPanel(Vertical):
-    """What the gripper reports and what the operator does next; ``run(action)`` moves it (a thread
-    worker: a real gripper takes about a second) and posts :class:`GripperPanel.Read`."""
+    """What the gripper reports and what the operator does next.  ``run(action)`` posts a
+    :class:`~console.messages.GripperCommand` to the App, which moves the gripper in its worker and sets
+    ``gripper_reading``; the panel shows each reading and posts :class:`GripperPanel.Read`."""
 
     DEFAULT_CSS = """
     GripperPanel { height: auto; border: round $primary; padding: 0 1; }
@@ -42,12 +43,11 @@ class GripperPanel(Vertical):
     """
 
     class Read(Message):
-        """A reading of the gripper arrived (after ``action``)."""
+        """A reading of the gripper arrived: the panel's screen may act on it."""
 
-        def __init__(self, reading: GraspReading, action: str) -> None:
+        def __init__(self, reading: GraspReading) -> None:
             super().__init__()
             self.reading = reading
-            self.action = action
 
     reading: reactive[GraspReading | None] = reactive(None, always_update=True)
 
@@ -55,8 +55,6 @@ class GripperPanel(Vertical):
         super().__init__(id=id)
         self.gripper = gripper
         self.grasp_point = grasp_point
-        self._moving = threading.Lock()  # one gripper action at a time
-        self._pending = 0
 
     def compose(self) -> ComposeResult:
         yield Static(f"gripper: {self.gripper.name}", id="gripper-name")
@@ -65,6 +63,7 @@ class GripperPanel(Vertical):
         yield Static("", id="grasp-guidance")
 
     def on_mount(self) -> None:
+        self.watch(self.app, "gripper_reading", self._app_read, init=False)
         self.run("state")
         self.set_interval(POLL_S, self._poll)
 
@@ -78,30 +77,19 @@ class GripperPanel(Vertical):
     def run(self, action: str) -> None:
         if not self.can(action):
             return
-        if action != "state" and getattr(self.app, "robot_busy", False):
-            self.app.notify("The arm is moving: pause first (p); the gripper moves only between trials",
-                            severity="warning")
-            return
-        self._pending += 1
         if action != "state":
             self.query_one("#gripper-state", Static).update(f"{action}…")
-        self._act(action)
+        self.post_message(GripperCommand(action))
 
     def _poll(self) -> None:
-        shown = self.is_attached and self.screen is self.app.screen
-        if shown and self._pending == 0 and not getattr(self.app, "robot_busy", False):
+        if self.is_attached and self.screen.is_current:
             self.run("state")
 
-    @work(thread=True, group=GRIPPER_GROUP, name="gripper")
-    def _act(self, action: str) -> None:
-        with self._moving:
-            reading = grasp.read(self.gripper, action)
-        self.post_message(self.Read(reading, action))
-
-    @on(Read)
-    def _read(self, message: Read) -> None:
-        self._pending = max(0, self._pending - 1)
-        self.reading = message.reading
+    def _app_read(self, reading: GraspReading | None) -> None:
+        if reading is None or not self.is_attached:
+            return
+        self.reading = reading
+        self.post_message(self.Read(reading))
 
     def watch_reading(self, reading: GraspReading | None) -> None:
         if reading is None or not self.is_attached:  # a reading that came after the screen closed
