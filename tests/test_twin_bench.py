@@ -98,7 +98,10 @@ def test_numpy_reference_step_matches_the_kernel():
     world = TwinWorld("tshirt-test", 4)
     cloth = world.cloth
     lift = np.array([0.0, 0.3, 0.4])  # m/s: the jaws moving, so the grasp projection does work
-    targets = cloth.attached_points_m()[None] + lift * cloth.config.dt_s * np.arange(1, 81)[:, None, None]
+    # 2 contact-candidate searches (every 12 steps) and the projections between them: the reference's
+    # Python loop over candidates costs ~0.5 CPU-s a step, so no more steps than that
+    n = 2 * cloth.config.contact_every
+    targets = cloth.attached_points_m()[None] + lift * cloth.config.dt_s * np.arange(1, n + 1)[:, None, None]
     x0, v0 = cloth.x_m.copy(), cloth.v_m_s.copy()
     numpy_step(cloth, targets)
     x_np = cloth.x_m.copy()
