@@ -4,7 +4,7 @@ screens never reach into ``core.runner`` types themselves and tests can assert o
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import StrEnum
 
 from console.components.arm_grid import GridLayout, grid_layout
@@ -76,6 +76,7 @@ class Dashboard:
     settings: tuple[tuple[str, str], ...] = ()  # core.runner.SessionConfig.describe()
     mab_trials: int = 0
     evaluation: str = ""  # core.evaluation.EvaluationSummary.text(), once evaluation flings exist
+    gripper: str = ""  # console.grasp.check_line of the executor's last grasp check
 
     @property
     def paused(self) -> bool:
@@ -94,6 +95,8 @@ class Dashboard:
         ]
         if self.cem_text:
             lines.append(self.cem_text)
+        if self.gripper:
+            lines.append(self.gripper)
         if self.message:
             lines.append(self.message)
         return "\n".join(lines)
@@ -106,23 +109,29 @@ class Dashboard:
                 + (f"\n{self.reason}" if self.reason else ""))
 
     def summary_text(self) -> str:
+        """Review's overview, a few lines at 80 columns (the title bar names the session): how it ended,
+        the trials, the best arm and the execution."""
         counted = [p.coverage for p in self.points if p.counts and p.coverage is not None]
         by_phase: dict[str, int] = {}
         for p in self.points:
             by_phase[p.phase] = by_phase.get(p.phase, 0) + 1
         phases = ", ".join(f"{k} {v}" for k, v in by_phase.items()) or "none"
-        best_action = ", ".join(f"{n}={v:.3g}{u and ' ' + u}" for n, v, u in self.best_action) or "—"
         done = [c for c in self.execution_coverages if c is not None]
         return "\n".join([
-            f"{self.title} · {self.state}" + (f" · {self.reason}" if self.reason else ""),
-            f"trials {len(self.points)} ({phases}); counted {len(counted)}; "
-            f"mean coverage {_pct(sum(counted) / len(counted)) if counted else '—'}, "
+            f"[b]{self.state}[/b]" + (f" · {self.reason}" if self.reason else ""),
+            f"trials {len(self.points)} ({phases}) · counted {len(counted)}: "
+            f"mean {_pct(sum(counted) / len(counted)) if counted else '—'}, "
             f"max {_pct(max(counted)) if counted else '—'}",
-            f"best arm {self.best_arm if self.best_arm is not None else '—'} · best action: {best_action}",
-            f"execution ({self.execution_rule or '—'}): {len(done)} flings, "
-            f"best {_pct(max(done)) if done else '—'}",
+            f"best arm {self.best_arm if self.best_arm is not None else '—'} · execution: {len(done)} "
+            f"flings, best {_pct(max(done)) if done else '—'} · d: best action and settings",
         ])
 
+    def details_text(self) -> str:
+        """Review's details: the best action in full, the execution rule, every setting."""
+        best_action = ", ".join(f"{n}={v:.3g}{u and ' ' + u}" for n, v, u in self.best_action) or "—"
+        return "\n\n".join(line for line in (
+            f"best action: {best_action}", f"execution rule: {self.execution_rule or '—'}",
+            self.settings_text()) if line)
 
     def settings_text(self) -> str:
         return "settings: " + " · ".join(f"{k} {v}" for k, v in self.settings) if self.settings else ""
@@ -146,16 +155,18 @@ def plot_points(records: Sequence[TrialRecord]) -> tuple[PlotPoint, ...]:
 
 def build_dashboard(view, records: Sequence[TrialRecord], space: ParamSpace, *, title: str,
                     state: SessionState,
-                    execution_rule: str = "", message: str = "") -> Dashboard:
+                    execution_rule: str = "", message: str = "", gripper: str = "") -> Dashboard:
     """Everything on screen, from one ``core.runner.RunnerView`` (None before the first) and the log."""
     points = plot_points(records)
     exec_cov = tuple(r.coverage if r.status is TrialStatus.DONE else None
                      for r in records if r.phase is Phase.EXECUTION)
     if view is None:
         return Dashboard(title=title, state=state, points=points, execution_coverages=exec_cov,
-                         n_trials=len(records), message=message, execution_rule=execution_rule)
-    return _from_view(view, records, space, title=title, state=state, points=points, exec_cov=exec_cov,
-                      execution_rule=execution_rule, message=message)
+                         n_trials=len(records), message=message, execution_rule=execution_rule,
+                         gripper=gripper)
+    return replace(
+        _from_view(view, records, space, title=title, state=state, points=points, exec_cov=exec_cov,
+                   execution_rule=execution_rule, message=message), gripper=gripper)
 
 
 def _from_view(view, records, space, *, title, state, points, exec_cov, execution_rule, message) -> Dashboard:

@@ -14,6 +14,7 @@ from textual.widgets import Button, Checkbox, Input, Label, Select
 
 from console.app import create_app
 from console.components.grasp import GripperPanel, RegraspModal
+from console.messages import GripperCommand
 from console.testing import press_button, showing, sync, wait_until
 from core.protocols import FailureCode
 from robot.config import MotionConfig
@@ -27,6 +28,10 @@ pytestmark = pytest.mark.timeout(240)
 def panel_text(app) -> str:
     panel = app.screen.query_one(GripperPanel)
     return " ".join(str(panel.query_one(f"#{i}").render()) for i in ("gripper-state", "grasp-steps"))
+
+
+def learning_status(app) -> str:
+    return str(app.screen.query_one("#learning-status").render())
 
 
 def held(app) -> bool:
@@ -96,6 +101,9 @@ async def test_ur5_grasp_setup_learn_lose_the_grasp_regrasp_and_resume(tmp_path)
             await pilot.press("ctrl+g")
             await wait_until(pilot, lambda: any(r.coverage is not None for r in app.records), 90,
                              "the first trial's coverage")
+            # the Learning dashboard shows the executor's grasp check after each cycle
+            await wait_until(pilot, lambda: "· object held (read after the last cycle)"
+                             in learning_status(app), what="the gripper's reading on the Learning screen")
             base = emu.counts()["servo"]
             slip = when(lambda: emu.counts()["servo"] > base + 40,
                         lambda: (emu.inject("gripper_object", present=False), streamed.set()))
@@ -108,6 +116,7 @@ async def test_ur5_grasp_setup_learn_lose_the_grasp_regrasp_and_resume(tmp_path)
             assert "Garment lost during the cycle" in str(modal.query_one("#regrasp-title", Label).render())
             assert "lost the garment during the cycle" in str(modal.query_one("#regrasp-body").render())
             await wait_until(pilot, lambda: "no object held" in panel_text(app), what="the lost reading")
+            assert "no object held (read after the last cycle)" in app.dashboard.gripper
             assert modal.query_one("#resume", Button).disabled
             # re-grasp: open, place, close; then resume redoes the same action
             await pilot.press("o")
@@ -146,8 +155,12 @@ async def test_twin_jaws_opened_at_the_grasp_step_hold_the_setup(tmp_path):
         await pilot.press("ctrl+n")
         await wait_until(pilot, lambda: showing(app, "GraspScreen"), what="the Grasp step")
         await wait_until(pilot, lambda: held(app), what="the twin's closed jaws holding the towel")
+        commands: list[str] = []  # the panel asks the App (typed messages); it never drives the gripper
+        post = app.post_message
+        app.post_message = lambda m: (isinstance(m, GripperCommand) and commands.append(m.action)) or post(m)
         await pilot.press("o")
         await wait_until(pilot, lambda: "▶ 2 place" in panel_text(app), what="open jaws")
+        assert "open" in commands
         world_held = app.controller.backend.gripper.world.holding
         await pilot.press("ctrl+n")
         assert type(app.screen).__name__ == "GraspScreen" and not world_held
