@@ -92,7 +92,7 @@ def check_line(check: Any) -> str:
     screen; "" before the first, and where nothing senses the grasp (``--gripper none``)."""
     if check is None:
         return ""
-    when = "after the last cycle" if check.after_cycle else "before the last cycle"
+    when = "after the last cycle" if check.after_cycle else "before the latest cycle"
     if check.state is None:
         return f"gripper: [b]no answer[/b] {when}: {check.error}"
     if check.state.object_held is None and not check.state.fault and check.state.activated:

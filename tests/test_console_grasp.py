@@ -101,9 +101,10 @@ async def test_ur5_grasp_setup_learn_lose_the_grasp_regrasp_and_resume(tmp_path)
             await pilot.press("ctrl+g")
             await wait_until(pilot, lambda: any(r.coverage is not None for r in app.records), 90,
                              "the first trial's coverage")
-            # the Learning dashboard shows the executor's grasp check after each cycle
-            await wait_until(pilot, lambda: "· object held (read after the last cycle)"
-                             in learning_status(app), what="the gripper's reading on the Learning screen")
+            # the Learning dashboard shows the executor's latest grasp check (after a cycle, or before
+            # the next one if it already started)
+            await wait_until(pilot, lambda: "· object held (read " in learning_status(app),
+                             what="the gripper's reading on the Learning screen")
             base = emu.counts()["servo"]
             slip = when(lambda: emu.counts()["servo"] > base + 40,
                         lambda: (emu.inject("gripper_object", present=False), streamed.set()))
