@@ -10,7 +10,7 @@ The twin: ``robot.sim.rig.TwinRig`` (built once there for the console and the st
 ``robot.sim.world.TwinWorld`` (cloth physics + simulated arm) driven by ``TwinFlingExecutor``, the same
 ``robot.executor.ArmFlingExecutor`` (plan -> safety check -> arm) as the real robot's plus the runner's
 trial seeds, and measured by the same vision code as a real camera: ``robot.sim.camera.OverheadCamera``
-renders the scene, wrapped here in ``vision.camera.CallableSource`` (vision may not import robot), into
+renders the scene, wrapped here in ``vision.camera.SimulatedSource`` (vision may not import robot), into
 ``vision.coverage.CameraCoverageSensor``.
 Nothing here computes coverage; it comes from the rendered frame.
 """
@@ -179,7 +179,7 @@ def build_twin(options: BackendOptions, garment: str, seed: int) -> Backend:
     from robot.sim.garments import get_garment
     from robot.sim.rig import TwinRig
     from robot.sim.world import TwinConfig
-    from vision.camera import CallableSource
+    from vision.camera import SimulatedSource
     from vision.table import TableRegion
 
     try:
@@ -205,7 +205,7 @@ def build_twin(options: BackendOptions, garment: str, seed: int) -> Backend:
         make_arm, make_gripper, lambda arm, config, checker, grip: rigs[0].executor(grip))
     rig = rigs[0]
     twin_camera = options.camera in (None, "twin")
-    source = (CallableSource(rig.frame, name="twin overhead camera") if twin_camera
+    source = (SimulatedSource(rig.frame, name="twin overhead camera") if twin_camera
               else open_camera(options.camera))
     return Backend(
         kind="twin", label=options.label, executor=executor, source=source,

@@ -61,12 +61,12 @@ def twin_stack(garment: str, grasp: str | None, seed: int, overrides: Mapping | 
     from robot.sim.rig import TwinRig
     from robot.sim.world import TwinConfig
     from vision.calibration import auto_calibrate
-    from vision.camera import CallableSource
+    from vision.camera import SimulatedSource
     from vision.coverage import CameraCoverageSensor
     from vision.table import TableRegion
 
     rig = TwinRig.build(get_garment(garment), seed, TwinConfig(**{**dict(overrides or {}), "grasp": grasp}))
-    source = CallableSource(rig.frame, name="twin overhead camera")
+    source = SimulatedSource(rig.frame, name="twin overhead camera")
     try:
         region = TableRegion(rig.table_corners_px(), rig.frame_size)
         flat = rig.flat_frame()

@@ -394,7 +394,7 @@ def open_source(spec: str, **kwargs) -> FrameSource:
 
     ``"0"`` or ``"/dev/video2"``: a capture device, optionally with a mode ``"0@1920x1080@30"``;
     a folder: image replay; a video file (.mp4, .avi, ...): video replay.  ``"twin"`` is the digital
-    twin's camera, which the console wires itself (``CallableSource``).  Keyword arguments go to the
+    twin's camera, which the console wires itself (``SimulatedSource``).  Keyword arguments go to the
     source's constructor (e.g. ``loop=True``, ``health=HealthLimits(...)``).
     """
     spec = spec.strip()
@@ -402,7 +402,7 @@ def open_source(spec: str, **kwargs) -> FrameSource:
         raise ValueError("camera spec is empty: give a device index, /dev path, video file or image folder")
     if spec == "twin":
         raise ValueError("camera 'twin' is the digital twin's camera: the console wires it as "
-                         "vision.camera.CallableSource(render_fn); open_source cannot open it")
+                         "vision.camera.SimulatedSource(render_fn); open_source cannot open it")
     device, mode = spec, {}
     m = _MODE.match(spec)
     if m:
