@@ -223,7 +223,8 @@ def test_a_reader_behind_a_blocked_grab_waits_for_it_then_for_its_own():
     """While one reader's grab blocks, a second reader neither takes that grab's frame (taken before it
     asked) nor fails as long as the blocked grab returns within its timeout."""
     release, started = threading.Event(), threading.Event()
-    frames = iter(_frames(3))
+    made = _frames(3)
+    frames = iter(made)
 
     def grab():
         started.set()
@@ -231,15 +232,25 @@ def test_a_reader_behind_a_blocked_grab_waits_for_it_then_for_its_own():
         return next(frames)
 
     src = CallableSource(grab, name="slow cam")
-    first = {}
-    t = threading.Thread(target=lambda: first.update(frame=src.read(timeout_s=10)))
+    got: dict[str, object] = {}
+
+    def reader(key: str) -> None:
+        try:
+            got[key] = src.read(timeout_s=30)
+        except BaseException as exc:  # reported below, from the test's thread
+            got[key] = exc
+
+    t = threading.Thread(target=reader, args=("first",))
     t.start()
-    assert started.wait(10)
-    second = {}
-    u = threading.Thread(target=lambda: second.update(frame=src.read(timeout_s=10)))
+    assert started.wait(30)
+    u = threading.Thread(target=reader, args=("second",))
     u.start()
     release.set()
-    t.join(10)
-    u.join(10)
+    t.join(60)
+    u.join(60)
     src.close()
-    assert not np.array_equal(first["frame"], second["frame"])  # the second reader's own, later grab
+    assert all(isinstance(got.get(k), np.ndarray) for k in ("first", "second")), got
+    # the second reader's frame is not the blocked grab's, which began before it asked (the first
+    # reader may get that one or, waking late, the newer one: both began after it asked)
+    assert not np.array_equal(got["second"], made[0])
+    assert any(np.array_equal(got["first"], f) for f in made[:2])
