@@ -119,10 +119,12 @@ async def test_stop_key_halts_motion_even_from_a_text_field(tmp_path):
         await drive_new_session(pilot, "towel-test")
         await wait_until(pilot, ex.moving.is_set, what="a trial in motion")
         app.push_screen(CorrectCoverageModal(None))  # an Input has the focus now
-        await pilot.pause()
-        assert isinstance(app.focused, Input)
+        await wait_until(pilot, lambda: showing(app, CorrectCoverageModal) and isinstance(app.focused, Input),
+                         what="the modal's field to have the focus")
         await pilot.press("ctrl+x")
-        await wait_until(pilot, lambda: not app.robot_busy, what="the worker to stop")
+        # the worker ends, then the App reads its last reports (the stopped trial, the pause)
+        await wait_until(pilot, lambda: not app.robot_busy and app.dashboard.state == "paused",
+                         what="the worker to stop and the session to pause")
         assert ex.stop_requests >= 1
         last = app.records[-1]
         assert last.status is TrialStatus.FAILED and last.failure is FailureCode.STOPPED
