@@ -11,7 +11,8 @@ with the ArUco markers at the table's corners, renders its scene:
 - :meth:`TwinRig.table_corners_px` — the table region every twin session measures coverage in.
 
 ``vision`` may not be imported from ``robot`` (independent layers), so the callers wrap :meth:`frame`
-in a ``vision.camera.SimulatedSource`` (no wall-clock deadline: frames on the simulation's clock) and the corners in a ``vision.table.TableRegion``.
+in a ``vision.camera.SimulatedSource`` (no wall-clock deadline: frames on the simulation's clock) and
+the corners in a ``vision.table.TableRegion``.
 """
 
 from __future__ import annotations
