@@ -180,7 +180,7 @@ class FlingLabApp(App[int]):
     @on(GripperRead)
     def _gripper_read(self, message: GripperRead) -> None:
         self._gripper_pending = max(0, self._gripper_pending - 1)
-        if self.is_running:
+        if not self.closing:
             self.gripper_reading = message.reading
 
     # -- the flow ---------------------------------------------------------------------------------
@@ -278,7 +278,7 @@ class FlingLabApp(App[int]):
             self._go("learning")
 
     def _go(self, mode: str) -> None:
-        if not self.is_running:  # shutting down while the robot worker still reports: stay put
+        if self.closing:  # the robot worker still reports: stay put
             return
         with contextlib.suppress(UnknownModeError):
             self.switch_mode(mode)
@@ -328,7 +328,7 @@ class FlingLabApp(App[int]):
 
     @on(RunnerEvent)
     def _runner_event(self, message: RunnerEvent) -> None:
-        if not self.is_running:  # a trial that committed while the console shuts down: the store has it
+        if self.closing:  # a trial that committed while the console shuts down: the store has it
             return
         ev = message.event
         line = describe_event(ev)
@@ -514,11 +514,11 @@ class FlingLabApp(App[int]):
     def _note(self, line: str) -> None:
         """A line of the operator's doing (or the App's) in the event log and the operator's log."""
         _log.info("%s", plain(line))
-        if self.is_running:
+        if not self.closing:
             self.events = self.events.add(line)
 
     def _refresh(self) -> None:
-        if not self.is_running:  # shutting down: the screens' widgets are being pruned under their watchers
+        if self.closing:  # the screens' widgets are being pruned under their watchers
             return
         session = self.controller.session
         if session is None:

@@ -326,25 +326,23 @@ class Controller:
 
     def recover(self) -> str:
         """The backend's guided protective-stop recovery (blocking; the operator has confirmed)."""
-        backend = self.backend
-        if backend is None or backend.recover is None:
-            raise RuntimeError("this backend has no protective-stop recovery")
-        _log.warning("protective-stop recovery started by the operator")
-        result = backend.recover()
-        _log.info("protective-stop recovery: %s", result)
-        return result
+        return self._backend_action("recover", "protective-stop recovery",
+                                    "this backend has no protective-stop recovery")
 
     def can_reconnect(self) -> bool:
         return self.backend is not None and self.backend.reconnect is not None
 
     def reconnect(self) -> str:
         """After a lost robot connection (the operator's Reconnect; blocking)."""
-        backend = self.backend
-        if backend is None or backend.reconnect is None:
-            raise RuntimeError("this backend cannot reconnect")
-        _log.warning("robot reconnect started by the operator")
-        result = backend.reconnect()
-        _log.info("robot reconnect: %s", result)
+        return self._backend_action("reconnect", "robot reconnect", "this backend cannot reconnect")
+
+    def _backend_action(self, name: str, what: str, missing: str) -> str:
+        action = getattr(self.backend, name, None) if self.backend is not None else None
+        if action is None:
+            raise RuntimeError(missing)
+        _log.warning("%s started by the operator", what)
+        result = action()
+        _log.info("%s: %s", what, result)
         return result
 
     def lost_cause(self):

@@ -11,6 +11,7 @@ taken as the region with ^L.  The region is stored with the calibration and cove
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from typing import ClassVar
 
 from textual import on, work
@@ -192,32 +193,27 @@ class CameraScreen(ConsoleScreen):
     @on(CornerEditor.Command)
     def _corner_command(self, command: CornerEditor.Command) -> None:
         bench = self.controller.calibration
-        try:
-            if command.action == "select":
-                bench.select_corner(command.dx)
-            elif command.action == "move":
-                bench.move_corner(command.dx, command.dy, fine=command.fine)
-            elif command.action == "add":
-                bench.add_corner()
-            else:
-                bench.remove_corner()
-        except SettingsError as exc:
-            self.query_one("#camera-warning", Label).update(str(exc))
-            return
-        self.query_one("#camera-warning", Label).update("")
-        self._region_changed()
+        edits = {"select": lambda: bench.select_corner(command.dx),
+                 "move": lambda: bench.move_corner(command.dx, command.dy, fine=command.fine),
+                 "add": bench.add_corner}
+        self._edit_region(edits.get(command.action, bench.remove_corner))
 
     def action_use_markers(self) -> None:
         bench = self.controller.calibration
         if bench.region_method != "aruco":
             self._set_method("aruco")
             return
+        self._edit_region(bench.use_markers, "table region: the four markers' centres")
+
+    def _edit_region(self, edit: Callable[[], object], done: str = "") -> None:
+        """One edit of the table region; a refused one says why on the warning line and changes nothing."""
+        warning = self.query_one("#camera-warning", Label)
         try:
-            bench.use_markers()
+            edit()
         except SettingsError as exc:
-            self.query_one("#camera-warning", Label).update(str(exc))
+            warning.update(str(exc))
             return
-        self.query_one("#camera-warning", Label).update("table region: the four markers' centres")
+        warning.update(done)
         self._region_changed()
 
     def _region_changed(self) -> None:
