@@ -123,7 +123,7 @@ def _fig6(ctx: StudyContext, results: Results) -> tuple[Table, Plot]:
 def analyse(ctx: StudyContext, results: Results) -> StudyReport:
     p = ctx.preset
     fig6_table, fig6_plot = _fig6(ctx, results)
-    rows, trials, evals = [], {}, {}
+    rows, trials, capped, evals = [], {}, {}, {}
     for c in p.categories:
         for kind in PRIOR_KINDS:
             n_mab, at_cap, cov = [], 0, {a: [] for a in TABLE1_EVALUATION}
@@ -136,6 +136,7 @@ def analyse(ctx: StudyContext, results: Results) -> StudyReport:
             (m1, s1), (m2, s2) = mean_std(cov[MAB_BEST]), mean_std(cov[FINAL])
             pt = paper.TABLE1[c][kind]
             trials[c, kind] = float(np.mean(n_mab))
+            capped[c, kind] = at_cap > 0  # then the mean count is a lower bound
             evals[c, kind] = (cov[MAB_BEST], cov[FINAL])
             rows.append((c, paper.PRIOR_LABELS[kind], trials[c, kind], f"{at_cap}/{ctx.seeds}", pt[0], m1, s1,
                          m2, s2, welch_p(cov[FINAL], cov[MAB_BEST]), pt[1] / 100, pt[3] / 100, pt[5]))
@@ -159,27 +160,45 @@ def analyse(ctx: StudyContext, results: Results) -> StudyReport:
         "each of its MAB-best and final actions (paper 20)"])
     report.sections.append(("Training (Fig. 6)", [fig6_plot, fig6_table]))
     report.sections.append(("Test garments (Table 1)", [table1]))
-    report.claims += _claims(ctx, trials, evals)
+    report.claims += _claims(ctx, trials, capped, evals)
     return report
 
 
-def _claims(ctx: StudyContext, trials: dict, evals: dict) -> list[Claim]:
+def reduction_verdict(cut: dict[str, float], uninformed_capped: set[str], lowest: float) -> bool | None:
+    """Does every category need at least ``lowest`` (the paper's 57 %) fewer MAB trials with the Category
+    prior?  A category short of it decides nothing where a cap hides the true counts: the uninformed MAB
+    at the cap (its count, so the reduction, is a lower bound) or both at the cap (equal by truncation)."""
+    short = [c for c, v in cut.items() if v < lowest]
+    if not short:
+        return True
+    if all(c in uninformed_capped for c in short):
+        return None
+    return False
+
+
+def _claims(ctx: StudyContext, trials: dict, at_cap: dict, evals: dict) -> list[Claim]:
     cats = ctx.preset.categories
+    cap = ctx.preset.test_mab_cap
     cut = {c: 1 - trials[c, "category"] / trials[c, "uninformed"] for c in cats}
     lo, hi = min(cut.values()), max(cut.values())
     plo, phi = paper.CATEGORY_REDUCTION_PCT
     equal = [c for c in cats if not welch_p(evals[c, "uninformed"][0], evals[c, "category"][0]) < 0.05]
-    capped = [c for c in cats if trials[c, "uninformed"] >= ctx.preset.test_mab_cap]
-    note = (f"; the uninformed MAB hit the cap of {ctx.preset.test_mab_cap} in {', '.join(capped)}: "
-            "there the reduction is a lower bound") if capped else ""
-    # Both priors at the cap in every seed: that category cannot tell them apart (undecided, not "no").
-    both = {c for c in capped if trials[c, "category"] >= ctx.preset.test_mab_cap}
-    fewer = True if all(v > 0 for v in cut.values()) else (
-        None if all(v > 0 or c in both for c, v in cut.items()) else False)
-    claims = [Claim("the Category prior needs 57-87 % fewer MAB trials (EI < 1.5 %)", f"{plo}-{phi} % fewer",
-                    f"{lo:.0%} to {hi:.0%} fewer (" + ", ".join(f"{c} {v:.0%}" for c, v in cut.items()) + ")",
-                    fewer,
-                    "reproduced when fewer in every category; the range is shown beside the paper's" + note),
+    capped = {c for c in cats if at_cap[c, "uninformed"]}
+    both = {c for c in capped if at_cap[c, "category"]}
+    note = (f"; the uninformed MAB hit the cap of {cap} in {', '.join(sorted(capped))}: there the reduction "
+            "is a lower bound" + (f" (the Category MAB hit it too in {', '.join(sorted(both))})" if both
+                                  else "")) if capped else ""
+    fewer = sum(v > 0 for v in cut.values())
+    within = sum(plo / 100 <= v <= phi / 100 for v in cut.values())
+    claims = [Claim("the Category prior needs 57-87 % fewer MAB trials (EI < 1.5 %)", f"{plo}-{phi} % fewer "
+                    "(per category: " + ", ".join(
+                        f"{c} {1 - paper.TABLE1[c]['category'][0] / paper.TABLE1[c]['uninformed'][0]:.0%}"
+                        for c in cats) + ")",
+                    f"{lo:.0%} to {hi:.0%} fewer (" + ", ".join(f"{c} {v:.0%}" for c, v in cut.items())
+                    + f"); fewer in {fewer} of {len(cats)}, within {plo}-{phi} % in {within}",
+                    reduction_verdict(cut, capped, plo / 100),
+                    f"reproduced: at least {plo} % fewer (the paper's lowest) in every category; undecided "
+                    "where a category short of it had the uninformed MAB at the cap" + note),
                 Claim("... at equal coverage (MAB-best action, Category vs Uninformed)", "no significant "
                       "difference",
                       f"{len(equal)} of {len(cats)} categories without a significant difference",

@@ -327,6 +327,17 @@ def test_bootstrap_of_a_rule_that_always_stops_takes_one_fling():
     assert flings == 10.0  # never satisfied: the budget ends it
 
 
+def test_category_reduction_is_judged_against_the_papers_lowest():
+    """The claim is 57-87 % fewer: a category with fewer trials but less than 57 % fewer contradicts it,
+    unless its uninformed MAB hit the cap (then the twin's reduction is only a lower bound)."""
+    from studies.priors import reduction_verdict
+
+    assert reduction_verdict({"towel": 0.6, "jeans": 0.9}, set(), 0.57) is True
+    assert reduction_verdict({"towel": 0.6, "jeans": 0.2}, set(), 0.57) is False  # fewer, not 57 % fewer
+    assert reduction_verdict({"towel": 0.6, "jeans": 0.2}, {"jeans"}, 0.57) is None
+    assert reduction_verdict({"towel": -0.1, "jeans": 0.2}, {"jeans"}, 0.57) is False
+
+
 def _finished_session(store: Store) -> int:
     from core.runner import SessionConfig
 
