@@ -159,6 +159,7 @@ def run_study(module: Any, ctx: StudyContext, store: Store, dispatcher, out_dir:
     name = module.NAME
     t0 = time.perf_counter()
     load_start = list(os.getloadavg())
+    commit = _commit()  # before the runs: the code that runs them, whatever is committed meanwhile
     results = Results(store, name)
     ran = skipped = trials = 0
     where: dict[str, dict] = {}
@@ -202,22 +203,29 @@ def run_study(module: Any, ctx: StudyContext, store: Store, dispatcher, out_dir:
         "runs_run": ran, "runs_skipped": skipped, "trials_run": trials, "dispatcher": dispatcher.label,
         "runs_cpu_s": round(sum(w["cpu_s"] for w in where.values()), 1),
         "load_average_start": load_start, "load_average": list(os.getloadavg()),
-        "flinglab_commit": _commit(), "database": str(store.path),
+        "flinglab_commit": commit, "database": str(store.path),
         "runs": where,
     }, indent=2) + "\n")
     return StudyOutcome(name, path, wall, ran, skipped, trials, report.claims)
 
 
 def _commit() -> str | None:
-    """The git commit of the code that ran (run.json: which twin produced the numbers)."""
+    """The git commit of the code that runs (run.json: which twin produced the numbers), ``-dirty`` when
+    a tracked Python file differs from it."""
     import subprocess
 
+    def git(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run(["git", *args], cwd=Path(__file__).resolve().parent, capture_output=True,
+                              text=True, timeout=10)
+
     try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).resolve().parent,
-                             capture_output=True, text=True, timeout=10)
+        head = git("rev-parse", "--short", "HEAD")
+        if head.returncode != 0 or not head.stdout.strip():
+            return None
+        dirty = git("diff", "--quiet", "HEAD", "--", "*.py").returncode == 1
     except (OSError, subprocess.SubprocessError):
         return None
-    return out.stdout.strip() or None if out.returncode == 0 else None
+    return head.stdout.strip() + ("-dirty" if dirty else "")
 
 
 def study_module(name: str):

@@ -327,6 +327,18 @@ def test_bootstrap_of_a_rule_that_always_stops_takes_one_fling():
     assert flings == 10.0  # never satisfied: the budget ends it
 
 
+def test_run_json_names_the_commit_and_whether_python_files_were_changed():
+    from studies.driver import _commit
+
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True)
+    if head.returncode != 0:
+        pytest.skip("not a git checkout")
+    changed = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
+                             capture_output=True, text=True).stdout.splitlines()
+    dirty = any(line.rstrip().endswith(".py") for line in changed)
+    assert _commit() == head.stdout.strip() + ("-dirty" if dirty else "")
+
+
 def test_category_reduction_is_judged_against_the_papers_lowest():
     """The claim is 57-87 % fewer: a category with fewer trials but less than 57 % fewer contradicts it,
     unless its uninformed MAB hit the cap (then the twin's reduction is only a lower bound)."""
