@@ -60,6 +60,7 @@ async def test_ur5_grasp_setup_learn_lose_the_grasp_regrasp_and_resume(tmp_path)
                          config_overrides={"stop": {"max_trials": 6}})  # the product's 10 Hz watchdog
         async with app.run_test(size=(110, 36)) as pilot:
             await pilot.press("n")
+            await wait_until(pilot, lambda: showing(app, "GarmentScreen"), what="the Garment screen")
             app.screen.query_one("#name", Input).value = "blue-towel-2"
             app.screen.query_one("#category", Select).value = "towel"
             await pilot.pause()
@@ -148,6 +149,7 @@ async def test_twin_jaws_opened_at_the_grasp_step_hold_the_setup(tmp_path):
     app = create_app(db=str(tmp_path / "t.sqlite"), twin_overrides={"refine": 0.75})
     async with app.run_test(size=(110, 36)) as pilot:
         await pilot.press("n")
+        await wait_until(pilot, lambda: showing(app, "GarmentScreen"), what="the Garment screen")
         app.screen.query_one("#name", Input).value = "towel-test"
         await pilot.press("ctrl+n")
         await wait_until(pilot, lambda: showing(app, "CameraScreen"), what="Camera & HSV")

@@ -265,26 +265,30 @@ async def test_garment_form_names_the_bad_field(tmp_path):
     app, _, _ = make_app(tmp_path)
     async with app.run_test(size=SIZE) as pilot:
         await pilot.press("n")
-        await pilot.press("ctrl+n")
-        assert "name" in text_of(app.screen.query_one("#garment-error", Label))
-        app.screen.query_one("#name", Input).value = "no-such-garment"
-        await pilot.press("ctrl+n")
-        assert "twin's library" in text_of(app.screen.query_one("#garment-error", Label))
-        app.screen.query_one("#name", Input).value = "tshirt-test"  # a twin garment typed by name
+        await wait_until(pilot, lambda: showing(app, "GarmentScreen"), what="the Garment screen")
+        screen = app.screen
+
+        async def refused(words: str) -> None:
+            await pilot.press("ctrl+n")
+            await wait_until(pilot, lambda: words in text_of(screen.query_one("#garment-error", Label)),
+                             what=f"the error naming {words!r}")
+            assert app.screen is screen  # refused: still the Garment screen
+
+        await refused("name")
+        screen.query_one("#name", Input).value = "no-such-garment"
+        await refused("twin's library")
+        screen.query_one("#name", Input).value = "tshirt-test"  # a twin garment typed by name
+        await wait_until(pilot, lambda: screen.query_one("#category", Select).value == "tshirt",
+                         what="the library's category")
+        assert screen.query_one("#grasp", Select).value == "back_collar"
+        assert screen.query_one("#role-test", RadioButton).value
+        screen.query_one("#category", Select).value = "jeans"
         await pilot.pause()
-        assert app.screen.query_one("#category", Select).value == "tshirt"
-        assert app.screen.query_one("#grasp", Select).value == "back_collar"
-        assert app.screen.query_one("#role-test", RadioButton).value
-        app.screen.query_one("#category", Select).value = "jeans"
+        await refused("category")
+        screen.query_one("#name", Input).value = "towel-test"
         await pilot.pause()
-        await pilot.press("ctrl+n")
-        assert "category" in text_of(app.screen.query_one("#garment-error", Label))
-        app.screen.query_one("#name", Input).value = "towel-test"
-        await pilot.pause()
-        app.screen.query_one("#max-trials", Input).value = "0"
-        await pilot.press("ctrl+n")
-        assert "MAB trials" in text_of(app.screen.query_one("#garment-error", Label))
-        assert type(app.screen).__name__ == "GarmentScreen"
+        screen.query_one("#max-trials", Input).value = "0"
+        await refused("MAB trials")
 
 
 @sync
@@ -292,21 +296,27 @@ async def test_hsv_ranges_by_keys_and_typed(tmp_path):
     app, _, _ = make_app(tmp_path)
     async with app.run_test(size=SIZE) as pilot:
         await pilot.press("n")
+        await wait_until(pilot, lambda: showing(app, "GarmentScreen"), what="the Garment screen")
         app.screen.query_one("#name", Input).value = "towel-test"
         await pilot.press("ctrl+n")
-        await wait_until(pilot, lambda: app.screen.query_one("#frame-image").has_frame, what="a preview")
-        field = app.screen.query_one("#hsv-s_lo", Input)
+        await wait_until(pilot, lambda: showing(app, "CameraScreen")
+                         and app.screen.query_one("#frame-image").has_frame, what="a preview")
+        screen = app.screen
+        field = screen.query_one("#hsv-s_lo", Input)
         field.focus()
+        await wait_until(pilot, lambda: field.has_focus, what="the field to have the focus")
         before = app.controller.calibration.hsv_ranges()["s_lo"]
         await pilot.press("up", "up", "pageup")
-        assert app.controller.calibration.hsv_ranges()["s_lo"] == before + 12
+        await wait_until(pilot, lambda: app.controller.calibration.hsv_ranges()["s_lo"] == before + 12,
+                         what="up, up, page up to raise s_lo by 1 + 1 + 10")
         field.value = "300"
         await pilot.press("enter")
-        assert "outside 0-255" in text_of(app.screen.query_one("#camera-warning", Label))
+        warning = screen.query_one("#camera-warning", Label)
+        await wait_until(pilot, lambda: "outside 0-255" in text_of(warning), what="the range warning")
         assert app.controller.calibration.hsv_ranges()["s_lo"] == before + 12
         await pilot.press("ctrl+n")  # no reference yet: refused, with the reason
-        assert "100 % reference" in text_of(app.screen.query_one("#camera-warning", Label))
-        assert type(app.screen).__name__ == "CameraScreen"
+        await wait_until(pilot, lambda: "100 % reference" in text_of(warning), what="the refusal's reason")
+        assert app.screen is screen
 
 
 @sync
@@ -315,8 +325,10 @@ async def test_poor_calibration_is_flagged_and_the_reference_can_be_captured_by_
     app = create_app(db=str(tmp_path / "console.sqlite"), backend_factory=factory, config_overrides=SMALL)
     async with app.run_test(size=SIZE) as pilot:
         await pilot.press("n")
+        await wait_until(pilot, lambda: showing(app, "GarmentScreen"), what="the Garment screen")
         app.screen.query_one("#name", Input).value = "towel-test"
         await pilot.press("ctrl+n")
+        await wait_until(pilot, lambda: showing(app, "CameraScreen"), what="Camera & HSV")
         await pilot.press("ctrl+t")  # a garment nearly the table's colour
         warning = app.screen.query_one("#camera-warning", Label)
         await wait_until(pilot, lambda: "POOR CALIBRATION" in text_of(warning), what="the quality warning")
@@ -377,6 +389,7 @@ async def test_each_safety_confirmation_has_its_own_key_wherever_the_focus_is(tm
     app, ex, _ = make_app(tmp_path)
     async with app.run_test(size=(80, 24)) as pilot:
         await pilot.press("n")
+        await wait_until(pilot, lambda: showing(app, "GarmentScreen"), what="the Garment screen")
         app.screen.query_one("#name", Input).value = "towel-test"
         await pilot.press("ctrl+n")
         await wait_until(pilot, lambda: showing(app, "CameraScreen"), what="Camera & HSV")
@@ -497,6 +510,7 @@ async def test_review_pages_through_every_trials_frame_and_mask(tmp_path):
 
 async def _to_camera(pilot, app) -> None:
     await pilot.press("n")
+    await wait_until(pilot, lambda: showing(app, "GarmentScreen"), what="the Garment screen")
     app.screen.query_one("#name", Input).value = "towel-test"
     await pilot.press("ctrl+n")
     await wait_until(pilot, lambda: showing(app, "CameraScreen"), what="Camera & HSV")
@@ -595,7 +609,8 @@ async def test_garment_screen_picks_the_protocol_from_the_role_and_lets_the_oper
         assert not screen.query_one("#algorithm", Select).disabled
         screen.query_one("#cem-samples", Input).value = "x"
         await pilot.press("ctrl+n")
-        assert "CEM samples: 'x' is not a whole number" in text_of(screen.query_one("#garment-error", Label))
+        await wait_until(pilot, lambda: "CEM samples: 'x' is not a whole number"
+                         in text_of(screen.query_one("#garment-error", Label)), what="the CEM samples error")
         screen.query_one("#cem-samples", Input).value = "4"
         screen.query_one("#dims", Select).value = "9"
         garment, settings = screen.read_form()
@@ -616,7 +631,8 @@ async def test_review_shows_the_settings_and_runs_the_table_1_evaluation(tmp_pat
         assert "not evaluated yet" in text_of(screen.query_one("#review-table1", Static))
         screen.query_one("#evaluate-n", Input).value = "1"
         await press_button(pilot, "#evaluate")
-        assert "not a whole number >= 2" in text_of(screen.query_one("#export-status", Label))
+        status = screen.query_one("#export-status", Label)
+        await wait_until(pilot, lambda: "not a whole number >= 2" in text_of(status), what="n 1 refused")
         screen.query_one("#evaluate-n", Input).value = "2"
         await press_button(pilot, "#evaluate")
         await wait_until(pilot, lambda: app.dashboard.finished and "p " in app.dashboard.table1_text()

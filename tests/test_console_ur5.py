@@ -61,6 +61,7 @@ async def console_on_the_safety_screen(tmp_path, emu: EmulatorProcess):
                      config_overrides={"stop": {"max_trials": 5}}, gripper="none")
     async with app.run_test(size=(100, 30)) as pilot:
         await pilot.press("n")
+        await wait_until(pilot, lambda: showing(app, "GarmentScreen"), what="the Garment screen")
         screen = app.screen
         assert not screen.query("#library")  # a real robot: no twin library
         screen.query_one("#name", Input).value = "red-tshirt-7"
