@@ -123,6 +123,8 @@ class CameraScreen(ConsoleScreen):
     def _tick(self) -> None:
         if self._preview_busy or self.lab.robot_busy:
             return  # never grab while the session loop owns the camera
+        if not self.is_current:
+            return  # under the Grasp and Safety steps: a preview nobody sees costs the arm's CPU
         self._preview_busy = True
         self._grab_preview(self.query_one("#frame-image", HalfBlockImage).box,
                            self.query_one("#mask-image", HalfBlockImage).box)
