@@ -13,6 +13,10 @@
     cycle.  The interval between consecutive servoJ commands, as the emulator received them and as the
     driver sent them, against the control period (the baseline: what a perfect loop would give), and
     the watchdog expiries.
+(c') The machine's floor: a thread at the top real-time priority on the driver's core, sleeping one
+    period at a time for as long as a cycle, and the host's steal time meanwhile.  On a virtual machine
+    the host deschedules the virtual CPUs now and then; no thread inside can be on time then, so the
+    stream's max interval is judged against this thread's max lateness.
 (d) Stop latency: ``--stop-requests`` stops per driver, each inside a streamed shake: the trigger waits
     until the emulator has received a seeded uniformly random number of the shake's samples, so the
     moveJ before the stream (whatever it takes) cannot swallow it.  The latency is from
@@ -266,6 +270,58 @@ def stream_figures(rate_hz: int, in_process: bool = False, loaded: bool = False)
     return out
 
 
+# ---- (c') the machine's floor ----------------------------------------------------------------------
+def _steal_ms(cpu: int) -> float | None:
+    """The host's steal time of ``cpu`` so far (/proc/stat, in USER_HZ ticks of 10 ms); None if unknown."""
+    try:
+        with open("/proc/stat") as f:
+            for line in f:
+                if line.startswith(f"cpu{cpu} "):
+                    return int(line.split()[8]) * 10.0
+    except (OSError, IndexError, ValueError):
+        pass
+    return None
+
+
+def _floor_probe(conn, duration_s: float, period_s: float) -> None:
+    import os
+
+    from robot.ur5 import ask_for_realtime
+
+    ask_for_realtime()  # pinned to the driver's core, as the driver pins itself
+    try:  # above the driver's threads
+        top = os.sched_get_priority_max(os.SCHED_FIFO)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(top))
+        scheduling = f"SCHED_FIFO priority {top}"
+    except (OSError, AttributeError) as e:
+        scheduling = f"normal scheduling (SCHED_FIFO refused: {e})"
+    cpu = max(os.sched_getaffinity(0))
+    steal0, late = _steal_ms(cpu), []
+    end = time.monotonic() + duration_s
+    while (t0 := time.monotonic()) < end:
+        time.sleep(period_s)
+        late.append(time.monotonic() - t0 - period_s)
+    steal1 = _steal_ms(cpu)
+    conn.send({"core": cpu, "scheduling": scheduling, "wakeup_lateness": summarise_s(late),
+               "late_over_half_period": int((np.asarray(late) > 0.5 * period_s).sum()),
+               "host_steal_ms": None if steal0 is None or steal1 is None else steal1 - steal0})
+
+
+def floor_figures(rate_hz: int, duration_s: float) -> dict:
+    """What the machine lets a real-time thread on the driver's core do (see (c') above)."""
+    from robot.ur5 import _CTX
+
+    here, there = _CTX.Pipe()
+    probe = _CTX.Process(target=_floor_probe, args=(there, duration_s, 1.0 / rate_hz), daemon=True)
+    probe.start()
+    there.close()
+    try:
+        return {"duration_s": duration_s, "period_us": 1e6 / rate_hz, **here.recv()}
+    finally:
+        probe.join(5)
+        here.close()
+
+
 # ---- (d) stop latency -------------------------------------------------------------------------------
 def _shake_from(config: MotionConfig, checker: SafetyChecker, q: np.ndarray):
     """Back to q_up if the arm is elsewhere (a moveJ), then the vertical shake streamed."""
@@ -382,6 +438,7 @@ def run(args: argparse.Namespace) -> dict:
         runs = [stream_figures(rate, in_process, loaded) for loaded in (False, True)
                 for in_process in (True, False)]
         figures["stream"] = runs
+        figures["machine_floor"] = floor_figures(rate, max(r["cycle_wall_s"] for r in runs))
         loaded = {r["driver"]: r for r in runs if r["loaded"]}
         own, inproc = loaded["own process"], loaded["in-process"]
         if own["sent_interval"] and inproc["sent_interval"]:

@@ -21,10 +21,8 @@ The process boundary (this module's choices; the paper does not say how motion r
   the driver dies, the reply pipe closes: the cycle ends with ``CONNECTION_LOST``
   (``LostCause.DRIVER_EXITED``) and :meth:`UR5Arm.reconnect` starts a new driver process.
 - Real time: the driver process asks for ``SCHED_FIFO`` and pins itself to one core (where there is
-  more than one), and puts ur_rtde's receive threads, which poll their sockets every 100 us, on the
-  other cores, so that nothing but the stream loop and the keep-alive runs on the loop's core; where the
-  OS refuses it runs normally.  :attr:`UR5Arm.realtime` says what it got, and it is logged on the
-  ``robot.ur5`` logger.
+  more than one); where the OS refuses it runs normally.  :attr:`UR5Arm.realtime` says what it got, and
+  it is logged on the ``robot.ur5`` logger.
 """
 
 from __future__ import annotations
@@ -268,31 +266,26 @@ class UR5Arm(URArmBase):
 
 
 # ---- the driver process ---------------------------------------------------------------------------
-def ask_for_realtime(enabled: bool = True) -> tuple[str, frozenset[int]]:
-    """Real-time scheduling and one core for the calling thread (the threads it starts inherit both),
-    where the OS allows.  Returns what it got and the cores it left: there the driver puts ur_rtde's
-    receive threads (``robot.ur5_driver``), so that their polling never delays a servoJ."""
+def ask_for_realtime(enabled: bool = True) -> str:
+    """Real-time scheduling and one core for the calling process, where the OS allows; says what it got."""
     if not enabled:
-        return "normal scheduling (real time not requested)", frozenset()
+        return "normal scheduling (real time not requested)"
     parts = []
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(RT_PRIORITY))
         parts.append(f"SCHED_FIFO priority {RT_PRIORITY}")
     except (OSError, AttributeError) as e:
         parts.append(f"normal scheduling (SCHED_FIFO refused: {e})")
-    spare: frozenset[int] = frozenset()
     try:
         cores = sorted(os.sched_getaffinity(0))
         if len(cores) > 1:
             os.sched_setaffinity(0, {cores[-1]})
-            spare = frozenset(cores[:-1])
-            parts.append(f"pinned to core {cores[-1]} of {len(cores)}, ur_rtde's receive threads on "
-                         f"core{'s' if len(spare) > 1 else ''} {', '.join(map(str, sorted(spare)))}")
+            parts.append(f"pinned to core {cores[-1]} of {len(cores)}")
         else:
             parts.append("one core available, not pinned")
     except (OSError, AttributeError) as e:
         parts.append(f"not pinned ({e})")
-    return ", ".join(parts), spare
+    return ", ".join(parts)
 
 
 def _has_real_fd(stream) -> bool:
@@ -331,10 +324,9 @@ def _driver_main(conn, settings: URSettings, limits: SafetyLimits, stop_shared, 
         stop.request()
 
     signal.signal(signal.SIGTERM, on_term)
-    realtime, spare_cores = ask_for_realtime(settings.realtime)  # before ur_rtde starts its threads
+    realtime = ask_for_realtime(settings.realtime)  # before ur_rtde starts its threads: they inherit it
     try:
-        driver = URDriver(settings, SafetyChecker(limits), stop=stop, parent_pid=parent_pid,
-                          receive_cores=spare_cores)
+        driver = URDriver(settings, SafetyChecker(limits), stop=stop, parent_pid=parent_pid)
     except Exception as e:
         _send(conn, ("error", _portable(e)))
         return

@@ -176,12 +176,10 @@ class URDriver(URArmBase):
     :class:`robot.arm.Arm`.  ``checker`` must have the limits the plans were checked with."""
 
     def __init__(self, settings: URSettings, checker: SafetyChecker, *, stop: StopFlag | None = None,
-                 parent_pid: int | None = None, receive_cores: frozenset[int] = frozenset(),
-                 connect: bool = True) -> None:
+                 parent_pid: int | None = None, connect: bool = True) -> None:
         super().__init__(settings, stop)
         self.checker = checker
         self._parent_pid = parent_pid
-        self._receive_cores = receive_cores  # for ur_rtde's receive threads (_place_receive_threads)
         self._control = None
         self._receive = None
         self._dashboard = None
@@ -211,7 +209,7 @@ class URDriver(URArmBase):
             try:
                 self._control = rtde_control.RTDEControlInterface(self.host, freq)
                 self._receive = rtde_receive.RTDEReceiveInterface(self.host, freq)
-                _place_receive_threads(threads_before, self._receive_cores)
+                _lift_new_threads(threads_before)
                 self._dashboard = dashboard_client.DashboardClient(self.host)
                 self._dashboard.connect()
                 self._period_s = 1.0 / s.frequency_hz if s.frequency_hz else self._controller_period_s()
@@ -561,28 +559,23 @@ def _thread_ids() -> set[str]:
         return set()
 
 
-def _place_receive_threads(before: set[str], cores: frozenset[int]) -> None:
-    """Put ur_rtde's receive threads (started since ``before``) on ``cores`` (where given) instead of
-    the calling thread's core and, under SCHED_FIFO, one priority above the calling thread.
-
-    The priority: ur_rtde waits for the control script's answer by polling what its receive thread
-    stores, so the receiver must run whenever it has data.  The core: each receive thread polls its
-    socket every 100 us (measured here: 13,000 wake-ups a second and ~15 % of a core per thread, idle
-    or streaming), each time preempting the stream loop on a shared core; the driver processes on a
-    machine all pin to the same core, so their receive threads added up there until the loops waited
-    50-60 ms to run (three drivers, ``perf sched``), and a core whose real-time budget is spent
-    (sched_rt_runtime_us) stops all its real-time threads for the rest of the second."""
+def _lift_new_threads(before: set[str]) -> None:
+    """Under SCHED_FIFO, put ur_rtde's receive threads (started since ``before``) one priority above
+    the calling thread, on its core.  Every ur_rtde command (servoJ and kickWatchdog too) first spins,
+    sending nothing and without sleeping, until the receive thread has stored the control script's
+    "ready"; at equal real-time priority on one core the spinner would never let it run.  Not on another
+    core either (tried: each receive thread polls its socket every 100 us, ~15 % of a core here): a
+    spinner there takes the state's lock again and again, and a kick spun 83 ms on the CPU, the state
+    never updated, until the watchdog expired.  Here the receiver preempts the spinner and gets it."""
     try:
-        lifted = os.sched_getscheduler(0) == os.SCHED_FIFO
+        if os.sched_getscheduler(0) != os.SCHED_FIFO:
+            return
         param = os.sched_param(os.sched_getparam(0).sched_priority + 1)
-    except (OSError, AttributeError):
-        lifted = False  # no real-time scheduling here
-    for tid in _thread_ids() - before:
-        with contextlib.suppress(OSError, AttributeError):  # a thread that ended meanwhile
-            if lifted:
+        for tid in _thread_ids() - before:
+            with contextlib.suppress(OSError):  # a thread that ended meanwhile
                 os.sched_setscheduler(int(tid), os.SCHED_FIFO, param)
-            if cores:
-                os.sched_setaffinity(int(tid), cores)
+    except (OSError, AttributeError):
+        pass  # no real-time scheduling here: nothing to lift
 
 
 def _wait_for(condition: Callable[[], bool], timeout_s: float) -> bool:

@@ -344,11 +344,6 @@ def test_the_driver_runs_in_a_spawned_process_and_leaves_none_behind():
             cmdline = f.read().split(b"\0")
         assert b"from multiprocessing.spawn import spawn_main" in b" ".join(cmdline)  # not a fork
         assert "SCHED_FIFO" in arm.realtime or "refused" in arm.realtime
-        if "pinned to core" in arm.realtime:  # ur_rtde's polling receive threads run off the loop's core
-            loop_core = os.sched_getaffinity(pid)
-            off_core = [tid for tid in os.listdir(f"/proc/{pid}/task")
-                        if os.sched_getaffinity(int(tid)).isdisjoint(loop_core)]
-            assert len(loop_core) == 1 and len(off_core) >= 2, (loop_core, off_core)
     assert not _running(pid)
 
 
