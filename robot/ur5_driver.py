@@ -561,8 +561,12 @@ def _thread_ids() -> set[str]:
 
 def _lift_new_threads(before: set[str]) -> None:
     """Under SCHED_FIFO, put ur_rtde's receive threads (started since ``before``) one priority above
-    the calling thread.  ur_rtde waits for the control script's answer by polling what its receive
-    thread stores; at equal real-time priority on one core the poller would never let it run."""
+    the calling thread, on its core.  Every ur_rtde command (servoJ and kickWatchdog too) first spins,
+    sending nothing and without sleeping, until the receive thread has stored the control script's
+    "ready"; at equal real-time priority on one core the spinner would never let it run.  Not on another
+    core either (tried: each receive thread polls its socket every 100 us, ~15 % of a core here): a
+    spinner there takes the state's lock again and again, and a kick spun 83 ms on the CPU, the state
+    never updated, until the watchdog expired.  Here the receiver preempts the spinner and gets it."""
     try:
         if os.sched_getscheduler(0) != os.SCHED_FIFO:
             return
