@@ -244,25 +244,25 @@ def build_topology(rest_m: np.ndarray, triangles: np.ndarray, material: ClothMat
 
 @numba.njit(cache=True, fastmath=True, error_model="numpy")
 def _drag(x, v, tris, tri_inv_mass, partner, shield, together, apart, half_rho_cd_n, half_rho_cd_t, h,
-          centroid, force):
+          force):
     """Add each triangle's drag force, a third to each of its vertices, to ``force`` (zeroed by the
     caller).  ``tri_inv_mass`` is the sum of the triangle's inverse vertex masses (for the limit);
     ``partner[t]`` the same pattern triangle in the other layer (-1: none), whose nearness shields it
-    (module docstring); ``centroid`` (3, M) is scratch."""
+    (module docstring)."""
     n_tri = tris.shape[0]
-    for t in range(n_tri):
-        a, b, c = tris[t, 0], tris[t, 1], tris[t, 2]
-        for d in range(3):
-            centroid[d, t] = (x[d, a] + x[d, b] + x[d, c]) * (1.0 / 3.0)
     ramp = 1.0 / (apart - together)
+    apart2 = apart * apart
     for t in range(n_tri):
         a, b, c = tris[t, 0], tris[t, 1], tris[t, 2]
-        ux = x[0, b] - x[0, a]
-        uy = x[1, b] - x[1, a]
-        uz = x[2, b] - x[2, a]
-        wx = x[0, c] - x[0, a]
-        wy = x[1, c] - x[1, a]
-        wz = x[2, c] - x[2, a]
+        ax, ay, az = x[0, a], x[1, a], x[2, a]
+        bx, by, bz = x[0, b], x[1, b], x[2, b]
+        cx, cy, cz = x[0, c], x[1, c], x[2, c]
+        ux = bx - ax
+        uy = by - ay
+        uz = bz - az
+        wx = cx - ax
+        wy = cy - ay
+        wz = cz - az
         # the normal scaled by twice the triangle's area
         nx = uy * wz - uz * wy
         ny = uz * wx - ux * wz
@@ -270,40 +270,47 @@ def _drag(x, v, tris, tri_inv_mass, partner, shield, together, apart, half_rho_c
         twice2 = nx * nx + ny * ny + nz * nz
         if twice2 < 1e-28:
             continue
-        twice = math.sqrt(twice2)
+        inv_twice2 = 1.0 / twice2
         vx = (v[0, a] + v[0, b] + v[0, c]) * (1.0 / 3.0)
         vy = (v[1, a] + v[1, b] + v[1, c]) * (1.0 / 3.0)
         vz = (v[2, a] + v[2, b] + v[2, c]) * (1.0 / 3.0)
         vn_twice = vx * nx + vy * ny + vz * nz  # normal speed times twice the area
-        vn = vn_twice / twice
-        tx = vx - vn_twice * nx / twice2
-        ty = vy - vn_twice * ny / twice2
-        tz = vz - vn_twice * nz / twice2
-        vt = math.sqrt(tx * tx + ty * ty + tz * tz)
+        vn_n = vn_twice * inv_twice2  # normal speed over twice the area
+        tx = vx - vn_n * nx
+        ty = vy - vn_n * ny
+        tz = vz - vn_n * nz
         share = 1.0
         q = partner[t]
         if q >= 0:
-            dx = centroid[0, t] - centroid[0, q]
-            dy = centroid[1, t] - centroid[1, q]
-            dz = centroid[2, t] - centroid[2, q]
-            apart_by = math.sqrt(dx * dx + dy * dy + dz * dz)
-            if apart_by < apart:
-                blend = max(0.0, (apart_by - together) * ramp)
+            qa, qb, qc = tris[q, 0], tris[q, 1], tris[q, 2]
+            dx = (ax + bx + cx - x[0, qa] - x[0, qb] - x[0, qc]) * (1.0 / 3.0)
+            dy = (ay + by + cy - x[1, qa] - x[1, qb] - x[1, qc]) * (1.0 / 3.0)
+            dz = (az + bz + cz - x[2, qa] - x[2, qb] - x[2, qc]) * (1.0 / 3.0)
+            apart_by2 = dx * dx + dy * dy + dz * dz
+            if apart_by2 < apart2:
+                blend = max(0.0, (math.sqrt(apart_by2) - together) * ramp)
                 share = shield + (1.0 - shield) * blend
-        an = share * half_rho_cd_n * 0.5 * twice * abs(vn)  # force per unit normal velocity, N s/m
-        at = share * half_rho_cd_t * 0.5 * twice * vt
+        # force per unit normal (tangential) velocity, N s/m: the area (half of twice) times
+        # 0.5 rho Cd |vn| (|vt|); |vn| twice = |vn_twice| and twice |vt| = sqrt(twice2 |t|^2)
+        an = share * 0.5 * half_rho_cd_n * abs(vn_twice)
+        at = share * 0.5 * half_rho_cd_t * math.sqrt(twice2 * (tx * tx + ty * ty + tz * tz))
         # Limit: a step's drag may at most stop the triangle relative to the air, never reverse it.
         k_max = tri_inv_mass[t] * h * (an + at) * (1.0 / 3.0)
         scale = (1.0 / 3.0) if k_max <= 1.0 else (1.0 / 3.0) / k_max
-        an_n = an * vn / twice * scale
+        an_n = an * vn_n * scale
         at *= scale
         fx = -(an_n * nx + at * tx)
         fy = -(an_n * ny + at * ty)
         fz = -(an_n * nz + at * tz)
-        for i in (a, b, c):
-            force[0, i] += fx
-            force[1, i] += fy
-            force[2, i] += fz
+        force[0, a] += fx
+        force[1, a] += fy
+        force[2, a] += fz
+        force[0, b] += fx
+        force[1, b] += fy
+        force[2, b] += fz
+        force[0, c] += fx
+        force[1, c] += fy
+        force[2, c] += fz
 
 
 @numba.njit(cache=True, fastmath=True, error_model="numpy")
@@ -444,11 +451,54 @@ def _contact_candidates(x, inv_mass, tris, tri_layer, tri_seam, tri_rest_centroi
 
 
 @numba.njit(cache=True, fastmath=True, error_model="numpy")
-def _layer_candidates(x, inv_mass, tris, near_start, near_tris, reach, slack, cand, n_cand):
+def _triangle_frames(x, tris, frame):
+    """Per triangle, what ``_point_triangle`` needs of it alone, once for all the points tested against
+    it: ``frame[t]`` = (corner a, unit normal, edge a->b, edge a->c, d00, d01, d11 and 1 / det of the
+    barycentric system, and 1 (0: degenerate, no point touches it)."""
+    for t in range(tris.shape[0]):
+        a, b, c = tris[t, 0], tris[t, 1], tris[t, 2]
+        e1x = x[0, b] - x[0, a]
+        e1y = x[1, b] - x[1, a]
+        e1z = x[2, b] - x[2, a]
+        e2x = x[0, c] - x[0, a]
+        e2y = x[1, c] - x[1, a]
+        e2z = x[2, c] - x[2, a]
+        nx = e1y * e2z - e1z * e2y
+        ny = e1z * e2x - e1x * e2z
+        nz = e1x * e2y - e1y * e2x
+        nn = nx * nx + ny * ny + nz * nz
+        ok = nn >= 1e-24
+        inv = 1.0 / math.sqrt(nn) if ok else 0.0
+        d00 = e1x * e1x + e1y * e1y + e1z * e1z
+        d01 = e1x * e2x + e1y * e2y + e1z * e2z
+        d11 = e2x * e2x + e2y * e2y + e2z * e2z
+        frame[t, 0] = x[0, a]
+        frame[t, 1] = x[1, a]
+        frame[t, 2] = x[2, a]
+        frame[t, 3] = nx * inv
+        frame[t, 4] = ny * inv
+        frame[t, 5] = nz * inv
+        frame[t, 6] = e1x
+        frame[t, 7] = e1y
+        frame[t, 8] = e1z
+        frame[t, 9] = e2x
+        frame[t, 10] = e2y
+        frame[t, 11] = e2z
+        frame[t, 12] = d00
+        frame[t, 13] = d01
+        frame[t, 14] = d11
+        frame[t, 15] = 1.0 / (d00 * d11 - d01 * d01) if ok else 0.0
+        frame[t, 16] = 1.0 if ok else 0.0
+
+
+@numba.njit(cache=True, fastmath=True, error_model="numpy")
+def _layer_candidates(x, inv_mass, tris, near_start, near_tris, reach, slack, cand, n_cand, frame):
     """``_contact_candidates`` for the two layers only: each vertex's candidates come from its
     pattern list (``near_tris[near_start[v]:near_start[v + 1]]``, the other layer's triangles near its
     own place), kept where the vertex is within ``reach`` of the triangle's plane and projects inside
-    it grown by ``slack``; first ``cand.shape[1]`` by triangle index."""
+    it grown by ``slack``; first ``cand.shape[1]`` by triangle index.  ``frame`` (M, 17) is scratch
+    for ``_triangle_frames``."""
+    _triangle_frames(x, tris, frame)
     n = x.shape[1]
     k_max = cand.shape[1]
     for v in range(n):
@@ -458,8 +508,19 @@ def _layer_candidates(x, inv_mass, tris, near_start, near_tris, reach, slack, ca
         px, py, pz = x[0, v], x[1, v], x[2, v]
         for slot in range(near_start[v], near_start[v + 1]):
             t = near_tris[slot]
-            dist, wa, wb, wc, _, _, _ = _point_triangle(px, py, pz, x, tris[t, 0], tris[t, 1], tris[t, 2])
-            if not (abs(dist) <= reach) or wa < -slack or wb < -slack or wc < -slack:
+            if frame[t, 16] == 0.0:
+                continue
+            rx = px - frame[t, 0]
+            ry = py - frame[t, 1]
+            rz = pz - frame[t, 2]
+            dist = rx * frame[t, 3] + ry * frame[t, 4] + rz * frame[t, 5]
+            if not (abs(dist) <= reach):
+                continue
+            d20 = rx * frame[t, 6] + ry * frame[t, 7] + rz * frame[t, 8]
+            d21 = rx * frame[t, 9] + ry * frame[t, 10] + rz * frame[t, 11]
+            wb = (frame[t, 14] * d20 - frame[t, 13] * d21) * frame[t, 15]
+            wc = (frame[t, 12] * d21 - frame[t, 13] * d20) * frame[t, 15]
+            if wb < -slack or wc < -slack or 1.0 - wb - wc < -slack:
                 continue
             cand[v, n_cand[v]] = t
             n_cand[v] += 1
@@ -639,22 +700,23 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
     n_tri = tris.shape[0]
     grid = np.zeros(64 * n_tri + 1, dtype=np.int64)
     cell_items = np.zeros(16 * n_tri, dtype=np.int64)
-    centroid = np.empty((3, n_tri))
+    frame = np.empty((n_tri if contact == 1 else 0, 17))
     thickness = 2.0 * offset  # one fabric: two half-thicknesses
     reach = thickness + margin
     slack = 0.25  # candidates may project this far outside a triangle (barycentric)
     residual = np.empty((attach_map.shape[0], 3))
     n_steps = grasp_targets.shape[0]
+    force[:, :] = 0.0  # the drag adds to it; the update of the velocities reads it and clears it
+    inv_h = 1.0 / h
     for s in range(n_steps):
         if s % check_every == 0 and stop_flag[0] != 0:
             _transpose(x, x_m)
             _transpose(v, v_m_s)
             return s
-        force[:, :] = 0.0
         _drag(x, v, tris, tri_inv_mass, partner, shield, together, apart, 0.5 * rho * cd_n, 0.5 * rho * cd_t,
-              h, centroid, force)
+              h, force)
         if contact == 1 and s % contact_every == 0:
-            _layer_candidates(x, inv_mass, tris, near_start, near_tris, reach, slack, cand, n_cand)
+            _layer_candidates(x, inv_mass, tris, near_start, near_tris, reach, slack, cand, n_cand, frame)
         elif contact == 2 and s % contact_every == 0:
             while True:
                 need = _contact_candidates(x, inv_mass, tris, tri_layer, tri_seam, tri_rest_centroid, layer,
@@ -669,6 +731,9 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
                 v[0, i] += s_i * force[0, i]
                 v[1, i] += s_i * force[1, i]
                 v[2, i] += s_i * force[2, i] - h * gravity
+            force[0, i] = 0.0
+            force[1, i] = 0.0
+            force[2, i] = 0.0
             p[0, i] = x[0, i] + h * v[0, i]
             p[1, i] = x[1, i] + h * v[1, i]
             p[2, i] = x[2, i] + h * v[2, i]
@@ -745,33 +810,34 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
                     p[2, vi] += s_k * lz
         if contact != 0:
             _cloth_contact(p, x, inv_mass, tris, tri_layer, layer, cand, n_cand, thickness, reach)
-        # Table contact with Coulomb friction (position level, Macklin et al. 2014).
+        # Table contact with Coulomb friction (position level, Macklin et al. 2014), and the step's
+        # velocities (the held vertices' again below, once the jaws have moved them).
         for i in range(n):
-            if inv_mass[i] == 0.0 or p[2, i] >= offset:
-                continue
-            depth = offset - p[2, i]
-            p[2, i] = offset
-            sx = p[0, i] - x[0, i]
-            sy = p[1, i] - x[1, i]
-            slip = math.sqrt(sx * sx + sy * sy)
-            limit = mu * depth
-            if slip <= limit:
-                p[0, i] = x[0, i]
-                p[1, i] = x[1, i]
-            else:
-                f = limit / slip
-                p[0, i] -= f * sx
-                p[1, i] -= f * sy
-        # The jaws have the last word: their material points end the step where the gripper is.
-        _attach(p, held, attach_map, attach_gain, grasp_targets[s], residual)
-        inv_h = 1.0 / h
-        for i in range(n):
+            if inv_mass[i] != 0.0 and p[2, i] < offset:
+                depth = offset - p[2, i]
+                p[2, i] = offset
+                sx = p[0, i] - x[0, i]
+                sy = p[1, i] - x[1, i]
+                slip = math.sqrt(sx * sx + sy * sy)
+                limit = mu * depth
+                if slip <= limit:
+                    p[0, i] = x[0, i]
+                    p[1, i] = x[1, i]
+                else:
+                    f = limit / slip
+                    p[0, i] -= f * sx
+                    p[1, i] -= f * sy
             v[0, i] = (p[0, i] - x[0, i]) * inv_h
             v[1, i] = (p[1, i] - x[1, i]) * inv_h
             v[2, i] = (p[2, i] - x[2, i]) * inv_h
-            x[0, i] = p[0, i]
-            x[1, i] = p[1, i]
-            x[2, i] = p[2, i]
+        # The jaws have the last word: their material points end the step where the gripper is.
+        _attach(p, held, attach_map, attach_gain, grasp_targets[s], residual)
+        for k in range(held.shape[0]):
+            i = held[k]
+            v[0, i] = (p[0, i] - x[0, i]) * inv_h
+            v[1, i] = (p[1, i] - x[1, i]) * inv_h
+            v[2, i] = (p[2, i] - x[2, i]) * inv_h
+        x, p = p, x  # the step's end positions are the next step's start
     _transpose(x, x_m)
     _transpose(v, v_m_s)
     return n_steps
