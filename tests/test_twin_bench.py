@@ -11,6 +11,7 @@ import pytest
 
 from robot.sim.bench import (
     PAPER_BEST_MAB,
+    _apply_subsets,
     _step_s,
     _summary,
     add_arguments,
@@ -126,7 +127,15 @@ def test_default_fidelity_covers_the_six_test_garments_and_quick_is_a_subset():
     assert args.garments.split(",") == [f"{c}-test" for c in CATEGORIES]
     assert set(PAPER_BEST_MAB) == set(CATEGORIES)
     assert (args.seeds, args.in_session) == (20, 20) and args.grasp_seeds > 0
-    assert _args("--quick").quick
+    quick = _args("--quick")
+    _apply_subsets(quick)
+    assert (quick.seeds, quick.in_session, quick.grasp_seeds, quick.no_convergence) == (3, 10, 1, True)
+    only = _args("--convergence-only")
+    _apply_subsets(only)
+    assert only.garments.split(",") == ["towel-test", "tshirt-test"] and only.seeds == 20
+    assert (only.in_session, only.grasp_seeds, only.no_convergence) == (0, 0, False)
+    with pytest.raises(ValueError, match="--convergence-only runs only them"):
+        _apply_subsets(_args("--quick", "--convergence-only"))
 
 
 def _out(best: dict[str, tuple[float, int]]) -> dict:

@@ -1,8 +1,8 @@
 """``flinglab bench twin``: speed of a whole fling cycle on the twin, and (``--fidelity``) whether its
 outcome landscape is real physics.
 
-Speed: wall time per whole cycle (reset + shakes + fling + settle) per category, one process, the
-default step, warm; the JIT's cold start apart (a compile into an empty numba cache, in a child
+Speed: wall and process CPU time per whole cycle (reset + shakes + fling + settle) per category, one
+process, the default step, warm; the JIT's cold start apart (a compile into an empty numba cache, in a child
 process); and the same step through :func:`numpy_step`, a plain-numpy reference of the same algorithm
 (the Gauss–Seidel sweep vectorised over each colour batch, which is the same sweep since constraints of
 one colour share no vertex), over a short segment of the same episode, scaled per step (said so).
@@ -79,6 +79,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="seeds per arm at each of the T-shirt's 8 grasp points (0: skip)")
     parser.add_argument("--quick", action="store_true",
                         help="a subset: 3 seeds, 10 in-session flings, 1 grasp seed, no convergence runs")
+    parser.add_argument("--convergence-only", action="store_true",
+                        help="only the convergence checks: towel and T-shirt, their default landscapes "
+                             "and the half-step and 1.5x-mesh runs (no in-session flings, no grasp points)")
     parser.add_argument("--permutations", type=int, default=2000,
                         help="shuffles in the landscape's permutation test (fidelity)")
     parser.add_argument("--processes", type=int, default=2, help="worker processes for fidelity trials")
@@ -277,10 +280,20 @@ def _category(garment: str) -> str:
     return garment.split("-")[0]
 
 
-def fidelity(args: argparse.Namespace) -> dict:
-    dt_s = _step_s(args)
+def _apply_subsets(args: argparse.Namespace) -> None:
+    """``--quick`` and ``--convergence-only`` as the options they stand for."""
+    if args.quick and args.convergence_only:
+        raise ValueError("--quick skips the convergence runs; --convergence-only runs only them")
     if args.quick:
         args.seeds, args.in_session, args.grasp_seeds, args.no_convergence = 3, 10, 1, True
+    if args.convergence_only:
+        args.garments, args.in_session, args.grasp_seeds = ",".join(CONVERGENCE_GARMENTS), 0, 0
+        args.no_convergence = False
+
+
+def fidelity(args: argparse.Namespace) -> dict:
+    dt_s = _step_s(args)
+    _apply_subsets(args)
     rng = np.random.default_rng(0)
     space = ParamSpace.paper()
     labels = [a.label(space) for a in space.arms()]
@@ -288,6 +301,7 @@ def fidelity(args: argparse.Namespace) -> dict:
     out: dict = {
         "targets": TARGETS,
         "quick": bool(args.quick),
+        "convergence_only": bool(args.convergence_only),
         "seeds": args.seeds,
         "in_session_flings": args.in_session,
         "grasp_seeds": args.grasp_seeds,
@@ -636,14 +650,16 @@ def speed(args: argparse.Namespace) -> dict:
     checker = SafetyChecker(SafetyLimits.for_motion(config))
     executors = {cat: TwinFlingExecutor(w, checker) for cat, w in worlds.items()}
     walls: dict[str, list[float]] = {cat: [] for cat in CATEGORIES}
+    cpus: dict[str, list[float]] = {cat: [] for cat in CATEGORIES}
     sims: dict[str, list[float]] = {cat: [] for cat in CATEGORIES}
     # Round robin over the categories, so that a slow spell of the shared machine is spread over all
     # of them instead of landing on one.
     for k in range(args.cycles):
         for cat in CATEGORIES:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             outcome = executors[cat].execute(arms[(5 * k) % len(arms)].centre)
             walls[cat].append(time.perf_counter() - t0)
+            cpus[cat].append(time.process_time() - c0)
             durations = outcome.durations_s.items()
             sims[cat].append(sum(v for n, v in durations if n.startswith("arm_") and not n.endswith("_wall")))
     for cat in CATEGORIES:
@@ -678,9 +694,12 @@ def speed(args: argparse.Namespace) -> dict:
             "triangles": len(world.mesh.triangles),
             "cycle_wall_s": [round(w, 4) for w in walls[cat]],
             "cycle_wall_median_s": statistics.median(walls[cat]),
+            "cycle_cpu_s": [round(c, 4) for c in cpus[cat]],
+            "cycle_cpu_median_s": statistics.median(cpus[cat]),
             "cycle_sim_s_median": statistics.median(sims[cat]),
             "steps_per_cycle_median": float(np.median(steps)),
             "numba_us_per_step": 1e6 * statistics.median(np.array(walls[cat]) / steps),
+            "numba_cpu_us_per_step": 1e6 * statistics.median(np.array(cpus[cat]) / steps),
             "numpy_reference_us_per_step": 1e6 * numpy_per_step,
             "numpy_reference_steps_timed": len(targets),
             "numpy_cycle_estimate_s": numpy_per_step * float(np.median(steps)),
@@ -689,10 +708,13 @@ def speed(args: argparse.Namespace) -> dict:
         }
     cats = out["categories"].values()
     out["median_cycle_wall_s_over_categories"] = statistics.median(c["cycle_wall_median_s"] for c in cats)
+    out["max_cycle_cpu_median_s"] = max(c["cycle_cpu_median_s"] for c in cats)
+    out["load_average"] = os.getloadavg()
     out["numpy_ratio_median"] = statistics.median(c["numpy_over_numba_same_segment"] for c in cats)
     out["note"] = (
         "cycle = reset (+ the move back to q_up after the first) + shakes + fling + settle, one "
-        "process, warm kernel, categories in turn; the numpy reference ran the first "
+        "process, warm kernel, categories in turn; cycle_cpu is the process's CPU time of a cycle (on a "
+        "shared machine the wall time also holds other processes' turns); the numpy reference ran the first "
         "numpy_reference_steps_timed steps of a P2->P3 fling from the same state as the kernel; "
         "numpy_cycle_estimate_s is its per-step time x the cycle's steps (scaled, not run)"
     )
