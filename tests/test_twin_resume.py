@@ -92,5 +92,7 @@ def test_sigkilled_and_resumed_twin_session_gives_the_uninterrupted_sequence(tmp
     reference = _sequence(ref_db)
     assert len(reference) >= 6 and len({c for *_, c in reference}) == len(reference)
     statuses = [status for _, status in _rows(db)]
-    assert statuses.count("interrupted") == sum(kinds) >= 1  # the kills really came mid-trial
+    # The kills in motion really came mid-trial; a kill meant for right after a commit may land after
+    # the next trial has begun on a loaded machine (then it is one more mid-trial kill, also resumed).
+    assert 1 <= sum(kinds) <= statuses.count("interrupted") <= len(kinds)
     assert _sequence(db) == reference
