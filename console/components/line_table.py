@@ -65,6 +65,8 @@ class LineTable(ScrollView, can_focus=True):
         self._strips_key: tuple = ()  # the cursor's place and focus its lines were drawn for
         self._cursor_lines: list[Strip] = []
         self._base_style = Style()
+        self._table_styles: dict[bool, dict[str, Style]] = {}  # by focus: the cursor's colours differ
+        self._cell_segments: dict[tuple, list[Segment]] = {}  # a cell line's (text, spans, style) -> segments
 
     # -- content ----------------------------------------------------------------------------------
     @property
@@ -148,6 +150,7 @@ class LineTable(ScrollView, can_focus=True):
     def notify_style_update(self) -> None:
         super().notify_style_update()
         self._strips = None  # a theme change: other colours
+        self._table_styles.clear()
 
     def _on_focus(self, event: events.Focus) -> None:
         self._refresh_rows(self.cursor_row)
@@ -172,14 +175,28 @@ class LineTable(ScrollView, can_focus=True):
                     lines += parts + [Text("")] * (self._row_height - len(parts))
                 columns.append(lines)
             widths = [max(t.cell_len for t in col) + 2 for col in columns]
-            self._columns = ([[list(t.render(console, end="")) for t in col] for col in columns], widths,
-                             header_h)
+            # A cell line renders once while it stays the same: a trial changes a few of the grid's
+            # numbers, not its labels and headers.
+            done, cache = self._cell_segments, {}
+            for col in columns:
+                for t in col:
+                    key = (t.plain, tuple(t.spans), t.style)
+                    cache[key] = done.get(key) or list(t.render(console, end=""))
+            self._cell_segments = cache
+            self._columns = ([[cache[(t.plain, tuple(t.spans), t.style)] for t in col] for col in columns],
+                             widths, header_h)
         return self._columns
 
     def _styles(self) -> dict[str, Style]:
-        base = self.rich_style
-        return {"base": base, **{name: base + self.get_component_rich_style(f"line-table--{name}")
-                                 for name in ("header", "label", "even-row", "cursor")}}
+        """The table's styles, computed once per theme and focus (walking the CSS for them took a
+        millisecond of every cursor move)."""
+        styles = self._table_styles.get(self.has_focus)
+        if styles is None:
+            base = self.rich_style
+            styles = {"base": base, **{name: base + self.get_component_rich_style(f"line-table--{name}")
+                                       for name in ("header", "label", "even-row", "cursor")}}
+            self._table_styles[self.has_focus] = styles
+        return styles
 
     def _line(self, y: int, styles: dict[str, Style], cursor: bool) -> Strip:
         """Line ``y`` of the table (the header's first), its cells in ``styles`` (the cursor's where

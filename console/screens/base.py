@@ -39,6 +39,18 @@ class PictureScreen(ConsoleScreen):
 
 
 def show_text(widget: Static, text: str) -> None:
-    """Update ``widget`` only when its text changes: every update lays the screen out again."""
-    if widget.content != text:
+    """Update ``widget`` only when its text changes, and lay the screen out again only when its size
+    changes with the text: a layout pass costs the event loop 10-30 ms on the Learning screen, once per
+    trial, in the way of the operator's keys.  A widget whose width is set (not ``auto``) keeps it, so
+    only the wrapped height can change, and then only when its height is ``auto``."""
+    if widget.content == text:
+        return
+    styles = widget.styles
+    if not widget.is_mounted or (styles.has_rule("width") and styles.width.is_auto):
         widget.update(text)
+        return
+    height = widget.content_size.height
+    widget.update(text, layout=False)
+    if styles.has_rule("height") and styles.height.is_auto and widget.get_content_height(
+            widget.container_size, widget.app.size, widget.content_size.width) != height:
+        widget.refresh(layout=True)

@@ -13,16 +13,17 @@ from textual import on
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, Vertical
-from textual.widgets import Button, Footer, Label, ProgressBar, RichLog, Static
+from textual.widgets import Button, Footer, Label, ProgressBar, Static
 
 from console.components.arms_view import ArmsView
+from console.components.event_log import EventLogView
 from console.components.halfblock import HalfBlockImage
 from console.components.modals import ConfirmModal, CorrectCoverageModal, Correction, ReasonModal
 from console.components.plots import CoveragePlot
 from console.components.title import TitleBar
 from console.messages import AbortSession, CorrectLastCoverage, MarkLastInvalid, PictureReady, TogglePause
 from console.screens.base import PictureScreen, show_text
-from console.viewmodel import Dashboard, EventLog, SessionState
+from console.viewmodel import EVENT_LOG_LINES, Dashboard, EventLog, SessionState
 from core.protocols import TrialStatus
 
 PICTURE_PERIOD_S = 1.0  # the last trial's picture is read at most this often (a PNG decode per trial)
@@ -50,7 +51,7 @@ class LearningScreen(PictureScreen):
                 yield HalfBlockImage(id="last-frame")
             with Vertical(id="learning-history"):
                 yield CoveragePlot(id="coverage-plot")
-                yield RichLog(id="event-log", max_lines=200, wrap=False, markup=True)
+                yield EventLogView(id="event-log", max_lines=EVENT_LOG_LINES)
         with Horizontal(classes="buttons"):
             yield Button("Pause", id="pause", compact=True)
             yield Button("Mark last invalid", id="invalid", compact=True)
@@ -70,7 +71,6 @@ class LearningScreen(PictureScreen):
 
     # -- what the App publishes -------------------------------------------------------------------
     def _show_dashboard(self, d: Dashboard) -> None:
-        # only what changed: a Static's update relays the screen out, which costs the operator's keys
         self.query_one("#learning-title", TitleBar).update(f"Learning · {d.title}")
         show_text(self.query_one("#learning-status", Static), d.status_text())
         bar = self.query_one("#cem-progress", ProgressBar)
@@ -82,7 +82,7 @@ class LearningScreen(PictureScreen):
         self.query_one("#pause", Button).label = "Pause" if running else "Resume"
 
     def _show_events(self, events: EventLog) -> None:
-        log = self.query_one("#event-log", RichLog)
+        log = self.query_one("#event-log", EventLogView)
         if events.epoch != self._log_epoch:  # another session: its own log
             log.clear()
             self._log_epoch, self._log_written = events.epoch, 0
