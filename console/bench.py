@@ -17,7 +17,7 @@ runs this bench ``--rounds`` times on each code, in child processes, alternating
 the figures of every run with its load, the samples of all rounds pooled per code, and the ratios (the
 baseline's console driven by this bench's code, so both are measured alike).  ``--compare OLD.json``
 sets an earlier run's figures beside these instead (then run both under the same load yourself).
-``meets_target`` says whether both streaming p99s are within issue 14's 34 ms.
+``meets_target`` says whether both streaming p99s are within the console's target, 34 ms.
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ BENCH_SESSION = {"stop": {"max_trials": 200, "ei_threshold": 1e-6}}
 
 
 QUIET_S = 20.0  # trials stream, nobody types: the event loop's own CPU per trial
-TARGET_P99_MS = 34.0  # issue 14's "Done when": key to repaint p99 while trials stream
+TARGET_P99_MS = 34.0  # the console's target: key to repaint p99 while trials stream
 MEASUREMENTS = ("streaming", "streaming_grid", "idle_baseline")
 GAP_S = (0.05, 0.35)  # between a repaint and the next press (uniform, seeded)
 SEED = 14

@@ -197,7 +197,8 @@ async def through_grasp_to_safety(pilot) -> None:
     await wait_until(pilot, lambda: showing(app, "GraspScreen"), what="the Grasp screen")
     await wait_until(pilot, lambda: app.screen.query_one("GripperPanel").grasp_ok, what="the grasp reading")
     await pilot.press("ctrl+n")
-    await wait_until(pilot, lambda: showing(app, "SafetyScreen"), what="the Safety screen")
+    await wait_until(pilot, lambda: showing(app, "SafetyScreen") and app.screen.grasp_known,
+                     what="the Safety screen and its gripper reading")
 
 
 async def drive_new_session(pilot, garment: str, *, settle_s: float = 30.0) -> None:

@@ -89,7 +89,8 @@ async def test_ur5_grasp_setup_learn_lose_the_grasp_regrasp_and_resume(tmp_path)
             await wait_until(pilot, lambda: held(app), what="the gripper to report the towel held")
             assert "✓ 4 check" in panel_text(app) and "object held" in panel_text(app)
             await pilot.press("ctrl+n")
-            await wait_until(pilot, lambda: showing(app, "SafetyScreen"), what="Safety check")
+            await wait_until(pilot, lambda: showing(app, "SafetyScreen") and app.screen.grasp_known,
+                             what="Safety check and its gripper reading")
             grasp_box = app.screen.query_one("#check-grasp", Checkbox)
             assert grasp_box.value and grasp_box.disabled
             assert "reports the garment held" in str(grasp_box.label)
@@ -168,9 +169,17 @@ async def test_twin_jaws_opened_at_the_grasp_step_hold_the_setup(tmp_path):
         await pilot.press("l")  # the twin's technician hangs the towel between the jaws
         await pilot.press("c")
         await wait_until(pilot, lambda: held(app), what="the towel held again")
+        # the Safety screen reads the jaws too: through the App's gripper worker, not on the event loop
+        gripper = app.controller.backend.gripper
+        read_on: list[str] = []
+        state = gripper.state
+        gripper.state = lambda: (read_on.append(threading.current_thread().name), state())[1]
         await pilot.press("ctrl+n")
-        await wait_until(pilot, lambda: showing(app, "SafetyScreen"), what="Safety check")
-        assert app.screen.query_one("#check-grasp", Checkbox).value
+        await wait_until(pilot, lambda: showing(app, "SafetyScreen") and app.screen.grasp_known,
+                         what="Safety check and its gripper reading")
+        box = app.screen.query_one("#check-grasp", Checkbox)
+        assert box.value and box.disabled and "reports the garment held" in str(box.label)
+        assert read_on and threading.main_thread().name not in read_on
 
 
 def test_headless_grasp_step_prompts_on_stdin_or_checks_and_refuses():

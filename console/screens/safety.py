@@ -2,7 +2,9 @@
 and the speed limits are the ones shown.  Nothing moves until all three are ticked.  Each confirmation
 has its own key (1, 2, 3), so ticking one never depends on where Tab has put the focus.  Where the
 gripper senses the grasp, its reading ticks "Grasp set" (or refuses it), not the operator, and its key
-does nothing; the executor checks the grasp again before every cycle."""
+does nothing; the reading is taken in the App's gripper worker (a real gripper answers in about a
+second, which the event loop must not wait for).  The executor checks the grasp again before every
+cycle."""
 
 from __future__ import annotations
 
@@ -16,7 +18,7 @@ from textual.widgets import Button, Checkbox, Footer, Label, Static
 
 from console import grasp
 from console.components.title import TitleBar
-from console.messages import StartSession
+from console.messages import GripperCommand, StartSession
 from console.screens.base import ConsoleScreen
 
 CHECKS = (  # (widget id, its key, what the operator confirms); each fits an 80-column line
@@ -25,8 +27,11 @@ CHECKS = (  # (widget id, its key, what the operator confirms); each fits an 80-
     ("check-speed", "3", "Speed limits: I have read the limits below and they suit this cell"),
 )
 
+GRASP_KEY = next(key for cid, key, _ in CHECKS if cid == "check-grasp")
+
 
 class SafetyScreen(ConsoleScreen):
+    grasp_known = False  # the gripper's reading has come (or nothing senses the grasp)
     BINDINGS: ClassVar[list[BindingType]] = [
         *(Binding(key, f"toggle_check('{cid}')", text.split(":")[0], id=f"safety.{cid}")
           for cid, key, text in CHECKS),
@@ -49,17 +54,25 @@ class SafetyScreen(ConsoleScreen):
         yield Footer()
 
     def on_mount(self) -> None:
-        gripper = self.controller.gripper()
-        if not grasp.senses(gripper):
-            return  # --gripper none: the operator confirms the grasp by hand, as the box says
-        reading = grasp.read(gripper)
+        self._gripper = self.controller.gripper()
+        self.grasp_known = not grasp.senses(self._gripper)  # --gripper none: the operator confirms by hand
+        if self.grasp_known:
+            return
+        box = self.query_one("#check-grasp", Checkbox)
+        box.disabled = True  # the gripper's reading, not the operator, ticks it; nothing is ticked before
+        box.label = f"[b]{GRASP_KEY}[/b] Grasp set: reading {self._gripper.name}…"
+        self.watch(self.app, "gripper_reading", self._grasp_read, init=False)
+        self.post_message(GripperCommand("state"))  # read in the App's gripper worker, not on this thread
+
+    def _grasp_read(self, reading: grasp.GraspReading | None) -> None:
+        if reading is None or not self.is_attached:  # a reading that came after the screen closed
+            return
         box = self.query_one("#check-grasp", Checkbox)
         box.value = reading.held is True
-        box.disabled = True
-        key = next(k for cid, k, _ in CHECKS if cid == "check-grasp")
-        box.label = f"[b]{key}[/b] " + (
-            f"Grasp set: {gripper.name} reports the garment held ({reading.text})" if box.value
-            else f"Grasp NOT set: {gripper.name}: {reading.text}. Go back (Esc) to the Grasp step")
+        box.label = f"[b]{GRASP_KEY}[/b] " + (
+            f"Grasp set: {self._gripper.name} reports the garment held ({reading.text})" if box.value
+            else f"Grasp NOT set: {self._gripper.name}: {reading.text}. Go back (Esc) to the Grasp step")
+        self.grasp_known = True
 
     @property
     def all_confirmed(self) -> bool:
