@@ -217,7 +217,8 @@ class FlingLabApp(App[int]):
                 actions = ("final",)  # a MAB-only session: its one action
             reopened.start_evaluation(actions, message.n)
         except Exception as exc:  # not finished learning, no calibration, robot unreachable
-            self.push_screen(ErrorModal(f"Cannot evaluate session {sid}", str(exc)))
+            _log.exception("cannot evaluate session %d", sid)
+            self.show_error(f"Cannot evaluate session {sid}", str(exc))
             with contextlib.suppress(Exception):
                 self.controller.open_session(sid)  # back to review
             return

@@ -10,6 +10,7 @@ shows the strips).
 from __future__ import annotations
 
 import dataclasses
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -79,4 +80,5 @@ def read_picture(log, record: TrialRecord, box: tuple[int, int] | None = None) -
             picture = dataclasses.replace(picture, drawn=half_blocks(picture.image, box))
         return picture
     except Exception as exc:
+        logging.getLogger(__name__).warning("cannot show trial %d's frame", record.idx, exc_info=True)
         return TrialPicture(record.idx, None, f"{caption(record)} · cannot show its frame: {exc}")
