@@ -193,7 +193,8 @@ def test_protective_stop_refuses_motion_until_unlocked_and_reuploaded():
             assert wait_until(ur.r.isProtectiveStopped)
             assert ur.r.getSafetyMode() == 3
             assert ur.r.getSafetyStatusBits() & (1 << 2)
-            assert not ur.c.isProgramRunning()
+            # The control client's script state arrives on its own stream, after the receive client's.
+            assert wait_until(lambda: not ur.c.isProgramRunning())
             assert not ur.c.moveJ([0.1, *Q0[1:]], 1.0, 1.0)
             with pytest.raises(RuntimeError, match="Cannot unlock protective stop"):
                 db.unlockProtectiveStop()  # too early: the controller insists on a pause
@@ -216,7 +217,7 @@ def test_emergency_stop_then_release_and_power_on():
     with EmulatorProcess(controller="e-series") as emu, clients(emu.host) as ur:
         emu.inject("emergency_stop")
         assert wait_until(ur.r.isEmergencyStopped)
-        assert not ur.c.isProgramRunning()
+        assert wait_until(lambda: not ur.c.isProgramRunning())
         db = dashboard_client.DashboardClient(emu.host)
         db.connect()
         try:
