@@ -223,6 +223,10 @@ class UR5Arm(URArmBase):
             self.lost_cause = LostCause.NETWORK if self._proc is not None else LostCause.DRIVER_EXITED
             raise
 
+    def speed_scaling(self) -> float:
+        """The controller's speed scaling as the driver reads it (:meth:`URDriver.speed_scaling`)."""
+        return float(self._call("speed_scaling"))
+
     def execute(self, checked: CheckedPlan) -> ArmResult:
         if not isinstance(checked, CheckedPlan) or not is_approved(checked):
             what = type(checked).__name__ if not isinstance(checked, CheckedPlan) else "one built by hand"
@@ -334,6 +338,7 @@ def _driver_main(conn, settings: URSettings, limits: SafetyLimits, stop_shared, 
     poll_s = min(0.25 * settings.watchdog_period_s, 0.05)
     handlers = {
         "joints": lambda: driver.joint_positions_rad().tolist(),
+        "speed_scaling": driver.speed_scaling,
         "reconnect": driver.reconnect,
         "recovery_question": driver.recovery_question,
         "recover": lambda: driver.recover_protective_stop(confirm=None),

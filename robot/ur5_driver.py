@@ -310,6 +310,14 @@ class URDriver(URArmBase):
             raise URConnectionError(f"no RTDE connection to {self.host}; reconnect first")
         return np.asarray(self._receive.getActualQ(), dtype=float)
 
+    def speed_scaling(self) -> float:
+        """The controller's combined speed scaling as the driver last read it (speed slider times reduced
+        mode; 1.0 = full speed): below 1 a cycle is refused or its stream stopped (``SPEED_SCALING``)."""
+        if self._receive is None or not self._receive.isConnected():  # (no client in a local: see above)
+            self.lost_cause = LostCause.NETWORK
+            raise URConnectionError(f"no RTDE connection to {self.host}; reconnect first")
+        return float(self._receive.getSpeedScalingCombined())
+
     def execute(self, checked: CheckedPlan) -> ArmResult:
         if not isinstance(checked, CheckedPlan):
             return ArmResult(FailureCode.SAFETY_REJECTED, f"the UR5 driver runs only plans approved by the "

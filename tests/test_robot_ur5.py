@@ -312,12 +312,12 @@ def test_speed_scaling_below_one_refuses_or_aborts_the_fling():
     with rig() as (emu, arm, config):
         checked = streams_only(arm, config)
         emu.inject("speed_scaling", value=0.7)
-        time.sleep(0.05)
+        assert _wait(lambda: arm.speed_scaling() == pytest.approx(0.7), 10.0), "the driver never read 70 %"
         result = arm.execute(checked)
         assert result.failure is FailureCode.SPEED_SCALING and "70%" in result.message
         assert emu.counts()["servo"] == 0
         emu.inject("speed_scaling", value=1.0)
-        time.sleep(0.05)
+        assert _wait(lambda: arm.speed_scaling() == 1.0, 10.0), "the driver never read 100 % again"
         when_servo_count(emu, 30, lambda: emu.inject("speed_scaling", value=0.5))
         result = arm.execute(checked)
         assert result.failure is FailureCode.SPEED_SCALING, result.message
