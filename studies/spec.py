@@ -62,7 +62,8 @@ class RunSpec:
         """The trials this run takes at most (progress bars and run-time estimates)."""
         c = self.config
         cem, stop = c["cem"], c["stop"]
-        repeats = int(c.get("cem_repeats", c.get("repeats", 3)))  # "repeats" in specs stored before #11
+        # "repeats": specs stored before the cem_repeats/baseline_repeats split (0b86abd)
+        repeats = int(c.get("cem_repeats", c.get("repeats", 3)))
         algorithm = c["algorithm"]
         if algorithm in BANDIT_ALGORITHMS:
             n = int(stop["max_trials"])
