@@ -14,6 +14,7 @@ import ctypes
 import os
 import pickle
 import signal
+import socket
 import subprocess
 import sys
 import textwrap
@@ -250,6 +251,37 @@ def test_emergency_stop_mid_stream_is_reported_and_not_recovered_here():
         assert rec["inputs"][-1][2] == SERVOJ
         with pytest.raises(RecoveryError, match="emergency"):
             arm.recover_protective_stop(lambda q: True)
+
+
+def _lengthen_record(host: str, entries: int, batch: int = 500) -> None:
+    """Make the emulator's record as long as many cycles leave it (dashboard queries, answered)."""
+    with socket.create_connection((host, 29999), timeout=10) as s, s.makefile("rb") as f:
+        f.readline()  # the server's greeting
+        for k in range(0, entries, batch):
+            n = min(batch, entries - k)
+            s.sendall(b"robotmode\n" * n)
+            for _ in range(n):
+                f.readline()
+
+
+def test_reading_a_long_record_right_after_a_stop_lets_the_script_and_the_watchdog_run():
+    """A test that reads the emulator's record right after a cycle must not hold up the controller's
+    periods: a keep-alive kick then waits in ur_rtde for the "ready" that the tick after servoStop
+    writes, and a tick that comes late finds no update and expires the watchdog.  (Encoding the whole
+    record at once did this: 30,000 entries stalled it for over 100 ms at load 7.)"""
+    with rig("e-series") as (emu, arm, config):
+        _lengthen_record(emu.host, 60_000)
+        when_servo_count(emu, 30, arm.request_stop)
+        result = arm.execute(streams_only(arm, config))
+        assert result.failure is FailureCode.STOPPED, result.message
+        for _ in range(3):  # at once, while the keep-alive starts kicking after the servoStop
+            assert len(emu.received()["dashboard"]) >= 60_000
+        running = emu.state()["program_running"]
+        rec = emu.received()
+    assert not [e for e in rec["events"] if e["event"] == "watchdog_expired"] and running
+    stop = next(c["t"] for c in rec["commands"] if c["name"] == "servo_stop")
+    fed = [t for t, _recipe, _cmd in rec["inputs"] if t > stop]
+    assert max(np.diff(fed)) < 0.1, "the command register went unfed for a watchdog period"
 
 
 def test_watchdog_expires_when_the_driver_stalls():

@@ -5,8 +5,14 @@ selector loop that also steps the controller and the gripper once per control pe
 
 One thread and no locks: socket input is handled as it arrives (so the arrival time of every servo
 command is stamped when it is read), and the controller step plus all output packages happen at the
-period's deadline.  A side channel (JSON lines on the process's stdin/stdout) takes fault injections and
-hands out the record; ``robot.emulator.testing.EmulatorProcess`` drives it from another process.
+period's deadline, after every package that arrived before it has been read (as a controller takes in
+its inputs each cycle: the watchdog judges what the client sent, not when this loop got to it).  A side
+channel (JSON lines on the process's stdin/stdout) takes fault injections and hands out the record;
+``robot.emulator.testing.EmulatorProcess`` drives it from another process.  The side channel never
+holds up a period: the record goes out in slices between ticks, and its pipe is written without
+blocking.  (Encoding a cycle's record at once took this loop 30-40 ms at load 9 and more when busier; a
+keep-alive kick sent meanwhile waited inside ur_rtde for the "ready" of a tick that did not come, and
+the first tick afterwards found no input for over 100 ms and expired the watchdog.)
 """
 
 from __future__ import annotations
@@ -20,6 +26,9 @@ import socket
 import struct
 import sys
 import time
+import types
+from collections import deque
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 from robot.emulator import rtde_wire as wire
@@ -34,6 +43,8 @@ PORTS = {RTDE_PORT: "rtde", DASHBOARD_PORT: "dashboard", SCRIPT_PORT: "script", 
 GRIPPER_FAULT_KINDS = ("gripper_object", "gripper_fault", "drop_gripper")
 EMULATOR_RT_PRIORITY = 10  # below the UR5 driver's (robot.ur5.RT_PRIORITY)
 _MAX_PENDING_OUT = 4 * 1024 * 1024  # a client that stops reading this long is dropped
+_REPLY_SLICE_S = 0.001  # the side channel's record is encoded at most this long at a time
+_RECORD_CHUNK = 40  # record entries per encoded piece (a quarter of a millisecond at most, unloaded)
 
 
 def ask_for_realtime() -> str:
@@ -111,6 +122,9 @@ class EmulatorServer:
         self.refuse_until: dict[int, float] = {}  # port -> when it accepts connections again
         self.running = False
         self.overruns = 0
+        self._requests: deque = deque()  # side-channel requests not yet answered, in order
+        self._reply: Iterator[bytes] | None = None  # the record being written out in slices
+        self._writing = False  # the side channel's output is registered for EVENT_WRITE
         self._open_listeners()
         if control is not None:
             self.sel.register(control, selectors.EVENT_READ, ("control", None))
@@ -340,11 +354,46 @@ class EmulatorServer:
         if requests is None:
             self.running = False
             return
-        for op, args, kwargs in requests:
+        self._requests.extend(requests)
+        self._answer_requests()
+
+    def _answer_requests(self) -> None:
+        """Answer queued requests in order; a record reply is started here and written by
+        :meth:`_pump_reply` between ticks (the requests behind it wait for it)."""
+        while self._reply is None and self._requests:
+            op, args, kwargs = self._requests.popleft()
             try:
-                self.control.send(["ok", self._control_op(op, args, kwargs)])
+                value = self._control_op(op, args, kwargs)
             except Exception as e:  # reported to the caller, never fatal to the emulator
                 self.control.send(["error", f"{type(e).__name__}: {e}"])
+                continue
+            if isinstance(value, types.GeneratorType):
+                self._reply = value
+            else:
+                self.control.send(["ok", value])
+        self._flush_control()
+
+    def _pump_reply(self, until_s: float) -> None:
+        """Encode the record reply until ``until_s`` (or while the pipe's reader keeps up)."""
+        while self._reply is not None and len(self.control.out) < _MAX_PENDING_OUT:
+            try:
+                self.control.out += next(self._reply)
+            except StopIteration:
+                self._reply = None
+                self._answer_requests()
+                break
+            if time.monotonic() >= until_s:
+                break
+        self._flush_control()
+
+    def _flush_control(self) -> None:
+        done = self.control.flush()
+        if done == self._writing:  # register for EVENT_WRITE while output waits, and only then
+            self._writing = not done
+            if self._writing:
+                self.sel.register(self.control.wfd, selectors.EVENT_WRITE, ("control_out", None))
+            else:
+                self.sel.unregister(self.control.wfd)
 
     def _control_op(self, op: str, args: tuple, kwargs: dict):
         if op == "inject":
@@ -352,7 +401,7 @@ class EmulatorServer:
             self.inject(kind, **kwargs)
             return None
         if op == "received":
-            return self.ctrl.record.to_dict()
+            return _record_reply(self.ctrl.record)
         if op == "counts":
             return self.ctrl.record.counts()
         if op == "state":
@@ -396,26 +445,37 @@ class EmulatorServer:
             self.refuse_until.update(dict.fromkeys(ports, time.monotonic() + refuse_s))
 
     # ---- the loop ----------------------------------------------------------------------------------
+    def _handle(self, events) -> None:
+        for key, mask in events:
+            what, obj = key.data
+            if what == "listen":
+                self._accept(key.fileobj, obj)
+            elif what == "control":
+                self._on_control()
+            elif what == "control_out":
+                self._flush_control()
+            elif obj.sock.fileno() in self.clients:
+                if mask & selectors.EVENT_WRITE:
+                    self._flush(obj)
+                if mask & selectors.EVENT_READ and obj.sock.fileno() in self.clients:
+                    self._read(obj)
+
     def serve(self) -> None:
         period = self.model.period_s
         self.running = True
+        if self.control is not None:
+            os.set_blocking(self.control.wfd, False)
         next_tick = time.monotonic()
         while self.running:
-            timeout = max(0.0, next_tick - time.monotonic())
-            for key, mask in self.sel.select(timeout):
-                what, obj = key.data
-                if what == "listen":
-                    self._accept(key.fileobj, obj)
-                elif what == "control":
-                    self._on_control()
-                elif obj.sock.fileno() in self.clients:
-                    if mask & selectors.EVENT_WRITE:
-                        self._flush(obj)
-                    if mask & selectors.EVENT_READ and obj.sock.fileno() in self.clients:
-                        self._read(obj)
+            replying = self._reply is not None and len(self.control.out) < _MAX_PENDING_OUT
+            timeout = 0.0 if replying else max(0.0, next_tick - time.monotonic())
+            self._handle(self.sel.select(timeout))
+            if self._reply is not None:
+                self._pump_reply(min(next_tick, time.monotonic() + _REPLY_SLICE_S))
             now = time.monotonic()
             if now < next_tick:
                 continue
+            self._handle(self.sel.select(0))  # every package that came before this tick, first
             if self.ctrl.late_cycles > 0:
                 self.ctrl.late_cycles -= 1
                 time.sleep(self.ctrl.late_delay_s)  # an overrunning cycle: nothing is sent meanwhile
@@ -438,6 +498,23 @@ class EmulatorServer:
             self._drop(client)
         self._close_listeners()
         self.sel.close()
+        if self.control is not None:  # the last replies (``stop``'s) still go out
+            os.set_blocking(self.control.wfd, True)
+            with contextlib.suppress(OSError):
+                self.control.flush()
+
+
+def _record_reply(record: Record) -> Iterator[bytes]:
+    """The side channel's ``["ok", record]`` line in pieces, from a copy taken now (the record goes on
+    growing while the pieces go out)."""
+    parts = {name: list(getattr(record, name)) for name in Record.PARTS}
+    yield b'["ok", {'
+    for i, (name, items) in enumerate(parts.items()):
+        yield f'{", " if i else ""}{json.dumps(name)}: ['.encode()
+        for k in range(0, len(items), _RECORD_CHUNK):
+            yield (", " if k else "").encode() + json.dumps(items[k:k + _RECORD_CHUNK])[1:-1].encode()
+        yield b"]"
+    yield b"}]\n"
 
 
 def _zero(rtde_type: str):
@@ -448,11 +525,13 @@ def _zero(rtde_type: str):
 
 
 class JsonLineChannel:
-    """The side channel: one JSON array per line, requests on ``rfd``, replies on ``wfd``."""
+    """The side channel: one JSON array per line, requests on ``rfd``, replies on ``wfd`` (queued in
+    ``out``, written as far as ``wfd`` takes them: all at once while it blocks, as before serving)."""
 
     def __init__(self, rfd: int, wfd: int) -> None:
         self.rfd, self.wfd = rfd, wfd
         self._buf = bytearray()
+        self.out = bytearray()
 
     def fileno(self) -> int:
         return self.rfd
@@ -468,10 +547,18 @@ class JsonLineChannel:
         return [json.loads(line) for line in lines if line.strip()]
 
     def send(self, obj) -> None:
-        data = json.dumps(obj).encode() + b"\n"
-        while data:
-            n = os.write(self.wfd, data)
-            data = data[n:]
+        self.out += json.dumps(obj).encode() + b"\n"
+        self.flush()
+
+    def flush(self) -> bool:
+        """Write what ``wfd`` takes now; True once nothing is left."""
+        while self.out:
+            try:
+                n = os.write(self.wfd, self.out)
+            except BlockingIOError:
+                return False
+            del self.out[:n]
+        return True
 
 
 def main(argv: list[str] | None = None) -> int:
