@@ -31,6 +31,13 @@ motion reaches the robot, so these are this driver's choices):
   (the pendant, the dashboard, another program).
 - ur_rtde's control client reconnects on its own after a drop and would resend the command; the
   receive client does not, so the driver checks both before each command and reports the drop.
+- Every ur_rtde command (servoJ and kickWatchdog too) first loops, without sleeping and sending
+  nothing, until the control script's state register reads "ready"; after a regular command
+  (servoStop, stopJ, moveJ, setWatchdog) that is the controller's next cycle after ur_rtde cleared it.
+  ur_rtde's receive client cannot read that register, so the driver reads it on an RTDE connection of
+  its own (:class:`ScriptState`) and sleeps until it reads ready before it calls any command: the
+  driver's core is never taken by that loop, and a controller that does not become ready ends the cycle
+  (``CONNECTION_LOST``, unresponsive) instead of holding the driver inside it.
 """
 
 from __future__ import annotations
@@ -41,6 +48,8 @@ import gc
 import math
 import multiprocessing
 import os
+import socket
+import struct
 import sys
 import threading
 import time
@@ -59,6 +68,9 @@ _SAFEGUARD_STOPPED = 1 << 4
 _EMERGENCY_STOPPED = (1 << 5) | (1 << 6) | (1 << 7)  # system, robot, any
 # robot_status_bits
 _PROGRAM_RUNNING = 1 << 1
+# the control script's state register (output_int_register_0), and runtime_state
+_SCRIPT_READY, _SCRIPT_DONE = 1, 2
+_RUNTIME_STOPPED = 1
 PROTECTIVE_STOP_MIN_WAIT_S = 5.0  # UR refuses to unlock a protective stop earlier
 _SCALING_TOL = 1e-3
 
@@ -140,6 +152,116 @@ class StopFlag:
         return False
 
 
+class ScriptState:
+    """The control script's state register (``output_int_register_0``: 1 ready for a command, 2 done
+    with one), read from the controller's RTDE stream on a connection of this driver's own, one package
+    per controller cycle, by a thread that sleeps in ``recv`` between them.
+
+    After a regular command the register reads "done" until the controller's first cycle after ur_rtde
+    has cleared the command; ``expect_done()`` before such a command makes :meth:`wait_ready` wait for
+    that "done" and the "ready" after it, so that a package from before the command does not count."""
+
+    _PROTOCOL = 2
+    _FIELDS = "timestamp,output_int_register_0,runtime_state"
+    _DATA = struct.Struct(">BdiI")  # recipe id, timestamp, state register, runtime_state
+
+    def __init__(self, host: str, period_s: float, timeout_s: float = 5.0) -> None:
+        self.host = host
+        self._cond = threading.Condition()
+        self.state = 0  # the register as last read
+        self.ready = False  # it reads ready, and not from before a regular command the driver sent
+        self.connected = True
+        self._need_done = False
+        self._sock = socket.create_connection((host, 30004), timeout=timeout_s)
+        try:
+            self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self._request(ord("V"), self._PROTOCOL.to_bytes(2, "big"))
+            reply = self._request(ord("O"), struct.pack(">d", 1.0 / period_s) + self._FIELDS.encode())
+            if not reply or reply[0] == 0 or b"NOT_FOUND" in reply:
+                raise URConnectionError(f"the controller at {host} refused the RTDE outputs "
+                                        f"{self._FIELDS} ({reply[1:].decode(errors='replace')})")
+            self._recipe = reply[0]
+            if self._request(ord("S"), b"")[:1] != b"\x01":
+                raise URConnectionError(f"the controller at {host} did not start the RTDE stream")
+        except (OSError, URConnectionError):
+            self._sock.close()
+            raise
+        self._sock.settimeout(None)
+        self._thread = threading.Thread(target=self._run, name=f"ur5-script-state-{host}", daemon=True)
+        self._thread.start()
+
+    def _request(self, kind: int, payload: bytes) -> bytes:
+        """Send one control message and return the payload of its answer (text messages skipped)."""
+        self._sock.sendall(struct.pack(">HB", 3 + len(payload), kind) + payload)
+        while True:
+            size, answer = struct.unpack(">HB", self._read_exactly(3))
+            body = self._read_exactly(size - 3)
+            if answer == kind:
+                return body
+
+    def _read_exactly(self, n: int) -> bytes:
+        data = b""
+        while len(data) < n:
+            chunk = self._sock.recv(n - len(data))
+            if not chunk:
+                raise OSError("the controller closed the RTDE connection")
+            data += chunk
+        return data
+
+    def _run(self) -> None:
+        buf = bytearray()
+        try:
+            while True:
+                chunk = self._sock.recv(65536)
+                if not chunk:
+                    break
+                buf += chunk
+                while len(buf) >= 3:
+                    size, kind = struct.unpack_from(">HB", buf)
+                    if size < 3 or len(buf) < size:
+                        break
+                    if kind == ord("U") and size - 3 == self._DATA.size:
+                        self._update(self._DATA.unpack_from(buf, 3))
+                    del buf[:size]
+        except OSError:
+            pass
+        with self._cond:
+            self.connected = self.ready = False
+            self._cond.notify_all()
+
+    def _update(self, package: tuple) -> None:
+        recipe, _timestamp, state, runtime = package
+        if recipe != self._recipe:
+            return
+        with self._cond:
+            self.state = state
+            if state == _SCRIPT_DONE or runtime == _RUNTIME_STOPPED:
+                self._need_done = False  # (a stopped script starts afresh, ready)
+            self.ready = state == _SCRIPT_READY and not self._need_done and runtime != _RUNTIME_STOPPED
+            if self.ready:
+                self._cond.notify_all()
+
+    def expect_done(self) -> None:
+        """A regular command is about to be sent: "ready" counts again only after its "done"."""
+        with self._cond:
+            self._need_done = True
+            self.ready = False
+
+    def wait_ready(self, timeout_s: float) -> bool:
+        """Sleep until the script reads ready (True), the connection drops or ``timeout_s`` passes."""
+        if self.ready:
+            return True
+        with self._cond:
+            self._cond.wait_for(lambda: self.ready or not self.connected, timeout_s)
+            return self.ready
+
+    def close(self) -> None:
+        with contextlib.suppress(OSError):
+            self._sock.shutdown(socket.SHUT_RDWR)
+        self._sock.close()
+        self._thread.join(2.0)
+
+
 class _Abort(Exception):
     """Ends a cycle with a failure code (internal to :meth:`URDriver.execute`)."""
 
@@ -183,6 +305,7 @@ class URDriver(URArmBase):
         self._control = None
         self._receive = None
         self._dashboard = None
+        self._script: ScriptState | None = None
         self._lock = threading.Lock()  # one user of the ur_rtde clients at a time
         self._cycle = threading.Lock()  # one cycle at a time (a second is refused, not queued)
         self._closed = threading.Event()
@@ -213,8 +336,9 @@ class URDriver(URArmBase):
                 self._dashboard = dashboard_client.DashboardClient(self.host)
                 self._dashboard.connect()
                 self._period_s = 1.0 / s.frequency_hz if s.frequency_hz else self._controller_period_s()
+                self._script = ScriptState(self.host, self._period_s)
                 self._arm_watchdog()
-            except RuntimeError as e:
+            except (RuntimeError, OSError) as e:
                 self._drop_clients()
                 raise URConnectionError(f"cannot connect to the UR controller at {self.host}: {e}") from e
         self._closed.clear()
@@ -234,8 +358,12 @@ class URDriver(URArmBase):
 
     def _arm_watchdog(self) -> None:
         hz = self.settings.watchdog_min_hz
-        if hz is not None and not self._control.setWatchdog(float(hz)):
-            raise URConnectionError(f"the controller at {self.host} did not accept setWatchdog")
+        if hz is not None:
+            if not self._script.wait_ready(5.0):
+                raise URConnectionError(f"the control script at {self.host} did not report ready")
+            self._script.expect_done()
+            if not self._control.setWatchdog(float(hz)):
+                raise URConnectionError(f"the controller at {self.host} did not accept setWatchdog")
         self._last_fed_s = time.monotonic()
         self._longest_silence_s = 0.0
         self._seen_stopped = False
@@ -255,27 +383,34 @@ class URDriver(URArmBase):
             self._longest_silence_s = max(self._longest_silence_s, time.monotonic() - self._last_fed_s)
 
     def _keep_alive(self) -> None:
-        """Feed the watchdog while no cycle runs; a running cycle feeds it itself (and holds the lock)."""
+        """Feed the watchdog while no cycle runs; a running cycle feeds it itself (and holds the lock).
+        A kick waits (sleeping, without the lock) until the script reads ready; one that is not ready
+        by the next interval is left out rather than spun in ur_rtde."""
         interval = 0.25 / self.settings.watchdog_min_hz
         while not self._closed.wait(interval):
-            if not self._lock.acquire(blocking=False):
+            script = self._script
+            if script is None or not script.wait_ready(interval) or not self._lock.acquire(blocking=False):
                 continue
             try:
                 c, r = self._control, self._receive
-                if r is None or not r.isConnected() or c is None:
+                if r is None or not r.isConnected() or c is None or script is not self._script:
                     continue
                 if r.getRobotStatus() & _PROGRAM_RUNNING:
-                    c.kickWatchdog()
-                    self._fed(time.monotonic())
+                    if script.ready:  # (a cycle may have sent a regular command since the wait)
+                        c.kickWatchdog()
+                        self._fed(time.monotonic())
                 else:
                     self._saw_script_stopped()
             finally:
                 # No reference may outlive the lock: the last one destroys a client, and ur_rtde's
                 # destructor sleeps 0.5 s; here that would starve the watchdog after a reconnect.
-                c = r = None
+                c = r = script = None
                 self._lock.release()
 
     def _drop_clients(self) -> None:
+        if self._script is not None:
+            self._script.close()
+            self._script = None
         # ur_rtde's destructors disconnect; an explicit disconnect() as well would only repeat that.
         self._control = self._receive = None
         if self._dashboard is not None:
@@ -387,7 +522,7 @@ class URDriver(URArmBase):
     def _check_state(self, streaming: bool) -> None:
         """Raise :class:`_Abort` for anything that must end the cycle (local reads, nothing sent)."""
         c, r = self._control, self._receive
-        if not (r.isConnected() and c.isConnected()):
+        if not (r.isConnected() and c.isConnected() and self._script.connected):
             raise _Abort(FailureCode.CONNECTION_LOST, f"the network connection to the controller at "
                          f"{self.host} dropped", LostCause.NETWORK)
         bits = r.getSafetyStatusBits()
@@ -419,9 +554,30 @@ class URDriver(URArmBase):
         """A stop request, or the death of the process that drives this one (``parent_pid``)."""
         return self._stop.take() or (self._parent_pid is not None and os.getppid() != self._parent_pid)
 
+    def _await_ready(self, what: str) -> None:
+        """Sleep until the control script reads ready for ``what`` (a ur_rtde command spins until it
+        does); the controller's state is checked every period meanwhile, and a script that is not ready
+        within a watchdog period (1 s without one) ends the cycle."""
+        script = self._script
+        if script.ready:
+            return
+        deadline = time.monotonic() + min(self.settings.watchdog_period_s, 1.0)
+        while not script.wait_ready(self._period_s):
+            self._check_state(streaming=False)  # a fault, a drop or a stopped script says so
+            if time.monotonic() > deadline:
+                raise _Abort(FailureCode.CONNECTION_LOST, f"the control script on {self.host} did not become "
+                             f"ready for {what} (its state register reads {script.state})",
+                             LostCause.UNRESPONSIVE)
+
+    def _regular(self, what: str, command: Callable, *args) -> bool:
+        """A command the script runs once and answers "done" to (servoStop, stopJ, moveJ)."""
+        self._await_ready(what)
+        self._script.expect_done()
+        return command(*args)
+
     def _stream(self, segments: list[Segment], durations: dict[str, float]) -> None:
         """One servoJ per period on a fixed schedule (:class:`_Ticks`)."""
-        c = self._control
+        c, script = self._control, self._script
         s = self.settings
         dt, la, gain = self._period_s, s.lookahead_time_s, s.gain
         sends = self.last_stream_send_times_s
@@ -433,15 +589,17 @@ class URDriver(URArmBase):
                 try:
                     self._check_state(streaming=True)
                 except _Abort as a:
-                    if a.code is FailureCode.SPEED_SCALING:
-                        c.servoStop(s.stop_decel_rad_s2)  # the arm still follows the stream: halt it
+                    if a.code is FailureCode.SPEED_SCALING:  # the arm still follows the stream: halt it
+                        self._regular("servoStop", c.servoStop, s.stop_decel_rad_s2)
                     raise _Abort(a.code, f"{a} in {seg.name} at sample {k} of {len(rows)}", a.cause) from None
                 # The stop flag last, right before the sample: a request that came while the state was
                 # read sends nothing more either.
                 if self._take_stop():
-                    c.servoStop(s.stop_decel_rad_s2)
+                    self._regular("servoStop", c.servoStop, s.stop_decel_rad_s2)
                     raise _Abort(FailureCode.STOPPED, f"stopped by request in {seg.name} after {k} of "
                                  f"{len(rows)} samples")
+                if not script.ready:  # (servoJ leaves it ready: this is the stream's first sample)
+                    self._await_ready("servoJ")
                 if not c.servoJ(q, 0.0, 0.0, dt, la, gain):
                     self._check_state(streaming=True)
                     raise _Abort(FailureCode.CONNECTION_LOST, f"the controller refused servoJ in {seg.name}",
@@ -451,14 +609,14 @@ class URDriver(URArmBase):
                 self._fed(now)
                 tick.wait()
             durations[seg.name] = time.monotonic() - t_seg
-        c.servoStop(s.stop_decel_rad_s2)
+        self._regular("servoStop", c.servoStop, s.stop_decel_rad_s2)
 
     def _move(self, seg: Segment) -> None:
         c, r = self._control, self._receive
         decel = self.settings.stop_decel_rad_s2
         target = seg.trajectory.end_rad.tolist()
         self._check_state(streaming=False)
-        if not c.moveJ(target, seg.move_speed_rad_s, seg.move_accel_rad_s2, True):
+        if not self._regular("moveJ", c.moveJ, target, seg.move_speed_rad_s, seg.move_accel_rad_s2, True):
             self._check_state(streaming=False)
             raise _Abort(FailureCode.CONNECTION_LOST, f"the controller refused moveJ for {seg.name}",
                          LostCause.UNRESPONSIVE)
@@ -471,7 +629,7 @@ class URDriver(URArmBase):
         tick = _Ticks(self._period_s)
         while True:
             if self._take_stop():
-                c.stopJ(decel, False)
+                self._regular("stopJ", c.stopJ, decel, False)
                 raise _Abort(FailureCode.STOPPED, f"stopped by request during {seg.name}")
             self._check_state(streaming=False)
             arrived = max(abs(a - b) for a, b in zip(r.getActualQ(), target, strict=True)) <= tol
@@ -479,10 +637,11 @@ class URDriver(URArmBase):
                 return
             elapsed_s += self._period_s * max(r.getSpeedScalingCombined(), 0.05)
             if elapsed_s > budget_s:
-                c.stopJ(decel, False)
+                self._regular("stopJ", c.stopJ, decel, False)
                 raise _Abort(FailureCode.CONNECTION_LOST, f"{seg.name}: moveJ did not arrive within "
                              f"{budget_s:.1f} s of scaled time; stopped", LostCause.UNRESPONSIVE)
             if self.settings.watchdog_min_hz is not None:
+                self._await_ready("kickWatchdog")
                 c.kickWatchdog()
                 self._fed(time.monotonic())
             tick.wait()
