@@ -39,8 +39,11 @@ import numpy as np
 from core.timing import summarise_s
 
 BENCH_TWIN = {"refine": 0.6}
-# A long MAB phase: trials keep streaming for the whole measurement.
-BENCH_SESSION = {"stop": {"max_trials": 200, "ei_threshold": 1e-6}}
+# MAB with the EI stop off and a cap no machine reaches during the bench: trials stream for the whole
+# measurement.  (A cap of 200 was reached on a quiet machine, ~3.5 trials/s: CEM, execution and the end
+# of the session followed, the console switched to the Execution and Review screens, and the keys no
+# longer reached the widget being measured.)
+BENCH_SESSION = {"stop": {"max_trials": 100_000, "ei_threshold": None}}
 
 
 QUIET_S = 20.0  # trials stream, nobody types: the event loop's own CPU per trial
@@ -87,23 +90,42 @@ class RepaintClock:
         table.render_line = render_line
 
 
+def _not_measurable(app, table, screen) -> str | None:
+    """Why a key posted now would not reach ``table`` on ``screen`` (another screen or a dialog on top,
+    the focus elsewhere), with the session's state and last trial; None when it would."""
+    if app.screen is screen and table.has_focus:
+        return None
+    where = (f"the {type(app.screen).__name__} is showing" if app.screen is not screen
+             else f"the focus is on {app.focused!r}")
+    last = app.records[-1] if app.records else None
+    trial = (f"; last trial {last.idx}: {last.status.value} {last.failure.value if last.failure else ''} "
+             f"{last.message}".rstrip() if last else "")
+    return f"{where} (session {app.state.value}, {len(app.records)} trials{trial})"
+
+
 async def _latencies(pilot, table, presses: int, rng: random.Random) -> list[float]:
     from textual import events
 
+    app = pilot.app
     clock = RepaintClock(table)
     table.focus()
     await pilot.pause()
+    screen = table.screen
     samples = []
     for i in range(presses):
+        why = _not_measurable(app, table, screen)
+        if why:
+            raise RuntimeError(f"press {i}: the keys cannot reach {table.id}: {why}")
         key, want = ("down", 1) if i % 2 == 0 else ("up", 0)
         clock.want, clock.t1 = want, None
         clock.painted.clear()
         t0 = time.perf_counter()
-        pilot.app.post_message(events.Key(key, None))  # as a terminal's key arrives; pilot.press would
+        app.post_message(events.Key(key, None))  # as a terminal's key arrives; pilot.press would
         try:  # then wait for the process to go idle, which it never does while the twin simulates
             await asyncio.wait_for(clock.painted.wait(), 5.0)
         except TimeoutError:
-            raise RuntimeError(f"press {i}: the table did not repaint within 5 s") from None
+            why = _not_measurable(app, table, screen) or f"on screen, focused, cursor on {table.cursor_row}"
+            raise RuntimeError(f"press {i}: {table.id} did not repaint within 5 s: {why}") from None
         samples.append(clock.t1 - t0)
         await asyncio.sleep(rng.uniform(*GAP_S))
     return samples
