@@ -313,10 +313,11 @@ def _drag(x, v, tris, tri_inv_mass, partner, shield, together, apart, half_rho_c
         force[2, c] += fz
 
 
-@numba.njit(cache=True, fastmath=True, error_model="numpy")
-def _point_triangle(px, py, pz, x, a, b, c):
-    """(signed distance along the unit normal, barycentric wa, wb, wc of the projection, nx, ny, nz) of
-    point p against triangle (a, b, c) of positions ``x`` (3, N); distance NaN if degenerate."""
+@numba.njit(inline="always", fastmath=True, error_model="numpy")
+def _triangle_edges(x, a, b, c):
+    """Triangle (a, b, c) of positions ``x`` (3, N): its edges a->b, a->c (e1, e2), their cross
+    product (the normal scaled by twice the area) and its squared length, and the Gram entries
+    e1.e1, e1.e2, e2.e2 of the barycentric system."""
     e1x = x[0, b] - x[0, a]
     e1y = x[1, b] - x[1, a]
     e1z = x[2, b] - x[2, a]
@@ -327,6 +328,17 @@ def _point_triangle(px, py, pz, x, a, b, c):
     ny = e1z * e2x - e1x * e2z
     nz = e1x * e2y - e1y * e2x
     nn = nx * nx + ny * ny + nz * nz
+    d00 = e1x * e1x + e1y * e1y + e1z * e1z
+    d01 = e1x * e2x + e1y * e2y + e1z * e2z
+    d11 = e2x * e2x + e2y * e2y + e2z * e2z
+    return e1x, e1y, e1z, e2x, e2y, e2z, nx, ny, nz, nn, d00, d01, d11
+
+
+@numba.njit(cache=True, fastmath=True, error_model="numpy")
+def _point_triangle(px, py, pz, x, a, b, c):
+    """(signed distance along the unit normal, barycentric wa, wb, wc of the projection, nx, ny, nz) of
+    point p against triangle (a, b, c) of positions ``x`` (3, N); distance NaN if degenerate."""
+    e1x, e1y, e1z, e2x, e2y, e2z, nx, ny, nz, nn, d00, d01, d11 = _triangle_edges(x, a, b, c)
     if nn < 1e-24:
         return math.nan, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     inv = 1.0 / math.sqrt(nn)
@@ -338,9 +350,6 @@ def _point_triangle(px, py, pz, x, a, b, c):
     rz = pz - x[2, a]
     dist = rx * nx + ry * ny + rz * nz
     # barycentric weights of the projection: areas of the sub-triangles over the whole (times |n|)
-    d00 = e1x * e1x + e1y * e1y + e1z * e1z
-    d01 = e1x * e2x + e1y * e2y + e1z * e2z
-    d11 = e2x * e2x + e2y * e2y + e2z * e2z
     d20 = rx * e1x + ry * e1y + rz * e1z
     d21 = rx * e2x + ry * e2y + rz * e2z
     den = d00 * d11 - d01 * d01
@@ -457,21 +466,9 @@ def _triangle_frames(x, tris, frame):
     barycentric system, and 1 (0: degenerate, no point touches it)."""
     for t in range(tris.shape[0]):
         a, b, c = tris[t, 0], tris[t, 1], tris[t, 2]
-        e1x = x[0, b] - x[0, a]
-        e1y = x[1, b] - x[1, a]
-        e1z = x[2, b] - x[2, a]
-        e2x = x[0, c] - x[0, a]
-        e2y = x[1, c] - x[1, a]
-        e2z = x[2, c] - x[2, a]
-        nx = e1y * e2z - e1z * e2y
-        ny = e1z * e2x - e1x * e2z
-        nz = e1x * e2y - e1y * e2x
-        nn = nx * nx + ny * ny + nz * nz
+        e1x, e1y, e1z, e2x, e2y, e2z, nx, ny, nz, nn, d00, d01, d11 = _triangle_edges(x, a, b, c)
         ok = nn >= 1e-24
         inv = 1.0 / math.sqrt(nn) if ok else 0.0
-        d00 = e1x * e1x + e1y * e1y + e1z * e1z
-        d01 = e1x * e2x + e1y * e2y + e1z * e2z
-        d11 = e2x * e2x + e2y * e2y + e2z * e2z
         frame[t, 0] = x[0, a]
         frame[t, 1] = x[1, a]
         frame[t, 2] = x[2, a]
@@ -538,16 +535,7 @@ def _cloth_contact(p, x, inv_mass, tris, tri_layer, layer, cand, n_cand, thickne
         for k in range(n_cand[v]):
             t = cand[v, k]
             a, b, c = tris[t, 0], tris[t, 1], tris[t, 2]
-            e1x = p[0, b] - p[0, a]
-            e1y = p[1, b] - p[1, a]
-            e1z = p[2, b] - p[2, a]
-            e2x = p[0, c] - p[0, a]
-            e2y = p[1, c] - p[1, a]
-            e2z = p[2, c] - p[2, a]
-            nx = e1y * e2z - e1z * e2y
-            ny = e1z * e2x - e1x * e2z
-            nz = e1x * e2y - e1y * e2x
-            nn = nx * nx + ny * ny + nz * nz
+            e1x, e1y, e1z, e2x, e2y, e2z, nx, ny, nz, nn, d00, d01, d11 = _triangle_edges(p, a, b, c)
             if nn < 1e-24:
                 continue
             inv = 1.0 / math.sqrt(nn)
@@ -566,9 +554,6 @@ def _cloth_contact(p, x, inv_mass, tris, tri_layer, layer, cand, n_cand, thickne
             if gap >= thickness or gap < -reach:  # apart, or through by more than a step could carry
                 continue
             # barycentric weights of the projection (a point on an edge may round to just outside)
-            d00 = e1x * e1x + e1y * e1y + e1z * e1z
-            d01 = e1x * e2x + e1y * e2y + e1z * e2z
-            d11 = e2x * e2x + e2y * e2y + e2z * e2z
             d20 = rx * e1x + ry * e1y + rz * e1z
             d21 = rx * e2x + ry * e2y + rz * e2z
             den_b = d00 * d11 - d01 * d01
