@@ -48,6 +48,17 @@ def welch_p(a: Sequence[float], b: Sequence[float]) -> float:
     return math.nan if test is None else test[1]
 
 
+def paired_greater_p(a: Sequence[float], b: Sequence[float]) -> float:
+    """One-sided p of a paired t-test that ``a`` exceeds ``b`` (pairs: the same garment and seed); nan
+    with fewer than two pairs or no spread in the differences (the statistic is undefined)."""
+    from scipy import stats
+
+    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    if d.size < 2 or d.std() == 0:
+        return math.nan
+    return float(stats.ttest_rel(a, b, alternative="greater").pvalue)
+
+
 def bootstrap_stopping(executions: Sequence[float], should_stop: Callable[[list[float], np.random.Generator],
                        bool], budget: int, n_boot: int, rng: np.random.Generator) -> tuple[float, float]:
     """Replay a stop rule on ``n_boot`` sequences of flings drawn with replacement from

@@ -20,9 +20,9 @@ from core.stopping import make_rule
 from studies import paper
 from studies.driver import Results, StudyContext
 from studies.protocol import STOPPING_EVALUATION, mab_to_ei
-from studies.report import Claim, Plot, StudyReport, Table
+from studies.report import Claim, Plot, StudyReport, Table, p_text
 from studies.spec import RunSpec
-from studies.stats import bootstrap_stopping
+from studies.stats import bootstrap_stopping, paired_greater_p
 
 NAME = "stopping"
 TITLE = "Execution-time stop rules (paper Fig. 7)"
@@ -67,11 +67,12 @@ def estimate(ctx: StudyContext) -> int:
     return sum(s.expected_trials() for s in _specs(ctx))
 
 
-def sweep(ctx: StudyContext, results: Results) -> list[tuple]:
-    """(rule, threshold, mean flings, mean coverage at stop, mean single-fling coverage) per setting."""
+def sweep(ctx: StudyContext, results: Results) -> tuple[list[tuple], dict[tuple, list[float]]]:
+    """(rule, threshold, mean flings, mean coverage at stop, mean single-fling coverage) per setting, and
+    per setting the mean flings of each garment and seed (in ``_specs`` order: paired across settings)."""
     rng = np.random.default_rng(BOOT_SEED)
     data = [a_best_model(results[spec.key].plan) for spec in _specs(ctx)]
-    rows = []
+    rows, per_unit = [], {}
     for rule, (setting, values) in RULES.items():
         for v in values:
             flings, final = [], []
@@ -83,12 +84,13 @@ def sweep(ctx: StudyContext, results: Results) -> list[tuple]:
                 final.append(c)
             rows.append((rule, v, float(np.mean(flings)), float(np.mean(final)),
                          float(np.mean([np.mean(e) for e, _, _ in data]))))
-    return rows
+            per_unit[rule, v] = flings
+    return rows, per_unit
 
 
 def analyse(ctx: StudyContext, results: Results) -> StudyReport:
     p = ctx.preset
-    rows = sweep(ctx, results)
+    rows, per_unit = sweep(ctx, results)
     table = Table("Flings needed and coverage reached against the threshold",
                   ("rule", "threshold", "mean flings", "coverage at stop", "mean single fling"), rows,
                   (None, "g", ".2f", ".1%", ".1%"),
@@ -108,10 +110,7 @@ def analyse(ctx: StudyContext, results: Results) -> StudyReport:
         report.claims.append(Claim(text, f"~{paper.FIG7_FLINGS:.0f} flings", f"{row[2]:.2f} flings, coverage "
                                    f"{row[3]:.1%}", abs(row[2] - paper.FIG7_FLINGS) <= 1.5,
                                    "within 1.5 flings of 4 (the paper gives no interval)"))
-    report.claims.append(Claim("the budget-EI rule (3) flings more than rules 1 and 2", "significantly more "
-                               "trials",
-                               f"rule 3 at 1 %: {b1[2]:.2f}; rule 1 at z = 1: {z1[2]:.2f}; "
-                               f"rule 2 at 1 %: {ei1[2]:.2f}", b1[2] > max(z1[2], ei1[2]), "bootstrap means"))
+    report.claims.append(_rule3_claim(per_unit, b1, z1, ei1))
     report.claims.append(_frontier_claim(rows))
     return report
 
@@ -131,6 +130,21 @@ def _a_best_table(ctx: StudyContext, results: Results) -> Table:
                  csv_name="a_best",
                  note="mu above the flings' mean is the winner's curse of the highest posterior mean; the "
                       "rules' thresholds follow mu and sigma.")
+
+
+def _rule3_claim(per_unit: dict[tuple, list[float]], b1: tuple, z1: tuple, ei1: tuple) -> Claim:
+    """The paper's "significantly more trials" for rule 3: its mean flings above each of rules 1 and 2,
+    by a one-sided paired t-test over the garments and seeds (each pair: one garment and seed's
+    bootstrap mean); undecided where a test is undefined (fewer than two garments and seeds)."""
+    flings3 = per_unit[b1[0], b1[1]]
+    ps = {row: paired_greater_p(flings3, per_unit[row[0], row[1]]) for row in (z1, ei1)}
+    significant = all(p < 0.05 for p in ps.values())
+    undefined = any(p != p for p in ps.values())
+    holds = None if undefined and b1[2] > max(z1[2], ei1[2]) else significant
+    tests = "; ".join(f"vs rule {RULE_LABELS[row[0]][:1]}: p = {p_text(p)}" for row, p in ps.items())
+    return Claim("the budget-EI rule (3) flings more than rules 1 and 2", "significantly more trials",
+                 f"rule 3 at 1 %: {b1[2]:.2f}; rule 1 at z = 1: {z1[2]:.2f}; rule 2 at 1 %: {ei1[2]:.2f}",
+                 holds, f"one-sided paired t-test over {len(flings3)} garment-seed pair(s): {tests}")
 
 
 def _frontier_claim(rows) -> Claim:

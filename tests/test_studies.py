@@ -319,6 +319,34 @@ def test_welch_matches_the_formula():
     assert math.isnan(stats.welch_p([0.5], b))
 
 
+def test_paired_greater_matches_the_formula():
+    a, b = [6.4, 7.1, 5.9, 6.8], [6.0, 6.2, 5.8, 6.1]
+    d = np.subtract(a, b)
+    t = d.mean() / (d.std(ddof=1) / math.sqrt(len(d)))
+    from scipy.stats import t as student
+
+    assert stats.paired_greater_p(a, b) == pytest.approx(student.sf(t, len(d) - 1))
+    assert stats.paired_greater_p(b, a) == pytest.approx(student.cdf(t, len(d) - 1))
+    assert math.isnan(stats.paired_greater_p([6.4], [6.0]))  # one pair: no test
+
+
+def test_rule_3_flings_more_only_where_a_paired_test_says_so():
+    from studies.stopping import _rule3_claim
+
+    z1, ei1, b1 = ("zscore", 1.0, 6.2), ("one_step_ei", 0.01, 6.3), ("budget_ei", 0.01, 6.32)
+
+    def claim(r3, r1, r2):
+        units = {("budget_ei", 0.01): r3, ("zscore", 1.0): r1, ("one_step_ei", 0.01): r2}
+        return _rule3_claim(units, (*b1[:2], float(np.mean(r3))), (*z1[:2], float(np.mean(r1))),
+                            (*ei1[:2], float(np.mean(r2))))
+
+    # a hair more on average, but not consistently: not "significantly more"
+    assert claim([6.3, 6.34, 6.1, 6.5], [6.2, 6.2, 6.3, 6.1], [6.3, 6.31, 6.2, 6.4]).holds is False
+    assert claim([8.1, 8.4, 7.9, 8.3], [6.2, 6.2, 6.3, 6.1], [6.3, 6.31, 6.2, 6.4]).holds is True
+    assert claim([6.32], [6.2], [6.3]).holds is None  # one garment and seed: more, but no test
+    assert claim([6.0], [6.2], [6.3]).holds is False  # fewer: not reproduced, test or not
+
+
 def test_bootstrap_of_a_rule_that_always_stops_takes_one_fling():
     rng = np.random.default_rng(1)
     flings, final = stats.bootstrap_stopping([0.2, 0.4], lambda seq, g: True, 10, 500, rng)
