@@ -40,9 +40,9 @@ from core.timing import summarise_s
 
 BENCH_TWIN = {"refine": 0.6}
 # MAB with the EI stop off and a cap no machine reaches during the bench: trials stream for the whole
-# measurement.  (A cap of 200 was reached on a quiet machine, ~3.5 trials/s: CEM, execution and the end
-# of the session followed, the console switched to the Execution and Review screens, and the keys no
-# longer reached the widget being measured.)
+# measurement.  (A cap of 200 was reached on a quiet machine, where trials come faster: CEM, execution
+# and the end of the session followed, the console switched to the Execution and Review screens, and
+# the keys no longer reached the widget being measured.)
 BENCH_SESSION = {"stop": {"max_trials": 100_000, "ei_threshold": None}}
 
 
