@@ -389,7 +389,9 @@ class URDriver(URArmBase):
         interval = 0.25 / self.settings.watchdog_min_hz
         while not self._closed.wait(interval):
             script = self._script
-            if script is None or not script.wait_ready(interval) or not self._lock.acquire(blocking=False):
+            if script is not None and not script.ready:
+                script.wait_ready(interval)  # (a script that stopped stays unready: it is seen below)
+            if script is None or not self._lock.acquire(blocking=False):
                 continue
             try:
                 c, r = self._control, self._receive
