@@ -267,6 +267,11 @@ class Controller:
         self.servo_target = None
         self.target_q = list(self.q)
 
+    def pardon(self, stalled_s: float) -> None:
+        """The emulator could not run for ``stalled_s``: its watchdog does not count that time against
+        the client (a controller's cycle never stalls, so a client is judged by what it sent)."""
+        self.watchdog_last = min(self.now(), self.watchdog_last + stalled_s)
+
     # ---- one controller period ---------------------------------------------------------------------
     def step(self, dt_s: float) -> None:
         t = self.now()

@@ -476,6 +476,9 @@ class EmulatorServer:
             if now < next_tick:
                 continue
             self._handle(self.sel.select(0))  # every package that came before this tick, first
+            late_s = time.monotonic() - next_tick
+            if late_s > period:  # this loop did not run (its machine was busy; a controller's never is)
+                self.ctrl.pardon(late_s)
             if self.ctrl.late_cycles > 0:
                 self.ctrl.late_cycles -= 1
                 time.sleep(self.ctrl.late_delay_s)  # an overrunning cycle: nothing is sent meanwhile
