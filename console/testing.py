@@ -157,6 +157,11 @@ def showing(app, screen: type | str) -> bool:
     return is_it and top.is_mounted
 
 
+def notified(app, text: str) -> bool:
+    """A notification (toast) whose message contains ``text`` has been posted."""
+    return any(text in str(n.message) for n in list(app._notifications))
+
+
 def _holds(predicate: Callable[[], bool]) -> bool:
     from textual.css.query import NoMatches
 
@@ -219,6 +224,28 @@ async def drive_new_session(pilot, garment: str, *, settle_s: float = 30.0) -> N
     await pilot.press("1", "2", "3")  # the three confirmations, each by its own key
     await pilot.press("ctrl+g")
     await wait_until(pilot, lambda: app.controller.session is not None and app.current_mode != "sessions",
+                     what="the session's screens")
+
+
+async def start_session(pilot, garment: str) -> None:
+    """Start a new session on the twin library's ``garment`` without the setup screens, for tests whose
+    subject is what happens once a session runs (each setup screen costs the event loop about a CPU
+    second to compose; ``drive_new_session`` and the setup screens' own tests go through them): the
+    garment with its library defaults and the default settings (what the Garment screen's form holds for
+    it), the auto-calibration on the backend's camera (the Camera screen's ^T), then the Safety screen's
+    start command."""
+    from console.messages import StartSession
+    from console.settings import GarmentChoice, SessionSettings
+
+    app = pilot.app
+    ctl = app.controller
+    spec = next(g for g in ctl.garment_library() if g.name == garment)
+    choice = GarmentChoice(spec.name, spec.category, spec.role, spec.default_grasp)
+    ctl.choose_garment(choice, SessionSettings())
+    ctl.calibration.auto_calibrate()
+    assert ctl.calibration.problem() == "", ctl.calibration.problem()
+    app.post_message(StartSession())
+    await wait_until(pilot, lambda: ctl.session is not None and app.current_mode != "sessions",
                      what="the session's screens")
 
 

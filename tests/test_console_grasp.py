@@ -17,6 +17,7 @@ from console.components.grasp import GripperPanel, RegraspModal
 from console.messages import GripperCommand
 from console.testing import press_button, showing, sync, wait_until
 from core.protocols import FailureCode
+from core.vocabulary import DEFAULT_GRASP
 from robot.config import MotionConfig
 from robot.emulator.testing import EmulatorProcess
 from robot.primitives import reset_configurations
@@ -63,7 +64,8 @@ async def test_ur5_grasp_setup_learn_lose_the_grasp_regrasp_and_resume(tmp_path)
             await wait_until(pilot, lambda: showing(app, "GarmentScreen"), what="the Garment screen")
             app.screen.query_one("#name", Input).value = "blue-towel-2"
             app.screen.query_one("#category", Select).value = "towel"
-            await pilot.pause()
+            grasp = app.screen.query_one("#grasp", Select)
+            await wait_until(pilot, lambda: grasp.value == DEFAULT_GRASP["towel"], what="the towel's grasp")
             await pilot.press("ctrl+n")
             await wait_until(pilot, lambda: showing(app, "CameraScreen"), what="Camera & HSV")
             await pilot.press("ctrl+t")
@@ -76,9 +78,10 @@ async def test_ur5_grasp_setup_learn_lose_the_grasp_regrasp_and_resume(tmp_path)
             await wait_until(pilot, lambda: "position 0/255" in panel_text(app), what="open jaws")
             assert "▶ 2 place" in panel_text(app)
             await pilot.press("ctrl+n")  # nothing between the jaws yet: refused
-            assert type(app.screen).__name__ == "GraspScreen"
             error = app.screen.query_one("#grasp-error", Label)
-            assert "does not report the garment held" in str(error.render())
+            await wait_until(pilot, lambda: "does not report the garment held" in str(error.render()),
+                             what="the refusal")
+            assert type(app.screen).__name__ == "GraspScreen"
             # close on nothing, open, place, close, check
             await pilot.press("c")
             await wait_until(pilot, lambda: "position 255/255" in panel_text(app), what="the empty close")
@@ -167,6 +170,9 @@ async def test_twin_jaws_opened_at_the_grasp_step_hold_the_setup(tmp_path):
         assert "open" in commands
         world_held = app.controller.backend.gripper.world.holding
         await pilot.press("ctrl+n")
+        error = app.screen.query_one("#grasp-error", Label)
+        await wait_until(pilot, lambda: "does not report the garment held" in str(error.render()),
+                         what="the refusal")
         assert type(app.screen).__name__ == "GraspScreen" and not world_held
         await pilot.press("l")  # the twin's technician hangs the towel between the jaws
         await pilot.press("c")

@@ -17,9 +17,9 @@ from console.logs import log_path_for, setup_logging
 from console.testing import (
     ScriptedExecutor,
     ScriptedSensor,
-    drive_new_session,
     scripted_backend_factory,
     showing,
+    start_session,
     sync,
     wait_until,
 )
@@ -78,9 +78,9 @@ async def test_console_error_dialog_names_the_log_which_holds_the_traceback(tmp_
     app = create_app(db=str(db), config_overrides=SMALL,
                      backend_factory=scripted_backend_factory(executor, ScriptedSensor()))
     async with app.run_test(size=(100, 30)) as pilot:
-        await pilot.pause()
-        assert f"log {log_path}" in str(app.screen.query_one("#db-location", Static).render())
-        await drive_new_session(pilot, "towel-test")
+        await wait_until(pilot, lambda: f"log {log_path}" in str(app.screen.query_one("#db-location", Static)
+                                                                   .render()), what="the log's path")
+        await start_session(pilot, "towel-test")
         executor.release.set()
         await wait_until(pilot, lambda: showing(app, ErrorModal)
                          and bool(app.screen.query("#error-body")), what="the error dialog")

@@ -26,9 +26,11 @@ from console.testing import (
     ScriptedExecutor,
     ScriptedSensor,
     drive_new_session,
+    notified,
     press_button,
     scripted_backend_factory,
     showing,
+    start_session,
     sync,
     through_grasp_to_safety,
     wait_until,
@@ -56,6 +58,12 @@ def text_of(widget) -> str:
     return str(widget.render())
 
 
+def has_words(app, selector: str, *words: str) -> bool:
+    """The widget ``selector`` of the screen on top shows every one of ``words``."""
+    text = text_of(app.screen.query_one(selector))
+    return all(w in text for w in words)
+
+
 @sync
 async def test_new_session_runs_to_review_and_navigation_keeps_the_loop(tmp_path):
     hold = threading.Event()
@@ -73,28 +81,26 @@ async def test_new_session_runs_to_review_and_navigation_keeps_the_loop(tmp_path
         await drive_new_session(pilot, "towel-test")
         await wait_until(pilot, ex.moving.is_set, what="the first trial to start")
         await pilot.press("escape")  # to Sessions while the arm moves
-        await pilot.pause()
-        assert app.current_mode == "sessions"
+        await wait_until(pilot, lambda: app.current_mode == "sessions", what="the Sessions screen")
         assert app.robot_busy, "navigating away must not stop the robot worker"
         hold.clear()
         await wait_until(pilot, lambda: len(app.records) >= 3, what="trials while on the Sessions screen")
         ex.hold_from = ex.calls + 1
         hold.set()  # hold a coming trial in motion while we look at the Learning screen
         app.switch_mode("learning")
-        await pilot.pause()
-        status = text_of(app.screen.query_one("#learning-status", Static))
-        assert "phase" in status and "last coverage" in status
+        await wait_until(pilot, lambda: has_words(app, "#learning-status", "phase", "last coverage"),
+                         what="the Learning screen's status")
         grid = app.screen.query_one("#arm-grid", ArmGrid)
-        assert grid.row_count == 4 and sorted(grid.layout_shown.positions) == list(range(16))
+        await wait_until(pilot, lambda: grid.row_count == 4, what="the grid")
+        assert sorted(grid.layout_shown.positions) == list(range(16))
         await pilot.press("g")  # the table shows them too
         arms = app.screen.query_one("#arm-table", ArmTable)
-        assert len(arms.rows_shown) == 16 and arms.row_count == 16
+        await wait_until(pilot, lambda: len(arms.rows_shown) == 16 and arms.row_count == 16, what="the table")
         hold.clear()
         await wait_until(pilot, lambda: app.dashboard.finished, what="the session to finish")
-        await pilot.pause()
-        assert app.current_mode == "review"
-        summary = text_of(app.screen.query_one("#review-summary", Static))
-        assert "finished" in summary and "execution" in summary
+        await wait_until(pilot, lambda: app.current_mode == "review", what="the Review screen")
+        await wait_until(pilot, lambda: has_words(app, "#review-summary", "finished", "execution"),
+                         what="the review's summary")
     n = len(app.records)
     assert events.count("TrialStarted") == events.count("TrialFinished") == n
     assert events.count("PhaseChanged") == 4  # mab -> cem -> model -> execution -> done
@@ -116,7 +122,7 @@ async def test_stop_key_halts_motion_even_from_a_text_field(tmp_path):
     hold.set()
     app, ex, _ = make_app(tmp_path, ScriptedExecutor(hold=hold, hold_from=2), overrides=LONG)
     async with app.run_test(size=SIZE) as pilot:
-        await drive_new_session(pilot, "towel-test")
+        await start_session(pilot, "towel-test")
         await wait_until(pilot, ex.moving.is_set, what="a trial in motion")
         app.push_screen(CorrectCoverageModal(None))  # an Input has the focus now
         await wait_until(pilot, lambda: showing(app, CorrectCoverageModal) and isinstance(app.focused, Input),
@@ -132,7 +138,9 @@ async def test_stop_key_halts_motion_even_from_a_text_field(tmp_path):
         n = len(app.records)
         hold.clear()
         await pilot.press("escape")  # close the modal
+        await wait_until(pilot, lambda: not showing(app, CorrectCoverageModal), what="the modal to close")
         app.switch_mode("learning")
+        await wait_until(pilot, lambda: showing(app, "LearningScreen"), what="the Learning screen")
         await pilot.press("p")  # resume: the stopped action is redone, the session goes on
         await wait_until(pilot, lambda: len(app.records) > n + 1, what="trials after resuming")
         assert app.records[n].params == last.params
@@ -153,15 +161,15 @@ async def test_protective_stop_opens_guided_recovery_and_resumes(tmp_path):
     app, _, _ = make_app(tmp_path, ScriptedExecutor(failures={2: FailureCode.PROTECTIVE_STOP}),
                          recover=recover)
     async with app.run_test(size=SIZE) as pilot:
-        await drive_new_session(pilot, "towel-test")
+        await start_session(pilot, "towel-test")
         await wait_until(pilot, lambda: showing(app, ProtectiveStopModal), what="the modal")
         assert not app.robot_busy and len(app.records) == 3
         modal = app.screen
         assert modal.query_one("#resume", Button).disabled  # no resuming before recovery
         await press_button(pilot, "#recover")
         await wait_until(pilot, lambda: recovered == [1], what="the recovery to start")
-        await pilot.press("escape")  # while the recovery runs, the dialog stays
-        await pilot.pause()
+        await pilot.press("escape")  # while the recovery runs, the dialog stays and says why
+        await wait_until(pilot, lambda: notified(app, "Recover is running"), what="the refusal to close")
         assert app.screen is modal and modal.recovering and modal.query_one("#keep", Button).disabled
         unlocked.set()
         await wait_until(pilot, lambda: not modal.query_one("#resume", Button).disabled, what="recovery")
@@ -185,7 +193,7 @@ async def test_losing_the_camera_or_the_robot_says_so_and_leaves_the_session_res
         app, _, _ = make_app(tmp_path, ScriptedExecutor(failures={1: FailureCode.CONNECTION_LOST}))
         title = "Robot lost"
     async with app.run_test(size=SIZE) as pilot:
-        await drive_new_session(pilot, "towel-test")
+        await start_session(pilot, "towel-test")
         await wait_until(pilot, lambda: showing(app, ErrorModal), what=f"the {lost}-lost message")
         await wait_until(pilot, lambda: bool(app.screen.query("#error-title")))
         assert title in text_of(app.screen.query_one("#error-title", Label))
@@ -202,33 +210,34 @@ async def test_mark_invalid_and_correct_coverage_reach_the_database(tmp_path):
     hold.set()
     app, ex, _ = make_app(tmp_path, ScriptedExecutor(hold=hold, hold_from=2), overrides=LONG)
     async with app.run_test(size=SIZE) as pilot:
-        await drive_new_session(pilot, "towel-test")
+        await start_session(pilot, "towel-test")
         await wait_until(pilot, ex.moving.is_set, what="the third trial in motion")
         await pilot.press("p")  # pause between trials: the one in motion finishes first
         hold.clear()
         await wait_until(pilot, lambda: not app.robot_busy, what="the pause")
         assert len(app.records) == 3 and app.dashboard.state == "paused"
         await pilot.press("c")
-        assert isinstance(app.screen, CorrectCoverageModal)
+        await wait_until(pilot, lambda: showing(app, CorrectCoverageModal), what="the correction dialog")
         app.screen.query_one("#coverage", Input).value = "150.5"
         await press_button(pilot, "#save")
-        assert "outside" in text_of(app.screen.query_one("#correct-error", Label))
+        error = app.screen.query_one("#correct-error", Label)
+        await wait_until(pilot, lambda: "outside" in text_of(error), what="the range error")
         app.screen.query_one("#coverage", Input).value = "71.5"
         note = app.screen.query_one("#note", Input)
         note.value = "sleeve folded under, mask missed it"
         note.focus()
         await pilot.press("enter")
-        await pilot.pause()
+        await wait_until(pilot, lambda: app.records[-1].coverage == pytest.approx(0.715) and not showing(
+            app, CorrectCoverageModal), what="the corrected coverage")
         corrected = app.records[-1]
-        assert corrected.coverage == pytest.approx(0.715)
         await pilot.press("i")
-        assert isinstance(app.screen, ReasonModal)
+        await wait_until(pilot, lambda: showing(app, ReasonModal), what="the reason dialog")
         app.screen.query_one("#reason", Input).value = "garment slipped in the gripper"
         await pilot.press("enter")
-        await pilot.pause()
-        assert app.records[-1].invalid
+        await wait_until(pilot, lambda: app.records[-1].invalid and not showing(app, ReasonModal),
+                         what="the trial marked invalid")
         await pilot.press("a")  # abort: asks first, then closes the session for good
-        assert isinstance(app.screen, ConfirmModal)
+        await wait_until(pilot, lambda: showing(app, ConfirmModal), what="the abort question")
         await press_button(pilot, "#yes")
         await wait_until(pilot, lambda: app.current_mode == "review", what="the aborted session's review")
         assert "aborted" in text_of(app.screen.query_one("#review-summary", Static))
@@ -245,14 +254,15 @@ async def test_a_session_open_elsewhere_is_refused_with_the_holder_named(tmp_pat
     hold.set()
     app, ex, _ = make_app(tmp_path, ScriptedExecutor(hold=hold, hold_from=1), overrides=LONG)
     async with app.run_test(size=SIZE) as pilot:  # a first console runs one trial, then is stopped
-        await drive_new_session(pilot, "towel-test")
+        await start_session(pilot, "towel-test")
         await wait_until(pilot, ex.moving.is_set, what="the second trial in motion")
         await pilot.press("ctrl+x")
         await wait_until(pilot, lambda: not app.robot_busy, what="the stop")
     with Store(tmp_path / "console.sqlite") as store, store.open_log(1):  # another writer has it now
         second, _, _ = make_app(tmp_path)
         async with second.run_test(size=SIZE) as pilot:
-            await pilot.pause()
+            await wait_until(pilot, lambda: showing(second, "SessionsScreen")
+                             and second.screen.query_one("#sessions-table").row_count == 1, what="session 1")
             await pilot.press("enter")
             await wait_until(pilot, lambda: bool(second.screen.query("#error-body")), what="the refusal")
             body = text_of(second.screen.query_one("#error-body", Static))
@@ -283,10 +293,10 @@ async def test_garment_form_names_the_bad_field(tmp_path):
         assert screen.query_one("#grasp", Select).value == "back_collar"
         assert screen.query_one("#role-test", RadioButton).value
         screen.query_one("#category", Select).value = "jeans"
-        await pilot.pause()
         await refused("category")
         screen.query_one("#name", Input).value = "towel-test"
-        await pilot.pause()
+        await wait_until(pilot, lambda: screen.query_one("#category", Select).value == "towel",
+                         what="towel-test's category from the library")
         screen.query_one("#max-trials", Input).value = "0"
         await refused("MAB trials")
 
@@ -371,7 +381,7 @@ async def test_exit_while_the_arm_halts_keeps_the_event_loop_running_and_closes_
     ex = SlowToHalt(hold, asyncio.get_running_loop())
     app, _, _ = make_app(tmp_path, ex, overrides=LONG)
     async with app.run_test(size=SIZE) as pilot:
-        await drive_new_session(pilot, "towel-test")
+        await start_session(pilot, "towel-test")
         await wait_until(pilot, ex.moving.is_set, what="the second trial in motion")
         app.exit()  # the stop request comes from the App's shutdown
     assert ex.stop_requests >= 1 and ex.halted.is_set()
@@ -402,16 +412,20 @@ async def test_each_safety_confirmation_has_its_own_key_wherever_the_focus_is(tm
             return tuple(screen.query_one(f"#{c}", Checkbox).value
                          for c in ("check-clear", "check-grasp", "check-speed"))
 
+        start = screen.query_one("#start", Button)
         await pilot.press("1", "3")
-        assert ticked() == (True, False, True)
-        assert screen.query_one("#start", Button).disabled
+        await wait_until(pilot, lambda: ticked() == (True, False, True), what="boxes 1 and 3 ticked")
+        assert start.disabled
         await pilot.press("ctrl+g")
-        assert "not confirmed: Grasp set" in text_of(screen.query_one("#safety-error", Label))
+        error = screen.query_one("#safety-error", Label)
+        await wait_until(pilot, lambda: "not confirmed: Grasp set" in text_of(error), what="the refusal")
         assert app.controller.session is None and ex.calls == 0  # nothing moved
         await pilot.press("2")
-        assert not screen.query_one("#start", Button).disabled
+        await wait_until(pilot, lambda: ticked() == (True, True, True), what="box 2 ticked")
+        assert not start.disabled
         await pilot.press("3")  # a key unticks what it ticked
-        assert ticked() == (True, True, False) and screen.query_one("#start", Button).disabled
+        await wait_until(pilot, lambda: ticked() == (True, True, False), what="box 3 unticked")
+        assert start.disabled
         await pilot.press("3", "ctrl+g")
         await wait_until(pilot, lambda: app.controller.session is not None, what="the session")
 
@@ -425,7 +439,7 @@ async def test_at_80x24_learning_shows_every_arm_and_the_last_trials_picture(tmp
     app, ex, _ = make_app(tmp_path, ScriptedExecutor(hold=hold, hold_from=3),
                           sensor=ScriptedSensor(frame_hw=(90, 160)), overrides=LONG)
     async with app.run_test(size=(80, 24)) as pilot:
-        await drive_new_session(pilot, "towel-test")
+        await start_session(pilot, "towel-test")
         await wait_until(pilot, lambda: ex.moving.is_set() and len(app.records) == 3, what="trial 3 moving")
         screen = app.screen
         grid = screen.query_one("#arm-grid", ArmGrid)
@@ -442,16 +456,18 @@ async def test_at_80x24_learning_shows_every_arm_and_the_last_trials_picture(tmp
         assert f"coverage {last.coverage:.1%}" in text_of(caption)
         image = screen.query_one("#last-frame", HalfBlockImage)
         assert image.has_frame and image.region.bottom <= 24 and image.size.height >= 3
+        arms = screen.query_one("#arms")
         await pilot.press("g")  # today's table, then back
-        assert screen.query_one("#arms").current == "arm-table"
+        await wait_until(pilot, lambda: arms.current == "arm-table", what="the table")
         table = screen.query_one("#arm-table", ArmTable)
         assert [r.index for r in table.rows_shown] == list(range(16))
         await pilot.press("g")
-        assert screen.query_one("#arms").current == "arm-grid"
+        await wait_until(pilot, lambda: arms.current == "arm-grid", what="the grid again")
         await pilot.press("p")
         hold.clear()
         await wait_until(pilot, lambda: not app.robot_busy, what="the pause")
         await pilot.press("i")
+        await wait_until(pilot, lambda: showing(app, ReasonModal), what="the reason dialog")
         app.screen.query_one("#reason", Input).value = "garment slipped"
         await pilot.press("enter")
         await wait_until(pilot, lambda: "INVALID: garment slipped" in text_of(caption), what="the caption")
@@ -464,7 +480,7 @@ async def test_review_pages_through_every_trials_frame_and_mask(tmp_path):
     app, _, _ = make_app(tmp_path, ScriptedExecutor(failures={1: FailureCode.UNREACHABLE}),
                          sensor=ScriptedSensor(frame_hw=(90, 160)))
     async with app.run_test(size=(80, 24)) as pilot:
-        await drive_new_session(pilot, "towel-test")
+        await start_session(pilot, "towel-test")
         await wait_until(pilot, lambda: app.dashboard.state == "paused", what="the pause after the failure")
         await pilot.press("p")
         await wait_until(pilot, lambda: app.current_mode == "review", 60, "the review")
@@ -483,12 +499,13 @@ async def test_review_pages_through_every_trials_frame_and_mask(tmp_path):
         details = screen.query_one("#review-settings", Static)
         await wait_until(pilot, lambda: details.region.height > 0, what="the details")
         assert "best action: v23_max=" in text_of(details) and "settings: protocol" in text_of(details)
+        views = screen.query_one("#review-views")
         await pilot.press("d")
-        assert screen.query_one("#review-views").current == "review-overview"
+        await wait_until(pilot, lambda: views.current == "review-overview", what="the overview again")
         caption = screen.query_one("#trial-caption", Label)
         image = screen.query_one("#trial-frame", HalfBlockImage)
         await pilot.press("f")
-        assert screen.query_one("#review-views").current == "review-trials"
+        await wait_until(pilot, lambda: views.current == "review-trials", what="the trials' pictures")
         records = sorted(app.records, key=lambda r: r.idx)
         await wait_until(pilot, lambda: text_of(caption).startswith("trial 0 ·"), what="trial 0's picture")
         assert f"coverage {records[0].coverage:.1%}" in text_of(caption) and image.has_frame
@@ -505,7 +522,7 @@ async def test_review_pages_through_every_trials_frame_and_mask(tmp_path):
         await wait_until(pilot, lambda: text_of(caption).startswith(f"trial {records[-2].idx} ·"),
                          what="the one before")
         await pilot.press("f")
-        assert screen.query_one("#review-views").current == "review-overview"
+        await wait_until(pilot, lambda: views.current == "review-overview", what="the overview")
 
 
 async def _to_camera(pilot, app) -> None:
@@ -536,20 +553,25 @@ async def test_table_polygon_corners_by_keys_are_stored_with_the_calibration(tmp
         await _to_camera(pilot, app)
         bench = app.controller.calibration
         assert bench.region_method == "rectangle" and bench.region.kind == "rectangle"  # whole frame
+        editor = app.screen.query_one("#region-polygon")
         await pilot.press("ctrl+o")
-        assert bench.region_method == "polygon" and app.screen.query_one("#region-polygon").has_focus
+        await wait_until(pilot, lambda: bench.region_method == "polygon" and editor.has_focus,
+                         what="the polygon editor")
         await pilot.press("right_square_bracket", "left", "left", "down", "shift+down")  # corner 2 (TR)
-        assert bench.region.polygon_px.tolist() == [[0, 0], [156, 3], [160, 120], [0, 120]]  # 2 px steps
-        assert bench.region.kind == "polygon"
+        await wait_until(pilot, lambda: bench.region.kind == "polygon" and bench.region.polygon_px.tolist()
+                         == [[0, 0], [156, 3], [160, 120], [0, 120]], what="corner 2 moved by 2 px steps")
         await pilot.press("plus")  # halfway along the edge after corner 2
+        await wait_until(pilot, lambda: len(bench.region.polygon_px) == 5, what="a fifth corner")
         assert bench.region.polygon_px[2].tolist() == [158.0, 61.5] and bench.corner == 2
         await pilot.press("left", "left", "left")
-        assert "corner 3 of 5 at (152, 62)" in text_of(app.screen.query_one("#region-polygon"))
+        await wait_until(pilot, lambda: "corner 3 of 5 at (152, 62)" in text_of(editor), what="corner 3")
         await pilot.press("minus", "minus")
-        assert len(bench.region.polygon_px) == 3
+        await wait_until(pilot, lambda: len(bench.region.polygon_px) == 3, what="two corners removed")
         await pilot.press("minus")  # three corners at least
-        assert "at least 3 corners" in text_of(app.screen.query_one("#camera-warning", Label))
+        warning = app.screen.query_one("#camera-warning", Label)
+        await wait_until(pilot, lambda: "at least 3 corners" in text_of(warning), what="the refusal")
         await pilot.press("plus")
+        await wait_until(pilot, lambda: len(bench.region.polygon_px) == 4, what="a fourth corner")
         shown = bench.region.polygon_px.copy()
         await _calibrate_and_start(pilot, app)
     with Store(tmp_path / "console.sqlite") as store:
@@ -573,12 +595,13 @@ async def test_aruco_markers_are_found_in_the_live_frame_and_become_the_region(t
         await _to_camera(pilot, app)
         bench = app.controller.calibration
         await pilot.press("ctrl+l")  # ^L goes to the ArUco method first
-        assert bench.region_method == "aruco" and bench.region.kind == "rectangle"  # not taken yet
+        await wait_until(pilot, lambda: bench.region_method == "aruco", what="the ArUco method")
+        assert bench.region.kind == "rectangle"  # not taken yet
         status = app.screen.query_one("#region-aruco", Label)
         await wait_until(pilot, lambda: "bottom-left #3 found" in text_of(status), what="the markers")
         assert "MISSING" not in text_of(status) and "^L: use them" in text_of(status)
         await pilot.press("ctrl+l")
-        assert bench.region.kind == "aruco"
+        await wait_until(pilot, lambda: bench.region.kind == "aruco", what="the markers taken as the region")
         assert np.abs(bench.region.polygon_px - np.array(truth)).max() < 1.0
         await _calibrate_and_start(pilot, app)
     with Store(tmp_path / "console.sqlite") as store:
@@ -594,7 +617,8 @@ async def test_garment_screen_picks_the_protocol_from_the_role_and_lets_the_oper
         await wait_until(pilot, lambda: showing(app, "GarmentScreen"), what="Garment")
         screen = app.screen
         screen.query_one("#name", Input).value = "tshirt-train-1"
-        await pilot.pause()
+        await wait_until(pilot, lambda: screen.query_one("#category", Select).value == "tshirt",
+                         what="the library's category for the typed name")
         assert screen.query_one("#protocol", Select).value == "train"
         assert "from the garment's role" in text_of(screen.query_one("#protocol-text", Static))
         assert screen.query_one("#algorithm", Select).disabled
@@ -604,8 +628,8 @@ async def test_garment_screen_picks_the_protocol_from_the_role_and_lets_the_oper
         chosen = app.controller.settings
         assert (chosen.protocol, chosen.execution_rule) == ("train", "none")
         screen.query_one("#protocol", Select).value = "test"  # the operator chooses otherwise
-        await pilot.pause()
-        assert "chosen" in text_of(screen.query_one("#protocol-text", Static))
+        protocol_text = screen.query_one("#protocol-text", Static)
+        await wait_until(pilot, lambda: "chosen" in text_of(protocol_text), what="the chosen protocol")
         assert not screen.query_one("#algorithm", Select).disabled
         screen.query_one("#cem-samples", Input).value = "x"
         await pilot.press("ctrl+n")
@@ -624,7 +648,7 @@ async def test_garment_screen_picks_the_protocol_from_the_role_and_lets_the_oper
 async def test_review_shows_the_settings_and_runs_the_table_1_evaluation(tmp_path):
     app, _, _ = make_app(tmp_path)
     async with app.run_test(size=SIZE) as pilot:
-        await drive_new_session(pilot, "towel-test")
+        await start_session(pilot, "towel-test")
         await wait_until(pilot, lambda: app.dashboard.finished and app.current_mode == "review", 60, "review")
         screen = app.screen
         assert "protocol test" in text_of(screen.query_one("#review-settings", Static))

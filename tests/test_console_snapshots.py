@@ -16,13 +16,14 @@ from console.app import create_app
 from console.testing import (
     ScriptedExecutor,
     ScriptedSensor,
-    drive_new_session,
     scripted_backend_factory,
     showing,
+    start_session,
     through_grasp_to_safety,
     wait_until,
 )
 from core.protocols import FailureCode
+from core.vocabulary import DEFAULT_GRASP
 
 SIZES = pytest.mark.parametrize("size", [(100, 30), (80, 24)], ids=["100x30", "80x24"])
 SMALL = {"stop": {"max_trials": 6, "ei_threshold": 0.3}, "cem": {"iterations": 1}, "cem_repeats": 1,
@@ -57,7 +58,8 @@ def test_garment_screen(snap_compare, fresh_app):
         await wait_until(pilot, lambda: type(pilot.app.screen).__name__ == "GarmentScreen")
         pilot.app.screen.query_one("#name", Input).value = "tshirt-test"
         pilot.app.screen.query_one("#category").value = "tshirt"
-        await pilot.pause()
+        grasp = pilot.app.screen.query_one("#grasp")
+        await wait_until(pilot, lambda: grasp.value == DEFAULT_GRASP["tshirt"], what="the t-shirt's grasp")
 
     assert snap_compare(fresh_app(), terminal_size=(100, 30), run_before=fill)
 
@@ -67,6 +69,7 @@ def test_safety_screen(snap_compare, fresh_app, size):
     async def to_safety(pilot):
         app = pilot.app
         await pilot.press("n")
+        await wait_until(pilot, lambda: showing(app, "GarmentScreen"), what="the Garment screen")
         app.screen.query_one("#name", Input).value = "towel-test"
         await pilot.press("ctrl+n")
         await wait_until(pilot, lambda: showing(app, "CameraScreen"))
@@ -74,8 +77,10 @@ def test_safety_screen(snap_compare, fresh_app, size):
         await wait_until(pilot, lambda: app.controller.calibration.problem() == "")
         await through_grasp_to_safety(pilot)
         await pilot.press("1")
-        app.screen.query_one("#check-grasp", Checkbox).focus()
-        await pilot.pause()
+        await wait_until(pilot, lambda: app.screen.query_one("#check-clear", Checkbox).value, what="box 1")
+        box = app.screen.query_one("#check-grasp", Checkbox)
+        box.focus()
+        await wait_until(pilot, lambda: box.has_focus, what="box 2's focus")
 
     assert snap_compare(fresh_app(), terminal_size=size, run_before=to_safety)
 
@@ -87,7 +92,7 @@ def test_learning_screen_mid_session(snap_compare, fresh_app, size):
     executor = ScriptedExecutor(hold=hold, hold_from=4)
 
     async def learn(pilot):
-        await drive_new_session(pilot, "towel-test")
+        await start_session(pilot, "towel-test")
         await wait_until(pilot, lambda: executor.moving.is_set() and len(pilot.app.records) == 4)
         caption = pilot.app.screen.query_one("#last-caption", Label)
         await wait_until(pilot, lambda: str(caption.render()).startswith("trial 3 "), what="its picture")
@@ -102,7 +107,7 @@ def test_learning_screen_mid_session(snap_compare, fresh_app, size):
 @SIZES
 def test_review_screen_after_execution(snap_compare, fresh_app, size):
     async def finish(pilot):
-        await drive_new_session(pilot, "towel-test")
+        await start_session(pilot, "towel-test")
         await wait_until(pilot, lambda: pilot.app.dashboard.finished and pilot.app.current_mode == "review")
         await pilot.pause()
 
@@ -113,7 +118,7 @@ def test_protective_stop_modal(snap_compare, fresh_app):
     executor = ScriptedExecutor(failures={1: FailureCode.PROTECTIVE_STOP})
 
     async def stop(pilot):
-        await drive_new_session(pilot, "towel-test")
+        await start_session(pilot, "towel-test")
         await wait_until(pilot, lambda: bool(pilot.app.screen.query("#recover")))
         await pilot.pause()
 

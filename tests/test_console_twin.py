@@ -41,20 +41,22 @@ async def test_twin_flow_new_session_to_review_and_export(tmp_path):
         mab = [r for r in app.records if r.phase.value == "mab"]
         assert 1 <= len(mab) <= 4 and all(r.status is TrialStatus.DONE for r in mab)
         await wait_until(pilot, lambda: app.dashboard.finished, 60, "the session to finish")
-        await pilot.pause()
-        assert app.current_mode == "review"
+        await wait_until(pilot, lambda: app.current_mode == "review", what="the Review screen")
         app.switch_mode("execution")
-        await pilot.pause()
         flings = [r for r in app.records if r.phase.value == "execution"]
-        assert app.screen.query_one("#execution-table").row_count == len(flings) >= 1
+        await wait_until(pilot, lambda: showing(app, "ExecutionScreen")
+                         and app.screen.query_one("#execution-table").row_count == len(flings) >= 1,
+                         what="the Execution screen's flings")
         assert "zscore" in str(app.screen.query_one("#execution-status", Static).render())
         assert app.screen.query_one("#best-action").row_count == 7  # the 7 fling parameters
         app.switch_mode("review")
-        await pilot.pause()
+        await wait_until(pilot, lambda: showing(app, "ReviewScreen"), what="the Review screen")
         summary = str(app.screen.query_one("#review-summary", Static).render())
         details = str(app.screen.query_one("#review-settings", Static).render())
         assert "finished" in summary and "best action: v23_max=" in details
         await pilot.press("g")  # the arms as a table
+        view = app.screen.query_one("#review-arms-view")
+        await wait_until(pilot, lambda: view.current == "review-arms", what="the arms' table")
         arms = app.screen.query_one("#review-arms", ArmTable).rows_shown
         assert sum(a.n for a in arms) == len(mab)  # every MAB trial is in the posterior
         await pilot.press("x")
@@ -68,6 +70,7 @@ async def test_twin_flow_new_session_to_review_and_export(tmp_path):
         assert row[2] == "finished" and row[3] == f"{len(app.records)}/{len(app.records)} counted"
         app.switch_mode("learning")  # leave, then open it again from the list
         app.switch_mode("sessions")
+        await wait_until(pilot, lambda: showing(app, "SessionsScreen"), what="the Sessions screen again")
         await pilot.press("enter")
         await wait_until(pilot, lambda: app.current_mode == "review" and app.controller.session.read_only,
                          what="review")
@@ -140,7 +143,8 @@ async def test_resume_an_interrupted_session_from_the_sessions_screen(tmp_path):
     assert len(running) == 1
     app = create_app(db=str(db), config_overrides=SHORT, twin_overrides=TWIN)
     async with app.run_test(size=SIZE) as pilot:
-        await pilot.pause()
+        await wait_until(pilot, lambda: app.screen.query_one("#sessions-table").row_count == 1,
+                         what="the sessions' list")
         table = app.screen.query_one("#sessions-table")
         row = [str(c) for c in table.get_row_at(0)]
         assert row[1] == "towel-test" and row[2] == "interrupted"

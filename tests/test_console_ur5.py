@@ -66,8 +66,8 @@ async def console_on_the_safety_screen(tmp_path, emu: EmulatorProcess):
         assert not screen.query("#library")  # a real robot: no twin library
         screen.query_one("#name", Input).value = "red-tshirt-7"
         screen.query_one("#category", Select).value = "tshirt"
-        await pilot.pause()
-        assert screen.query_one("#grasp", Select).value == "back_collar"
+        await wait_until(pilot, lambda: screen.query_one("#grasp", Select).value == "back_collar",
+                         what="the t-shirt's default grasp point")
         await pilot.press("ctrl+n")
         await wait_until(pilot, lambda: showing(app, "CameraScreen"), what="Camera & HSV")
         await pilot.press("ctrl+t")  # the replayed frame shows the garment laid flat
