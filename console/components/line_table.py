@@ -67,6 +67,7 @@ class LineTable(ScrollView, can_focus=True):
         self._base_style = Style()
         self._table_styles: dict[bool, dict[str, Style]] = {}  # by focus: the cursor's colours differ
         self._cell_segments: dict[tuple, list[Segment]] = {}  # a cell line's (text, spans, style) -> segments
+        self._widest: tuple[tuple[Cell, ...], list[int]] = ((), [])  # the header, its columns' widest yet
 
     # -- content ----------------------------------------------------------------------------------
     @property
@@ -175,6 +176,12 @@ class LineTable(ScrollView, can_focus=True):
                     lines += parts + [Text("")] * (self._row_height - len(parts))
                 columns.append(lines)
             widths = [max(t.cell_len for t in col) + 2 for col in columns]
+            # Under one header a column never narrows: a trial's numbers gain or lose a digit now and
+            # then (n 9 -> 10, std 10.2 -> 9.8), and each change of the table's width laid the whole
+            # screen out again (10-50 ms of the event loop, in the way of the operator's keys).
+            if self._widest[0] == self._header:
+                widths = [max(w, old) for w, old in zip(widths, self._widest[1], strict=True)]
+            self._widest = (self._header, widths)
             # A cell line renders once while it stays the same: a trial changes a few of the grid's
             # numbers, not its labels and headers.
             done, cache = self._cell_segments, {}
