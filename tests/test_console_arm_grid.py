@@ -57,3 +57,29 @@ async def test_all_16_arms_show_their_numbers_at_80x24():
         await pilot.pause()
         assert grid.row_count == 0 and grid.cell_text(0) == ""
 
+
+
+@sync
+async def test_the_grid_never_narrows_as_its_numbers_lose_digits():
+    space = ParamSpace()
+
+    def rows(n: int, std: float) -> list[ArmRow]:
+        return [ArmRow(a.index, a.label(space), n, 0.5, std, 0.01) for a in space.arms()]
+
+    class Host(App):
+        def compose(self):
+            yield ArmGrid(id="grid")
+
+    app = Host()
+    async with app.run_test(size=(80, 24)) as pilot:
+        grid = app.query_one(ArmGrid)
+        layout = grid_layout(space)
+        grid.set_arms(layout, rows(12, 0.15), best=0, threshold=0.015)  # "50.0±15.0 n12"
+        await pilot.pause()
+        wide = grid.virtual_size.width
+        grid.set_arms(layout, rows(12, 0.05), best=0, threshold=0.015)  # "50.0±5.0 n12": a digit less
+        await pilot.pause()
+        assert grid.virtual_size.width == wide and "±5.0 n12" in grid.cell_text(3)
+        grid.set_arms(layout, rows(123, 0.15), best=0, threshold=0.015)  # a digit more: wider
+        await pilot.pause()
+        assert grid.virtual_size.width > wide

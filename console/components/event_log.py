@@ -13,11 +13,14 @@ from collections import deque
 from typing import ClassVar
 
 from rich.segment import Segment
+from rich.style import Style
 from rich.text import Text
 from textual import events
 from textual.binding import Binding, BindingType
 from textual.strip import Strip
 from textual.widget import Widget
+
+from console.components.strips import fit
 
 
 class EventLogView(Widget, can_focus=True):
@@ -42,6 +45,7 @@ class EventLogView(Widget, can_focus=True):
         super().__init__(id=id, classes=classes)
         self._lines: deque[list[Segment]] = deque(maxlen=max_lines)  # rendered once, without the box's style
         self._back = 0  # how many of the newest lines are below the view (0: it shows the newest)
+        self._styles: dict[bool, tuple[Style, Style]] = {}  # by focus: the box's style and the note's
 
     @property
     def lines(self) -> list[str]:
@@ -80,15 +84,23 @@ class EventLogView(Widget, can_focus=True):
         event.stop()
         self.action_back(-1)
 
+    def notify_style_update(self) -> None:
+        super().notify_style_update()
+        self._styles.clear()
+
     def render_line(self, y: int) -> Strip:
         width, height = self.size
-        base = self.rich_style
+        # the styles are looked up once per focus, not per line (each walks the CSS: 40 us)
+        styles = self._styles.get(self.has_focus)
+        if styles is None:
+            styles = self._styles[self.has_focus] = (self.rich_style,
+                                                     self.get_component_rich_style("event-log--newer"))
+        base, note = styles
         if self._back and y == height - 1:  # where the newest line would be: say what is below
-            note = self.get_component_rich_style("event-log--newer")
             text = f" ↓ {self._back} newer line{'s' * (self._back != 1)} (End)"
-            return Strip([Segment(text, base + note)]).crop_extend(0, width, base)
+            return fit(Strip([Segment(text, base + note)]), 0, width, base)
         top = max(0, len(self._lines) - height - self._back)
         i = top + y
         if i >= len(self._lines) - self._back:
             return Strip.blank(width, base)
-        return Strip(Segment.apply_style(self._lines[i], base)).crop_extend(0, width, base)
+        return fit(Strip(Segment.apply_style(self._lines[i], base)), 0, width, base)

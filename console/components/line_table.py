@@ -24,6 +24,8 @@ from textual.reactive import reactive
 from textual.scroll_view import ScrollView
 from textual.strip import Strip
 
+from console.components.strips import fit
+
 Cell = Text | str
 
 
@@ -254,4 +256,4 @@ class LineTable(ScrollView, can_focus=True):
             else:
                 strip = body[i]
         x = int(self.scroll_x)
-        return strip.crop_extend(x, x + width, self._base_style)
+        return fit(strip, x, x + width, self._base_style)

@@ -10,9 +10,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from rich.segment import Segment
+from rich.style import Style
 from rich.text import Text
 from textual.strip import Strip
 from textual.widget import Widget
+
+from console.components.strips import fit
 
 _EIGHTHS = " ▁▂▃▄▅▆▇█"
 PHASE_STYLE = {"mab": "cyan", "cem": "magenta", "baseline": "cyan", "execution": "green", "done": "green"}
@@ -86,6 +89,7 @@ class CoveragePlot(Widget):
         self._points: tuple[PlotPoint, ...] = ()
         self._strips: list[Strip] = []
         self._strips_key: tuple = ()
+        self._base: Style | None = None  # the widget's style, looked up once (it walks the CSS: 40 us)
 
     @property
     def points(self) -> list[PlotPoint]:
@@ -99,11 +103,13 @@ class CoveragePlot(Widget):
 
     def notify_style_update(self) -> None:
         super().notify_style_update()
-        self._strips_key = ()
+        self._strips_key, self._base = (), None
 
     def render_line(self, y: int) -> Strip:
         width, height = self.size
-        base = self.rich_style
+        if self._base is None:
+            self._base = self.rich_style
+        base = self._base
         key = (self._points, width, height, base)
         if key != self._strips_key:
             if self._points:
@@ -115,4 +121,4 @@ class CoveragePlot(Widget):
             self._strips_key = key
         if y >= len(self._strips):
             return Strip.blank(width, base)
-        return self._strips[y].crop_extend(0, width, base)
+        return fit(self._strips[y], 0, width, base)
