@@ -52,6 +52,7 @@ def when(condition, action) -> threading.Thread:
     return thread
 
 
+@pytest.mark.slow
 @sync
 async def test_ur5_grasp_setup_learn_lose_the_grasp_regrasp_and_resume(tmp_path):
     camera = replay_folder(tmp_path / "camera")

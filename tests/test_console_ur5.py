@@ -87,6 +87,7 @@ def resting_emulator() -> EmulatorProcess:
     return EmulatorProcess(q0_rad=tuple(q_up.tolist()))
 
 
+@pytest.mark.slow
 @sync
 async def test_protective_stop_modal_recovers_through_the_driver(tmp_path):
     with resting_emulator() as emu:

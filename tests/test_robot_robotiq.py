@@ -131,6 +131,7 @@ def test_the_emulated_urcap_refuses_what_it_does_not_know():
         RobotiqConfig(force=300)
 
 
+@pytest.mark.slow
 def test_the_executor_verifies_the_grasp_around_a_ur_rtde_cycle():
     """Held: the cycle runs; the garment lost during the fling: GARMENT_DROPPED after it; open jaws:
     GRASP_LOST and nothing reaches the controller; a fault or a refused socket: GRIPPER_FAILED."""

@@ -17,6 +17,8 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from core.protocols import TrialStatus
 from sessions.store import Store
 
@@ -71,6 +73,7 @@ def _sequence(db: Path) -> list[tuple]:
     return [(r.phase, r.arm, r.params, r.coverage) for r in records if r.status is TrialStatus.DONE]
 
 
+@pytest.mark.slow
 def test_sigkilled_and_resumed_twin_session_gives_the_uninterrupted_sequence(tmp_path):
     # The uninterrupted session runs beside the killed one (two processes, independent databases).
     ref_db = tmp_path / "reference.sqlite"
