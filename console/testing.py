@@ -227,26 +227,44 @@ async def drive_new_session(pilot, garment: str, *, settle_s: float = 30.0) -> N
                      what="the session's screens")
 
 
-async def start_session(pilot, garment: str) -> None:
-    """Start a new session on the twin library's ``garment`` without the setup screens, for tests whose
-    subject is what happens once a session runs (each setup screen costs the event loop about a CPU
-    second to compose; ``drive_new_session`` and the setup screens' own tests go through them): the
-    garment with its library defaults and the default settings (what the Garment screen's form holds for
-    it), the auto-calibration on the backend's camera (the Camera screen's ^T), then the Safety screen's
-    start command."""
-    from console.messages import StartSession
+def _choose_and_calibrate(ctl, garment: str) -> None:
+    """The Garment and Camera steps by the controller calls their screens make: the twin library's
+    ``garment`` with its library defaults and the default settings (what the Garment screen's form holds
+    for it), then the auto-calibration on the backend's camera (the Camera screen's ^T)."""
     from console.settings import GarmentChoice, SessionSettings
 
-    app = pilot.app
-    ctl = app.controller
     spec = next(g for g in ctl.garment_library() if g.name == garment)
     choice = GarmentChoice(spec.name, spec.category, spec.role, spec.default_grasp)
     ctl.choose_garment(choice, SessionSettings())
     ctl.calibration.auto_calibrate()
     assert ctl.calibration.problem() == "", ctl.calibration.problem()
+
+
+async def start_session(pilot, garment: str) -> None:
+    """Start a new session on ``garment`` without the setup screens, for tests whose subject is what
+    happens once a session runs (each setup screen costs the event loop about a CPU second to compose;
+    ``drive_new_session`` and the setup screens' own tests go through them): the Garment and Camera
+    steps by their controller calls, then the Safety screen's start command."""
+    from console.messages import StartSession
+
+    app = pilot.app
+    _choose_and_calibrate(app.controller, garment)
     app.post_message(StartSession())
-    await wait_until(pilot, lambda: ctl.session is not None and app.current_mode != "sessions",
+    await wait_until(pilot, lambda: app.controller.session is not None and app.current_mode != "sessions",
                      what="the session's screens")
+
+
+async def open_safety_step(pilot, garment: str) -> None:
+    """The Safety check for a new session on ``garment``, shown as the Grasp step's ^N shows it, the
+    Garment and Camera steps done by their controller calls (as ``start_session``), for tests of the
+    Safety screen itself; waits for the screen and its gripper reading (``through_grasp_to_safety``)."""
+    from console.messages import ShowSetupStep
+
+    app = pilot.app
+    _choose_and_calibrate(app.controller, garment)
+    app.post_message(ShowSetupStep("safety"))
+    await wait_until(pilot, lambda: showing(app, "SafetyScreen") and app.screen.grasp_known,
+                     what="the Safety screen and its gripper reading")
 
 
 def sync(test: Callable) -> Callable:

@@ -21,18 +21,18 @@ from console.components.modals import (
     ProtectiveStopModal,
     ReasonModal,
 )
-from console.messages import LoopEnded, RunnerEvent
+from console.messages import LoopEnded, RunnerEvent, StartSession
 from console.testing import (
     ScriptedExecutor,
     ScriptedSensor,
     drive_new_session,
     notified,
+    open_safety_step,
     press_button,
     scripted_backend_factory,
     showing,
     start_session,
     sync,
-    through_grasp_to_safety,
     wait_until,
 )
 from core.protocols import FailureCode, TrialStatus
@@ -398,14 +398,7 @@ async def test_each_safety_confirmation_has_its_own_key_wherever_the_focus_is(tm
 
     app, ex, _ = make_app(tmp_path)
     async with app.run_test(size=(80, 24)) as pilot:
-        await pilot.press("n")
-        await wait_until(pilot, lambda: showing(app, "GarmentScreen"), what="the Garment screen")
-        app.screen.query_one("#name", Input).value = "towel-test"
-        await pilot.press("ctrl+n")
-        await wait_until(pilot, lambda: showing(app, "CameraScreen"), what="Camera & HSV")
-        await pilot.press("ctrl+t")
-        await wait_until(pilot, lambda: app.controller.calibration.problem() == "", what="auto-calibration")
-        await through_grasp_to_safety(pilot)
+        await open_safety_step(pilot, "towel-test")
         screen = app.screen
         screen.query_one("#back", Button).focus()  # Tab has walked past the boxes
         def ticked() -> tuple[bool, ...]:
@@ -535,10 +528,11 @@ async def _to_camera(pilot, app) -> None:
 
 
 async def _calibrate_and_start(pilot, app) -> None:
+    """Auto-calibrate on the Camera screen, then start as the Safety screen does (the Grasp and Safety
+    steps have their own tests)."""
     await pilot.press("ctrl+t")
     await wait_until(pilot, lambda: app.controller.calibration.problem() == "", what="auto-calibration")
-    await through_grasp_to_safety(pilot)
-    await pilot.press("1", "2", "3", "ctrl+g")
+    app.post_message(StartSession())
     await wait_until(pilot, lambda: app.controller.session is not None, what="the session")
 
 

@@ -16,10 +16,9 @@ from console.app import create_app
 from console.testing import (
     ScriptedExecutor,
     ScriptedSensor,
+    open_safety_step,
     scripted_backend_factory,
-    showing,
     start_session,
-    through_grasp_to_safety,
     wait_until,
 )
 from core.protocols import FailureCode
@@ -68,14 +67,7 @@ def test_garment_screen(snap_compare, fresh_app):
 def test_safety_screen(snap_compare, fresh_app, size):
     async def to_safety(pilot):
         app = pilot.app
-        await pilot.press("n")
-        await wait_until(pilot, lambda: showing(app, "GarmentScreen"), what="the Garment screen")
-        app.screen.query_one("#name", Input).value = "towel-test"
-        await pilot.press("ctrl+n")
-        await wait_until(pilot, lambda: showing(app, "CameraScreen"))
-        await pilot.press("ctrl+t")
-        await wait_until(pilot, lambda: app.controller.calibration.problem() == "")
-        await through_grasp_to_safety(pilot)
+        await open_safety_step(pilot, "towel-test")
         await pilot.press("1")
         await wait_until(pilot, lambda: app.screen.query_one("#check-clear", Checkbox).value, what="box 1")
         box = app.screen.query_one("#check-grasp", Checkbox)
