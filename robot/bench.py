@@ -12,7 +12,8 @@
     GIL-holding pure-Python loop in a thread and another process keeps a core busy, for the whole
     cycle.  The interval between consecutive servoJ commands, as the emulator received them and as the
     driver sent them, against the control period (the baseline: what a perfect loop would give), and
-    the watchdog expiries.
+    the watchdog expiries, beside the silences the emulator forgave because it had stalled itself
+    (``watchdog_pardoned``: not expiries, but shown so that nothing is forgiven unseen).
 (c') The machine's floor: a thread at the top real-time priority on the driver's core, sleeping one
     period at a time for as long as a cycle, and the host's steal time meanwhile.  On a virtual machine
     the host deschedules the virtual CPUs now and then; no thread inside can be on time then, so the
@@ -264,6 +265,8 @@ def stream_figures(rate_hz: int, in_process: bool = False, loaded: bool = False)
            "cycle_wall_s": round(wall_s, 3), "planned_s": round(checked.plan.duration_s, 3),
            "servo_sent": int(sent.size), "servo_received": int(received.size), "period_us": period * 1e6,
            "watchdog_expiries": sum(e["event"] == "watchdog_expired" for e in rec["events"]),
+           # the emulator itself could not run and the client was silent too: not counted as an expiry
+           "watchdog_pardoned": sum(e["event"] == "watchdog_pardoned" for e in rec["events"]),
            "received_interval": _intervals(received, period), "sent_interval": _intervals(sent, period)}
     if load is not None:
         out["gil_loop_iterations"] = load.loops

@@ -255,3 +255,26 @@ def test_speed_scaling_and_late_cycles_are_reported(emu):
             emu.inject("speed_scaling", value=1.5)
         with pytest.raises(EmulatorError, match="unknown fault"):
             emu.inject("meteor_strike")
+
+
+def test_a_pardoned_stall_is_recorded_only_where_the_client_was_silent_too():
+    """The emulator forgives its own stalls (a controller's cycle never stalls), but where the client
+    was silent past the watchdog as well, the record counts the pardon, so a bench can report it."""
+    from robot.emulator.controller import Controller, ControllerModel
+
+    ctrl = Controller(ControllerModel.named("e-series"))
+    ctrl.program_running, ctrl.watchdog_min_hz = True, 10.0
+    clock = [100.0]
+    ctrl.now = lambda: clock[0]
+    ctrl.watchdog_last = 99.99  # kicked 10 ms ago, then the emulator stalled 150 ms
+    clock[0] = 100.15
+    ctrl.pardon(0.15)
+    ctrl.step(ctrl.model.period_s)
+    assert [e["event"] for e in ctrl.record.events] == ["watchdog_pardoned"]
+    assert ctrl.record.events[0]["client_silent_s"] == pytest.approx(0.16)
+    assert ctrl.program_running  # forgiven: no expiry
+
+    ctrl.record.events.clear()
+    ctrl.watchdog_last = clock[0] = 200.0  # just kicked: a stall changes nothing, nothing recorded
+    ctrl.pardon(0.15)
+    assert not ctrl.record.events

@@ -269,8 +269,16 @@ class Controller:
 
     def pardon(self, stalled_s: float) -> None:
         """The emulator could not run for ``stalled_s``: its watchdog does not count that time against
-        the client (a controller's cycle never stalls, so a client is judged by what it sent)."""
-        self.watchdog_last = min(self.now(), self.watchdog_last + stalled_s)
+        the client (a controller's cycle never stalls, so a client is judged by what it sent).  Where
+        that changes the verdict (the client too was silent for longer than the watchdog allows), the
+        record says so (``watchdog_pardoned``), so that a bench or test can count what was forgiven."""
+        t = self.now()
+        silent_s = t - self.watchdog_last
+        self.watchdog_last = min(t, self.watchdog_last + stalled_s)
+        if (self.program_running and self.watchdog_min_hz is not None
+                and silent_s > 1.0 / self.watchdog_min_hz):
+            self.record.events.append({"t": t, "event": "watchdog_pardoned", "stalled_s": stalled_s,
+                                       "client_silent_s": silent_s, "min_hz": self.watchdog_min_hz})
 
     # ---- one controller period ---------------------------------------------------------------------
     def step(self, dt_s: float) -> None:
