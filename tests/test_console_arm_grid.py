@@ -31,6 +31,11 @@ def test_grids_too_wide_or_too_flat_for_a_terminal_fall_back_to_the_table():
     assert three.row_labels == ("v230", "v231", "v232") and len(three.col_labels) == 4
 
 
+class GridHost(App):
+    def compose(self):
+        yield ArmGrid(id="grid")
+
+
 @sync
 async def test_all_16_arms_show_their_numbers_at_80x24():
     space = ParamSpace()
@@ -38,11 +43,7 @@ async def test_all_16_arms_show_their_numbers_at_80x24():
     rows = [ArmRow(a.index, a.label(space), int(rng.integers(0, 9)), float(rng.uniform(0.2, 0.9)),
                    float(rng.uniform(0.01, 0.2)), float(rng.uniform(0.0, 0.2))) for a in space.arms()]
 
-    class Host(App):
-        def compose(self):
-            yield ArmGrid(id="grid")
-
-    app = Host()
+    app = GridHost()
     async with app.run_test(size=(80, 24)) as pilot:
         grid = app.query_one(ArmGrid)
         grid.set_arms(grid_layout(space), rows, best=9, threshold=0.015)
@@ -58,7 +59,6 @@ async def test_all_16_arms_show_their_numbers_at_80x24():
         assert grid.row_count == 0 and grid.cell_text(0) == ""
 
 
-
 @sync
 async def test_the_grid_never_narrows_as_its_numbers_lose_digits():
     space = ParamSpace()
@@ -66,11 +66,7 @@ async def test_the_grid_never_narrows_as_its_numbers_lose_digits():
     def rows(n: int, std: float) -> list[ArmRow]:
         return [ArmRow(a.index, a.label(space), n, 0.5, std, 0.01) for a in space.arms()]
 
-    class Host(App):
-        def compose(self):
-            yield ArmGrid(id="grid")
-
-    app = Host()
+    app = GridHost()
     async with app.run_test(size=(80, 24)) as pilot:
         grid = app.query_one(ArmGrid)
         layout = grid_layout(space)
