@@ -61,6 +61,7 @@ class CalibrationBench:
         """A different garment: what was measured for the last one no longer holds."""
         self.garment = garment
         self.calibration, self.quality, self.flat_frame, self.region = None, None, None, None
+        self.markers, self._last_frame_size = None, None  # the next frame sets the default region again
 
     # -- ranges and region ------------------------------------------------------------------------
     def hsv_ranges(self) -> dict[str, int]:
