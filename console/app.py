@@ -16,13 +16,16 @@ from __future__ import annotations
 
 import os
 
-# Textual paints a screen's changes at most TEXTUAL_FPS times a second, on a fixed grid of that period: a
-# key handled just after a frame (a trial's, while trials stream) is shown at the next grid point.  At
-# Textual's 60 that wait was up to 16.7 ms, the largest part of the key-to-repaint tail (``flinglab bench
-# console``); at 120 it is half that, and a streaming trial is still painted in as many frames (2.2).
+# Textual paints a screen's changes from a timer of period 1/TEXTUAL_FPS that it pauses when nothing is
+# dirty.  Resumed, it paints at once; but after each paint it sleeps one to two periods before it can
+# paint again (it skips to the second grid point ahead).  So a key handled just after a frame (a trial's,
+# while trials stream) waits those periods before it is shown: at Textual's 60 up to 33 ms, at 120 up
+# to 16.7 ms, the largest part of the key-to-repaint tail (``flinglab bench console``); at 1000 at most
+# 2 ms.  The rate only bounds how soon a change can follow a frame: frames are painted when something
+# changed, so a streaming trial costs as many frames as before (its changes land in one handler).
 # Textual reads the setting once, when it is first imported: this module is where the console first
 # imports it (the CLI imports this module only for the console).  An operator's own TEXTUAL_FPS wins.
-os.environ.setdefault("TEXTUAL_FPS", "120")
+os.environ.setdefault("TEXTUAL_FPS", "1000")
 
 import asyncio
 import contextlib

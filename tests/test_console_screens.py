@@ -361,7 +361,7 @@ def test_truecolor_is_set_only_when_the_terminal_says_nothing():
     assert env["COLORTERM"] == "24bit"
 
 
-def test_the_console_repaints_up_to_120_times_a_second_unless_the_operator_says_otherwise():
+def test_the_console_repaints_up_to_1000_times_a_second_unless_the_operator_says_otherwise():
     # Textual reads TEXTUAL_FPS when first imported: a fresh interpreter, as the CLI starts the console.
     code = "import console.app, textual.constants as c; print(c.MAX_FPS)"
     env = {k: v for k, v in os.environ.items() if k != "TEXTUAL_FPS"}
@@ -371,7 +371,7 @@ def test_the_console_repaints_up_to_120_times_a_second_unless_the_operator_says_
                              text=True, check=True)
         return out.stdout.strip()
 
-    assert fps() == "120"
+    assert fps() == "1000"
     assert fps(TEXTUAL_FPS="45") == "45"
 
 

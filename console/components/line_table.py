@@ -68,7 +68,8 @@ class LineTable(ScrollView, can_focus=True):
         self._cursor_lines: list[Strip] = []
         self._base_style = Style()
         self._table_styles: dict[bool, dict[str, Style]] = {}  # by focus: the cursor's colours differ
-        self._cell_segments: dict[tuple, list[Segment]] = {}  # a cell line's (text, spans, style) -> segments
+        # a cell's (text, spans, style, height) -> its lines' segments and its width
+        self._cell_segments: dict[tuple, tuple[list[list[Segment]], int]] = {}
         self._widest: tuple[tuple[Cell, ...], list[int]] = ((), [])  # the header, its columns' widest yet
 
     # -- content ----------------------------------------------------------------------------------
@@ -167,33 +168,38 @@ class LineTable(ScrollView, can_focus=True):
         column's width, and the header's height; rendered once per change of the content."""
         if self._columns is None:
             console = self.app.console
-            head = [h if isinstance(h, Text) else Text(h) for h in self._header]
-            header_h = max((len(h.split("\n")) for h in head), default=0)
-            columns = []
-            for ci, h in enumerate(head):
-                lines = [*h.split("\n")][:header_h]
-                lines += [Text("")] * (header_h - len(lines))
-                for ri in range(len(self._rows)):
-                    parts = [*self.cell(ri, ci).split("\n")][:self._row_height]
-                    lines += parts + [Text("")] * (self._row_height - len(parts))
-                columns.append(lines)
-            widths = [max(t.cell_len for t in col) + 2 for col in columns]
+            done, cache = self._cell_segments, {}
+
+            def lines(cell: Cell, height: int) -> tuple[list[list[Segment]], int]:
+                # A cell renders once while it stays the same: a trial changes a few of the grid's
+                # numbers, not its labels and headers (and most cells are one-line strings).
+                key = ((cell, height) if isinstance(cell, str)
+                       else (cell.plain, tuple(cell.spans), cell.style, height))
+                drawn = cache.get(key) or done.get(key)
+                if drawn is None:
+                    text = cell if isinstance(cell, Text) else Text(cell)
+                    parts = ([*text.split("\n")] if "\n" in text.plain else [text])[:height]
+                    parts += [Text("")] * (height - len(parts))
+                    drawn = ([list(p.render(console, end="")) for p in parts],
+                             max((p.cell_len for p in parts), default=0))
+                cache[key] = drawn
+                return drawn
+
+            header_h = max((len((h if isinstance(h, Text) else Text(h)).split("\n")) for h in self._header),
+                           default=0)
+            columns, widths = [], []
+            for ci, h in enumerate(self._header):
+                drawn = [lines(h, header_h), *(lines(row[ci], self._row_height) for row in self._rows)]
+                columns.append([line for cell_lines, _ in drawn for line in cell_lines])
+                widths.append(max(width for _, width in drawn) + 2)
             # Under one header a column never narrows: a trial's numbers gain or lose a digit now and
             # then (n 9 -> 10, std 10.2 -> 9.8), and each change of the table's width laid the whole
             # screen out again (10-50 ms of the event loop, in the way of the operator's keys).
             if self._widest[0] == self._header:
                 widths = [max(w, old) for w, old in zip(widths, self._widest[1], strict=True)]
             self._widest = (self._header, widths)
-            # A cell line renders once while it stays the same: a trial changes a few of the grid's
-            # numbers, not its labels and headers.
-            done, cache = self._cell_segments, {}
-            for col in columns:
-                for t in col:
-                    key = (t.plain, tuple(t.spans), t.style)
-                    cache[key] = done.get(key) or list(t.render(console, end=""))
             self._cell_segments = cache
-            self._columns = ([[cache[(t.plain, tuple(t.spans), t.style)] for t in col] for col in columns],
-                             widths, header_h)
+            self._columns = (columns, widths, header_h)
         return self._columns
 
     def _styles(self) -> dict[str, Style]:
