@@ -22,7 +22,8 @@ import os
 # while trials stream) waits those periods before it is shown: at Textual's 60 up to 33 ms, at 120 up
 # to 16.7 ms, the largest part of the key-to-repaint tail (``flinglab bench console``); at 1000 at most
 # 2 ms.  The rate only bounds how soon a change can follow a frame: frames are painted when something
-# changed, so a streaming trial costs as many frames as before (its changes land in one handler).
+# changed, so a streaming trial costs about as many frames as before (its changes land in one handler):
+# 2.4-2.5 per trial against 2.2-2.4 at 120, on the bench's twin session.
 # Textual reads the setting once, when it is first imported: this module is where the console first
 # imports it (the CLI imports this module only for the console).  An operator's own TEXTUAL_FPS wins.
 os.environ.setdefault("TEXTUAL_FPS", "1000")
