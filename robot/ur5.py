@@ -21,7 +21,8 @@ The process boundary (this module's choices; the paper does not say how motion r
   the driver dies, the reply pipe closes: the cycle ends with ``CONNECTION_LOST``
   (``LostCause.DRIVER_EXITED``) and :meth:`UR5Arm.reconnect` starts a new driver process.
 - Real time: the driver process asks for ``SCHED_FIFO`` and pins itself to one core (where there is
-  more than one); where the OS refuses it runs normally.  :attr:`UR5Arm.realtime` says what it got, and
+  more than one), one that no other UR driver process on the machine is pinned to while there is
+  such a core; where the OS refuses it runs normally.  :attr:`UR5Arm.realtime` says what it got, and
   it is logged on the ``robot.ur5`` logger.
 """
 
@@ -283,13 +284,40 @@ def ask_for_realtime(enabled: bool = True) -> str:
     try:
         cores = sorted(os.sched_getaffinity(0))
         if len(cores) > 1:
-            os.sched_setaffinity(0, {cores[-1]})
-            parts.append(f"pinned to core {cores[-1]} of {len(cores)}")
+            core, own = _claim_core(cores)
+            os.sched_setaffinity(0, {core})
+            parts.append(f"pinned to core {core} of {len(cores)}"
+                         + ("" if own else ", shared with another UR driver (every core has one)"))
         else:
             parts.append("one core available, not pinned")
     except (OSError, AttributeError) as e:
         parts.append(f"not pinned ({e})")
     return ", ".join(parts)
+
+
+_CORE_LOCKS: list[int] = []  # fds of the lock files this process holds (flock: gone when it exits)
+
+
+def _claim_core(cores: list[int], directory: str | None = None) -> tuple[int, bool]:
+    """The last of ``cores`` that no other UR driver process on this machine is pinned to, and True; the
+    last core and False where every one is taken.  Two drivers pinned to one core at the same real-time
+    priority starve each other: while one connects (~60-90 ms of CPU) the other's stream and keep-alive
+    do not run, and streams run side by side went 63-92 ms without a servoJ, every cycle (the 10 Hz
+    watchdog allows 100 ms).  ``directory``: where the lock files are (default: the temporary folder)."""
+    import fcntl
+    import tempfile
+
+    for core in reversed(cores):
+        fd = os.open(os.path.join(directory or tempfile.gettempdir(), f"flinglab-ur-driver-core{core}.lock"),
+                     os.O_RDONLY | os.O_CREAT, 0o666)  # (flock needs no write access)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            continue
+        _CORE_LOCKS.append(fd)
+        return core, True
+    return cores[-1], False
 
 
 def _has_real_fd(stream) -> bool:

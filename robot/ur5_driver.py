@@ -12,8 +12,8 @@ motion reaches the robot, so these are this driver's choices):
   speed/acceleration; the driver then polls once per control period, so a stop request or a fault is
   seen within one period while the arm moves on its own.
 - Consecutive STREAM segments (shakes, fling) are one ``servoJ`` stream: one sample per control period
-  on a fixed schedule, ``servoStop`` only where the stream ends, since the fling segments
-  chain at non-zero speed.
+  on a fixed schedule, locked half a period after the controller's state packages (:class:`_Ticks`),
+  ``servoStop`` only where the stream ends, since the fling segments chain at non-zero speed.
 - Before every command the driver reads the controller's state (all local reads of the last RTDE
   package): a protective or emergency stop ends the cycle with that failure code and nothing more is
   sent; a lost connection or a control script that no longer runs gives ``CONNECTION_LOST`` with its
@@ -170,6 +170,7 @@ class ScriptState:
         self._cond = threading.Condition()
         self.state = 0  # the register as last read
         self.ready = False  # it reads ready, and not from before a regular command the driver sent
+        self.package_s: float | None = None  # time.monotonic() of the latest package: the controller's cycle
         self.connected = True
         self._need_done = False
         self._sock = socket.create_connection((host, 30004), timeout=timeout_s)
@@ -233,6 +234,7 @@ class ScriptState:
         recipe, _timestamp, state, runtime = package
         if recipe != self._recipe:
             return
+        self.package_s = time.monotonic()
         with self._cond:
             self.state = state
             if state == _SCRIPT_DONE or runtime == _RUNTIME_STOPPED:
@@ -578,15 +580,20 @@ class URDriver(URArmBase):
         return command(*args)
 
     def _stream(self, segments: list[Segment], durations: dict[str, float]) -> None:
-        """One servoJ per period on a fixed schedule (:class:`_Ticks`)."""
+        """One servoJ per period on a fixed schedule (:class:`_Ticks`), half a period away from the
+        controller's state packages."""
         c, script = self._control, self._script
         s = self.settings
         dt, la, gain = self._period_s, s.lookahead_time_s, s.gain
         sends = self.last_stream_send_times_s
-        tick = _Ticks(dt)
-        for seg in segments:
+        # Every segment's samples as lists before the first one goes out: converted at its boundary, a
+        # segment's first sample went out 0.4-3.4 ms late in every cycle (~300 kB of new objects, ~90
+        # page faults, inside one period).
+        all_rows = [seg.trajectory.q_rad.tolist() for seg in segments]
+        self._await_ready("servoJ")  # (after a move the script reads "done" until its next cycle)
+        tick = _Ticks(dt, lambda: script.package_s)
+        for seg, rows in zip(segments, all_rows, strict=True):
             t_seg = time.monotonic()
-            rows = seg.trajectory.q_rad.tolist()
             for k, q in enumerate(rows):
                 try:
                     self._check_state(streaming=True)
@@ -600,7 +607,7 @@ class URDriver(URArmBase):
                     self._regular("servoStop", c.servoStop, s.stop_decel_rad_s2)
                     raise _Abort(FailureCode.STOPPED, f"stopped by request in {seg.name} after {k} of "
                                  f"{len(rows)} samples")
-                if not script.ready:  # (servoJ leaves it ready: this is the stream's first sample)
+                if not script.ready:  # (servoJ leaves it ready; if not, sleep here, never spin in ur_rtde)
                     self._await_ready("servoJ")
                 if not c.servoJ(q, 0.0, 0.0, dt, la, gain):
                     self._check_state(streaming=True)
@@ -701,18 +708,51 @@ class URDriver(URArmBase):
 
 
 class _Ticks:
-    """A fixed schedule, one tick every ``period_s`` from now (tick k at t0 + k dt: waiting a period
-    from each loop's start would add the loop's own time to every period and stretch the fling).  After
-    a hiccup of more than a period the schedule restarts from now rather than bursting to catch up.
-    It sleeps to the tick instead of spinning as ur_rtde's ``waitPeriod`` does for its last
-    millisecond: under real-time scheduling the timer wakes the thread on time, and a spinning
-    real-time thread would starve everything else on its core (and hold the GIL in-process)."""
+    """A fixed schedule, one tick every ``period_s`` (tick k at t0 + k dt: waiting a period from each
+    loop's start would add the loop's own time to every period and stretch the fling).  After a hiccup
+    of more than a period the schedule restarts from now rather than bursting to catch up.  It sleeps to
+    the tick instead of spinning as ur_rtde's ``waitPeriod`` does for its last millisecond: under
+    real-time scheduling the timer wakes the thread on time, and a spinning real-time thread would
+    starve everything else on its core (and hold the GIL in-process).
 
-    def __init__(self, period_s: float) -> None:
+    ``package_s`` (the time of the controller's latest state package, or None) locks the ticks half a
+    period after the packages.  Each package wakes ur_rtde's two receive threads, which run above the
+    stream loop on its core, and the driver's own reader: a tick that fell among them went out
+    0.1-0.3 ms late, unevenly.  Free-running, the schedule keeps whatever phase it starts with against
+    the controller's clock (or drifts through it slowly), so whole runs had their sent-interval p99 at
+    2.45 ms where others had 2.07 ms.  The first tick is half a period after a package; each later one
+    moves by 1/64 of its phase error, at most a thousandth of a period, so a controller whose clock
+    drifts or restarts is followed without a jump in the stream, and the reader's own wake-up jitter
+    (tens of microseconds, the packages' stamps) does not become the stream's: with 1/8 and 1/50 the
+    schedule itself moved by up to 25 us in 1 % of the ticks."""
+
+    _GAIN, _MAX_STEP = 1 / 64, 1 / 1000
+
+    def __init__(self, period_s: float, package_s: Callable[[], float | None] | None = None) -> None:
         self.period_s = period_s
-        self.due_s = time.monotonic() + period_s
+        self._package_s = package_s
+        now = time.monotonic()
+        error = self._phase_error(now)
+        if error is None:
+            self.due_s = now + period_s
+            return
+        start = now + error % period_s  # the next point half a period after a package
+        time.sleep(start - now)
+        self.due_s = start + period_s
+
+    def _phase_error(self, due_s: float) -> float | None:
+        """From ``due_s`` to the nearest point half a period after a package, in [-period/2, period/2)."""
+        package = self._package_s() if self._package_s is not None else None
+        if package is None:
+            return None
+        half = 0.5 * self.period_s
+        return (package + half - due_s + half) % self.period_s - half
 
     def wait(self) -> None:
+        error = self._phase_error(self.due_s)
+        if error is not None:
+            step = self._MAX_STEP * self.period_s
+            self.due_s += min(step, max(-step, self._GAIN * error))
         delay = self.due_s - time.monotonic()
         if delay > 0:
             time.sleep(delay)

@@ -278,3 +278,20 @@ def test_a_pardoned_stall_is_recorded_only_where_the_client_was_silent_too():
     ctrl.watchdog_last = clock[0] = 200.0  # just kicked: a stall changes nothing, nothing recorded
     ctrl.pardon(0.15)
     assert not ctrl.record.events
+
+
+def test_the_emulators_loop_waits_for_its_tick_to_the_microsecond():
+    # A controller's cycle is 2 ms on an e-Series: a wait rounded up to whole milliseconds (epoll's)
+    # made every tick 0-1 ms late and the state packages came 1.1-2.9 ms apart.
+    from robot.emulator.testing import _free_loopback_host
+
+    server = EmulatorServer(_free_loopback_host(), "e-series")
+    try:
+        waits = []
+        for _ in range(20):
+            t0 = time.monotonic()
+            server.sel.select(0.0003)  # nothing to read: it waits out the timeout
+            waits.append(time.monotonic() - t0)
+    finally:
+        server.close()
+    assert min(waits) < 0.0009, waits  # (epoll: never less than 1 ms)

@@ -358,6 +358,64 @@ def test_speed_scaling_below_one_refuses_or_aborts_the_fling():
     assert len(stops) == 1 and stops[0]["t"] > rec["servo"][-1][0]  # the stream was halted, not left running
 
 
+class _Clock:
+    """time.monotonic and time.sleep of a virtual clock; the controller's packages come every
+    ``period`` from ``offset``."""
+
+    def __init__(self, t: float, period: float, offset: float) -> None:
+        self.t, self.period, self.offset = t, period, offset
+
+    def monotonic(self) -> float:
+        return self.t
+
+    def sleep(self, seconds: float) -> None:
+        self.t += max(seconds, 0.0)
+
+    def package_s(self) -> float:  # the latest package by now
+        return self.offset + ((self.t - self.offset) // self.period) * self.period
+
+
+def test_stream_ticks_lock_half_a_period_after_the_controllers_packages(monkeypatch):
+    from robot import ur5_driver
+
+    period = 0.002
+    clock = _Clock(10.0, period, offset=0.0003)
+    monkeypatch.setattr(ur5_driver, "time", clock)
+
+    def phase(t: float) -> float:
+        return (t - clock.offset) % period
+
+    tick = ur5_driver._Ticks(period, clock.package_s)
+    assert phase(clock.t) == pytest.approx(period / 2, abs=1e-9)  # the first sample waits for it
+    assert 0 < clock.t - 10.0 < period
+    times = []
+    for _ in range(20):
+        tick.wait()
+        times.append(clock.t)
+    np.testing.assert_allclose(np.diff(times), period, atol=1e-9)  # locked: a fixed schedule
+    assert [phase(t) for t in times] == pytest.approx([period / 2] * 20, abs=1e-9)
+
+    clock.offset += 0.0008  # the controller's cycle moves (a clock that drifts, a restart)
+    times = [clock.t]
+    for _ in range(1500):
+        tick.wait()
+        times.append(clock.t)
+    steps = np.diff(times) - period
+    assert np.abs(steps).max() <= period / 1000 + 1e-9  # followed without a jump in the stream
+    assert np.abs(steps).max() > 0
+    assert phase(times[-1]) == pytest.approx(period / 2, abs=1e-6)
+
+    clock = _Clock(10.0, period, offset=0.0003)  # no package (yet): free-running from now, as before
+    monkeypatch.setattr(ur5_driver, "time", clock)
+    tick = ur5_driver._Ticks(period, lambda: None)
+    assert clock.t == 10.0
+    times = []
+    for _ in range(5):
+        tick.wait()
+        times.append(clock.t)
+    assert times == pytest.approx([10.0 + period * (k + 1) for k in range(5)], abs=1e-12)
+
+
 def test_bad_settings_are_refused_with_the_field_named():
     for kw, field in (({"lookahead_time_s": 0.5}, "lookahead_time_s"), ({"gain": 50}, "gain"),
                       ({"frequency_hz": 1000}, "frequency_hz"), ({"protective_stop_wait_s": 1.0},
@@ -377,6 +435,38 @@ def test_the_driver_runs_in_a_spawned_process_and_leaves_none_behind():
         assert b"from multiprocessing.spawn import spawn_main" in b" ".join(cmdline)  # not a fork
         assert "SCHED_FIFO" in arm.realtime or "refused" in arm.realtime
     assert not _running(pid)
+
+
+CLAIM_SCRIPT = textwrap.dedent("""
+    import sys
+    from robot.ur5 import _claim_core
+    print(*_claim_core([0, 1], sys.argv[1]), flush=True)
+    sys.stdin.read()  # holds its core until the test closes stdin
+""")
+
+
+def test_driver_processes_are_pinned_to_different_cores_while_there_are_any(tmp_path):
+    # Two drivers on one core at the same real-time priority starve each other (robot.ur5._claim_core).
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+    def claimant():
+        return subprocess.Popen([sys.executable, "-c", CLAIM_SCRIPT, str(tmp_path)], stdin=subprocess.PIPE,
+                                stdout=subprocess.PIPE, text=True, cwd=root)
+
+    procs = [claimant() for _ in range(3)]
+    try:
+        got = sorted(tuple(p.stdout.readline().split()) for p in procs)
+        assert got == [("0", "True"), ("1", "False"), ("1", "True")]  # the third shares: none is left
+    finally:
+        for p in procs:
+            p.stdin.close()
+            p.wait(10)
+    later = claimant()  # the cores are free again once their drivers have exited
+    try:
+        assert later.stdout.readline().split() == ["1", "True"]
+    finally:
+        later.stdin.close()
+        later.wait(10)
 
 
 def test_driver_killed_mid_stream_gives_connection_lost_and_a_new_driver_goes_on():

@@ -115,7 +115,10 @@ class EmulatorServer:
         self.ctrl = Controller(self.model, **kwargs)
         self.gripper = EmulatedRobotiq(object_present=gripper_object)
         self.control = control  # JsonLineChannel of the side channel, or None
-        self.sel = selectors.DefaultSelector()
+        # select(2), not epoll: epoll's timeout is whole milliseconds (CPython rounds it up), so each
+        # tick came 0-1 ms late (median 0.5 ms, a quarter of an e-Series period) and the packages
+        # that a controller sends every 2 ms came 1.1-2.9 ms apart; select's is microseconds.
+        self.sel = selectors.SelectSelector()
         self.listeners: dict[int, socket.socket] = {}
         self.clients: dict[int, _Client] = {}
         self.rtde: dict[int, _RtdeSession] = {}
