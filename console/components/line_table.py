@@ -93,10 +93,6 @@ class LineTable(ScrollView, can_focus=True):
         self.virtual_size = size
         self.refresh(layout=resized)
 
-    def cell(self, row: int, column: int) -> Text:
-        cell = self._rows[row][column]
-        return cell if isinstance(cell, Text) else Text(cell)
-
     # -- the cursor -------------------------------------------------------------------------------
     def action_cursor(self, rows: int, columns: int) -> None:
         if not self._rows:
