@@ -244,14 +244,18 @@ def build_topology(rest_m: np.ndarray, triangles: np.ndarray, material: ClothMat
 
 @numba.njit(cache=True, fastmath=True, error_model="numpy")
 def _drag(x, v, tris, tri_inv_mass, partner, shield, together, apart, half_rho_cd_n, half_rho_cd_t, h,
-          force):
+          force, rows):
     """Add each triangle's drag force, a third to each of its vertices, to ``force`` (zeroed by the
     caller).  ``tri_inv_mass`` is the sum of the triangle's inverse vertex masses (for the limit);
     ``partner[t]`` the same pattern triangle in the other layer (-1: none), whose nearness shields it
-    (module docstring)."""
+    (module docstring).  ``rows`` (10, >= M) is scratch.
+
+    In passes rather than one loop, because one triangle's whole computation was a dependency chain
+    longer than the processor could overlap with the next triangle's (~80 cycles a triangle): gather
+    each triangle's normal, mean velocity and centroid into rows; the layers' shield once per pair;
+    the forces from the rows alone (a loop LLVM vectorises); the forces onto the vertices, in triangle
+    order as before."""
     n_tri = tris.shape[0]
-    ramp = 1.0 / (apart - together)
-    apart2 = apart * apart
     for t in range(n_tri):
         a, b, c = tris[t, 0], tris[t, 1], tris[t, 2]
         ax, ay, az = x[0, a], x[1, a], x[2, a]
@@ -264,44 +268,34 @@ def _drag(x, v, tris, tri_inv_mass, partner, shield, together, apart, half_rho_c
         wy = cy - ay
         wz = cz - az
         # the normal scaled by twice the triangle's area
-        nx = uy * wz - uz * wy
-        ny = uz * wx - ux * wz
-        nz = ux * wy - uy * wx
-        twice2 = nx * nx + ny * ny + nz * nz
-        if twice2 < 1e-28:
-            continue
-        vx = (v[0, a] + v[0, b] + v[0, c]) * (1.0 / 3.0)
-        vy = (v[1, a] + v[1, b] + v[1, c]) * (1.0 / 3.0)
-        vz = (v[2, a] + v[2, b] + v[2, c]) * (1.0 / 3.0)
-        vn_twice = vx * nx + vy * ny + vz * nz  # normal speed times twice the area
-        # (twice the area times the tangential speed)^2 = |n|^2 |v|^2 - (v.n)^2: no division on the
-        # way to the square root, which then runs beside the one division below
-        tt = max(0.0, twice2 * (vx * vx + vy * vy + vz * vz) - vn_twice * vn_twice)
-        share = 1.0
+        rows[0, t] = uy * wz - uz * wy
+        rows[1, t] = uz * wx - ux * wz
+        rows[2, t] = ux * wy - uy * wx
+        rows[3, t] = (v[0, a] + v[0, b] + v[0, c]) * (1.0 / 3.0)
+        rows[4, t] = (v[1, a] + v[1, b] + v[1, c]) * (1.0 / 3.0)
+        rows[5, t] = (v[2, a] + v[2, b] + v[2, c]) * (1.0 / 3.0)
+        rows[6, t] = ax + bx + cx  # three times the centroid
+        rows[7, t] = ay + by + cy
+        rows[8, t] = az + bz + cz
+        rows[9, t] = 1.0  # the share of its own drag it gets
+    ramp = 1.0 / (apart - together)
+    apart2 = apart * apart
+    for t in range(n_tri):
         q = partner[t]
-        if q >= 0:
-            qa, qb, qc = tris[q, 0], tris[q, 1], tris[q, 2]
-            dx = (ax + bx + cx - x[0, qa] - x[0, qb] - x[0, qc]) * (1.0 / 3.0)
-            dy = (ay + by + cy - x[1, qa] - x[1, qb] - x[1, qc]) * (1.0 / 3.0)
-            dz = (az + bz + cz - x[2, qa] - x[2, qb] - x[2, qc]) * (1.0 / 3.0)
+        if q > t:  # each pair once (the partner of a triangle's partner is the triangle)
+            dx = (rows[6, t] - rows[6, q]) * (1.0 / 3.0)
+            dy = (rows[7, t] - rows[7, q]) * (1.0 / 3.0)
+            dz = (rows[8, t] - rows[8, q]) * (1.0 / 3.0)
             apart_by2 = dx * dx + dy * dy + dz * dz
             if apart_by2 < apart2:
                 blend = max(0.0, (math.sqrt(apart_by2) - together) * ramp)
-                share = shield + (1.0 - shield) * blend
-        # force per unit normal (tangential) velocity, N s/m: the area (half of twice) times
-        # 0.5 rho Cd |vn| (|vt|); |vn| twice = |vn_twice| and twice |vt| = sqrt(tt)
-        an = share * 0.5 * half_rho_cd_n * abs(vn_twice)
-        at = share * 0.5 * half_rho_cd_t * math.sqrt(tt)
-        vn_n = vn_twice / twice2  # normal speed over twice the area
-        # Limit: a step's drag may at most stop the triangle relative to the air, never reverse it.
-        k_max = tri_inv_mass[t] * h * (an + at) * (1.0 / 3.0)
-        scale = (1.0 / 3.0) if k_max <= 1.0 else (1.0 / 3.0) / k_max
-        # -(an vn_n n + at v_t) with v_t = v - vn_n n, times the scale
-        cn = (an - at) * vn_n * scale
-        at *= scale
-        fx = -(cn * nx + at * vx)
-        fy = -(cn * ny + at * vy)
-        fz = -(cn * nz + at * vz)
+                rows[9, t] = rows[9, q] = shield + (1.0 - shield) * blend
+    _drag_forces(rows, n_tri, tri_inv_mass, half_rho_cd_n, half_rho_cd_t, h)
+    for t in range(n_tri):
+        a, b, c = tris[t, 0], tris[t, 1], tris[t, 2]
+        fx = rows[6, t]
+        fy = rows[7, t]
+        fz = rows[8, t]
         force[0, a] += fx
         force[1, a] += fy
         force[2, a] += fz
@@ -311,6 +305,37 @@ def _drag(x, v, tris, tri_inv_mass, partner, shield, together, apart, half_rho_c
         force[0, c] += fx
         force[1, c] += fy
         force[2, c] += fz
+
+
+@numba.njit(cache=True, fastmath=True, error_model="numpy")
+def _drag_forces(rows, n_tri, tri_inv_mass, half_rho_cd_n, half_rho_cd_t, h):
+    """``_drag``'s forces of the ``n_tri`` triangles from rows 0-5 and 9 of ``rows`` (normal times
+    twice the area, mean velocity, share): each one's force on each of its vertices, into rows 6-8.
+    Without branches (a degenerate triangle gets a scale of 0), so that LLVM vectorises it."""
+    nx_, ny_, nz_, vx_, vy_, vz_, share_ = rows[0], rows[1], rows[2], rows[3], rows[4], rows[5], rows[9]
+    fx_, fy_, fz_ = rows[6], rows[7], rows[8]
+    for t in range(n_tri):
+        nx, ny, nz = nx_[t], ny_[t], nz_[t]
+        vx, vy, vz = vx_[t], vy_[t], vz_[t]
+        twice2 = nx * nx + ny * ny + nz * nz
+        vn_twice = vx * nx + vy * ny + vz * nz  # normal speed times twice the area
+        # (twice the area times the tangential speed)^2 = |n|^2 |v|^2 - (v.n)^2: no division on the
+        # way to the square root
+        tt = max(0.0, twice2 * (vx * vx + vy * vy + vz * vz) - vn_twice * vn_twice)
+        # force per unit normal (tangential) velocity, N s/m: the area (half of twice) times
+        # 0.5 rho Cd |vn| (|vt|); |vn| twice = |vn_twice| and twice |vt| = sqrt(tt)
+        an = share_[t] * 0.5 * half_rho_cd_n * abs(vn_twice)
+        at = share_[t] * 0.5 * half_rho_cd_t * math.sqrt(tt)
+        vn_n = vn_twice / max(twice2, 1e-28)  # normal speed over twice the area
+        # Limit: a step's drag may at most stop the triangle relative to the air, never reverse it.
+        k_max = tri_inv_mass[t] * h * (an + at) * (1.0 / 3.0)
+        scale = (1.0 / 3.0) / max(k_max, 1.0) if twice2 >= 1e-28 else 0.0
+        # -(an vn_n n + at v_t) with v_t = v - vn_n n, times the scale
+        cn = (an - at) * vn_n * scale
+        at *= scale
+        fx_[t] = -(cn * nx + at * vx)
+        fy_[t] = -(cn * ny + at * vy)
+        fz_[t] = -(cn * nz + at * vz)
 
 
 @numba.njit(inline="always", fastmath=True, error_model="numpy")
@@ -656,6 +681,10 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
     p = np.empty_like(x)
     force = np.empty_like(x)
     tri_inv_mass = np.empty(tris.shape[0])
+    # The drag's scratch, rows 128 bytes apart modulo 4 KiB: rows a multiple of 4 KiB long put a
+    # triangle's entries in one cache set and its loads behind unrelated stores (the towel's 513
+    # triangles made the drag 20 % slower).
+    drag_rows = np.empty((10, tris.shape[0] + (16 - tris.shape[0]) % 512))
     for t in range(tris.shape[0]):
         tri_inv_mass[t] = inv_mass[tris[t, 0]] + inv_mass[tris[t, 1]] + inv_mass[tris[t, 2]]
     lam_e = np.empty(n_edges)
@@ -712,7 +741,7 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
             _transpose(v, v_m_s)
             return s
         _drag(x, v, tris, tri_inv_mass, partner, shield, together, apart, 0.5 * rho * cd_n, 0.5 * rho * cd_t,
-              h, force)
+              h, force, drag_rows)
         if contact == 1 and s % contact_every == 0:
             _layer_candidates(x, inv_mass, tris, near_start, near_tris, reach, slack, cand, n_cand, frame)
         elif contact == 2 and s % contact_every == 0:
