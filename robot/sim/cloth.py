@@ -691,6 +691,7 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
     lam_h = np.empty((n_hinges, 3))
     multi_sweep = iterations > 1
     gamma = tau / h
+    one_gamma = 1.0 + gamma
     gamma_b = tau_b / h
     inv_h2 = 1.0 / (h * h)
     # Per-constraint XPBD terms that do not change during a call: alpha~ = alpha / h^2 and the
@@ -700,7 +701,7 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
     for e in range(n_edges):
         wsum = inv_mass[edges[e, 0]] + inv_mass[edges[e, 1]]
         if wsum > 0.0:
-            edge_den[e] = 1.0 / ((1.0 + gamma) * wsum + edge_alpha[e])
+            edge_den[e] = 1.0 / (one_gamma * wsum + edge_alpha[e])
     edge_w = np.empty((n_edges, 2))  # the two vertices' inverse masses, in sweep order
     for e in range(n_edges):
         edge_w[e, 0] = inv_mass[edges[e, 0]]
@@ -775,20 +776,24 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
                 i = edges[e, 0]
                 j = edges[e, 1]
                 dx, dy, dz = _difference(p, i, j)
-                length = math.sqrt(dx * dx + dy * dy + dz * dz)
-                if length < 1e-12 or edge_den[e] == 0.0:
+                length2 = dx * dx + dy * dy + dz * dz
+                if length2 < 1e-24 or edge_den[e] == 0.0:
                     continue
-                inv_len = 1.0 / length
+                length = math.sqrt(length2)
+                # 1 / |d|^2 rather than 1 / |d|: the division then runs beside the square root
+                # instead of after it, on the sweep's critical path (~10 % of the edges' time).
+                inv_len2 = 1.0 / length2
                 # Damping term: the constraint's rate over the step, grad C . (p - x)
-                # = |d| - d . (x_i - x_j) / |d|.
-                rate = length - (dx * (x[0, i] - x[0, j]) + dy * (x[1, i] - x[1, j])
-                                 + dz * (x[2, i] - x[2, j])) * inv_len
+                # = |d| - d . (x_i - x_j) / |d|; the step along d is dlam / |d|, so with
+                # dlam = (rest - A - |d| - gamma * rate) * den (A = alpha~ lambda, multi-sweep only):
+                # dlam / |d| = ((rest - A) |d| + gamma d . (x_i - x_j)) / |d|^2 - (1 + gamma), times den.
+                moved = (dx * (x[0, i] - x[0, j]) + dy * (x[1, i] - x[1, j]) + dz * (x[2, i] - x[2, j]))
+                target = edge_rest[e]
                 if multi_sweep:
-                    dlam = (edge_rest[e] - length - edge_alpha[e] * lam_e[e] - gamma * rate) * edge_den[e]
-                    lam_e[e] += dlam
-                else:
-                    dlam = (edge_rest[e] - length - gamma * rate) * edge_den[e]
-                step_len = dlam * inv_len
+                    target -= edge_alpha[e] * lam_e[e]
+                step_len = ((target * length + gamma * moved) * inv_len2 - one_gamma) * edge_den[e]
+                if multi_sweep:
+                    lam_e[e] += step_len * length
                 s_i = edge_w[e, 0] * step_len
                 s_j = edge_w[e, 1] * step_len
                 p[0, i] += s_i * dx
