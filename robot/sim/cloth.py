@@ -680,6 +680,7 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
     _transpose(v_m_s, v)
     p = np.empty_like(x)
     force = np.empty_like(x)
+    fall = np.where(inv_mass > 0.0, h * gravity, 0.0)  # a step's gravity on the free vertices' velocity
     tri_inv_mass = np.empty(tris.shape[0])
     # The drag's scratch, rows 128 bytes apart modulo 4 KiB: rows a multiple of 4 KiB long put a
     # triangle's entries in one cache set and its loads behind unrelated stores (the towel's 513
@@ -754,11 +755,12 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
                     break
                 cell_items = np.zeros(2 * need, dtype=np.int64)
         for i in range(n):
-            if inv_mass[i] > 0.0:
-                s_i = h * inv_mass[i]
-                v[0, i] += s_i * force[0, i]
-                v[1, i] += s_i * force[1, i]
-                v[2, i] += s_i * force[2, i] - h * gravity
+            # no branch on the held vertices (their velocity gains exactly 0; it is recomputed at
+            # the end of the step anyway), so that LLVM vectorises the loop
+            s_i = h * inv_mass[i]
+            v[0, i] += s_i * force[0, i]
+            v[1, i] += s_i * force[1, i]
+            v[2, i] += s_i * force[2, i] - fall[i]
             force[0, i] = 0.0
             force[1, i] = 0.0
             force[2, i] = 0.0
