@@ -522,7 +522,8 @@ def _layer_candidates(x, inv_mass, tris, near_start, near_tris, reach, slack, ca
     own place), kept where the vertex is within ``reach`` of the triangle's plane and projects inside
     it grown by ``slack``; first ``cand.shape[1]`` by triangle index.  ``frame`` (M, 17) is scratch
     for ``_triangle_frames``."""
-    _triangle_frames(x, tris, frame)
+    if near_tris.shape[0] > 0:  # a one-layer cloth's vertices have no lists: no frame is looked at
+        _triangle_frames(x, tris, frame)
     n = x.shape[1]
     k_max = cand.shape[1]
     for v in range(n):
