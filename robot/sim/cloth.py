@@ -554,76 +554,90 @@ def _layer_candidates(x, inv_mass, tris, near_start, near_tris, reach, slack, ca
 
 
 @numba.njit(cache=True, fastmath=True, error_model="numpy")
-def _cloth_contact(p, x, inv_mass, tris, tri_layer, layer, cand, n_cand, thickness, reach):
-    """Project every candidate (vertex, triangle) to one fabric thickness apart, on the side of the
-    triangle the vertex was on at the start of the step (the other layer's side, for a pair that
-    starts exactly in one plane: each layer's normals face out of the garment)."""
-    n = p.shape[1]
-    far_reach2 = reach * reach * (1.0 + 1e-9)
-    far_thick2 = thickness * thickness * (1.0 + 1e-9)
-    for v in range(n):
+def _contact_pairs(tris, tri_layer, layer, cand, n_cand, pairs):
+    """The candidates as one list in projection order (by vertex, then as listed): per pair the vertex,
+    the triangle's corners and whether the triangle is of the other layer, so that the projections
+    read them in sequence instead of through the triangle table.  Returns the number of pairs."""
+    n_pairs = 0
+    for v in range(cand.shape[0]):
         for k in range(n_cand[v]):
             t = cand[v, k]
-            a, b, c = tris[t, 0], tris[t, 1], tris[t, 2]
-            e1x, e1y, e1z, e2x, e2y, e2z, nx, ny, nz, nn, d00, d01, d11 = _triangle_edges(p, a, b, c)
-            if nn < 1e-24:
-                continue
-            rx, ry, rz = _difference(p, v, a)
-            bx, by, bz = _difference(x, v, a)
-            # Most candidates are apart: decide that on the unnormalised normal, without the square
-            # root and division (a margin of 1e-9 keeps every doubtful pair for the exact test below).
-            dist_n = rx * nx + ry * ny + rz * nz  # |n| times the distance
-            dist_n2 = dist_n * dist_n
-            if dist_n2 > far_reach2 * nn:  # farther than reach on either side: apart or through
-                continue
-            before_n = bx * nx + by * ny + bz * nz
-            if (before_n * before_n > 1e-18 * (bx * bx + by * by + bz * bz) * nn
-                    and (dist_n > 0.0) == (before_n > 0.0) and dist_n2 > far_thick2 * nn):
-                continue  # more than a thickness away on the side it came from
-            inv = 1.0 / math.sqrt(nn)
-            nx *= inv
-            ny *= inv
-            nz *= inv
-            dist = rx * nx + ry * ny + rz * nz
-            before = bx * nx + by * ny + bz * nz
-            side = 1.0
-            if before < 0.0 or (before == 0.0 and tri_layer[t] != layer[v]):
-                side = -1.0
-            gap = side * dist
-            if gap >= thickness or gap < -reach:  # apart, or through by more than a step could carry
-                continue
-            # barycentric weights of the projection (a point on an edge may round to just outside)
-            d20 = rx * e1x + ry * e1y + rz * e1z
-            d21 = rx * e2x + ry * e2y + rz * e2z
-            den_b = d00 * d11 - d01 * d01
-            wb = (d11 * d20 - d01 * d21) / den_b
-            wc = (d00 * d21 - d01 * d20) / den_b
-            wa = 1.0 - wb - wc
-            if wa < -0.02 or wb < -0.02 or wc < -0.02:
-                continue
-            w_v = inv_mass[v]
-            w_a = wa * inv_mass[a]
-            w_b = wb * inv_mass[b]
-            w_c = wc * inv_mass[c]
-            den = w_v + wa * w_a + wb * w_b + wc * w_c
-            if den <= 0.0:
-                continue
-            lam = (thickness - gap) / den * side
-            lx = lam * nx
-            ly = lam * ny
-            lz = lam * nz
-            p[0, v] += w_v * lx
-            p[1, v] += w_v * ly
-            p[2, v] += w_v * lz
-            p[0, a] -= w_a * lx
-            p[1, a] -= w_a * ly
-            p[2, a] -= w_a * lz
-            p[0, b] -= w_b * lx
-            p[1, b] -= w_b * ly
-            p[2, b] -= w_b * lz
-            p[0, c] -= w_c * lx
-            p[1, c] -= w_c * ly
-            p[2, c] -= w_c * lz
+            pairs[n_pairs, 0] = v
+            pairs[n_pairs, 1] = tris[t, 0]
+            pairs[n_pairs, 2] = tris[t, 1]
+            pairs[n_pairs, 3] = tris[t, 2]
+            pairs[n_pairs, 4] = tri_layer[t] != layer[v]
+            n_pairs += 1
+    return n_pairs
+
+
+@numba.njit(cache=True, fastmath=True, error_model="numpy")
+def _cloth_contact(p, x, inv_mass, pairs, n_pairs, thickness, reach):
+    """Project every candidate (vertex, triangle; ``pairs[:n_pairs]`` of ``_contact_pairs``) to one
+    fabric thickness apart, on the side of the triangle the vertex was on at the start of the step (the
+    other layer's side, for a pair that starts exactly in one plane: each layer's normals face out of
+    the garment)."""
+    far_thick2 = thickness * thickness * (1.0 + 1e-9)
+    for k in range(n_pairs):
+        v, a, b, c = pairs[k, 0], pairs[k, 1], pairs[k, 2], pairs[k, 3]
+        e1x, e1y, e1z, e2x, e2y, e2z, nx, ny, nz, nn, d00, d01, d11 = _triangle_edges(p, a, b, c)
+        if nn < 1e-24:
+            continue
+        rx, ry, rz = _difference(p, v, a)
+        bx, by, bz = _difference(x, v, a)
+        # Most candidates are apart: decide that on the unnormalised normal, without the square
+        # root and division (a margin of 1e-9 keeps every doubtful pair for the exact test below).
+        # (A pair beyond reach on either side needs no test of its own: the exact test drops it.)
+        dist_n = rx * nx + ry * ny + rz * nz  # |n| times the distance
+        dist_n2 = dist_n * dist_n
+        before_n = bx * nx + by * ny + bz * nz
+        if (before_n * before_n > 1e-18 * (bx * bx + by * by + bz * bz) * nn
+                and (dist_n > 0.0) == (before_n > 0.0) and dist_n2 > far_thick2 * nn):
+            continue  # more than a thickness away on the side it came from
+        inv = 1.0 / math.sqrt(nn)
+        nx *= inv
+        ny *= inv
+        nz *= inv
+        dist = rx * nx + ry * ny + rz * nz
+        before = bx * nx + by * ny + bz * nz
+        side = 1.0
+        if before < 0.0 or (before == 0.0 and pairs[k, 4] != 0):
+            side = -1.0
+        gap = side * dist
+        if gap >= thickness or gap < -reach:  # apart, or through by more than a step could carry
+            continue
+        # barycentric weights of the projection (a point on an edge may round to just outside)
+        d20 = rx * e1x + ry * e1y + rz * e1z
+        d21 = rx * e2x + ry * e2y + rz * e2z
+        den_b = d00 * d11 - d01 * d01
+        wb = (d11 * d20 - d01 * d21) / den_b
+        wc = (d00 * d21 - d01 * d20) / den_b
+        wa = 1.0 - wb - wc
+        if wa < -0.02 or wb < -0.02 or wc < -0.02:
+            continue
+        w_v = inv_mass[v]
+        w_a = wa * inv_mass[a]
+        w_b = wb * inv_mass[b]
+        w_c = wc * inv_mass[c]
+        den = w_v + wa * w_a + wb * w_b + wc * w_c
+        if den <= 0.0:
+            continue
+        lam = (thickness - gap) / den * side
+        lx = lam * nx
+        ly = lam * ny
+        lz = lam * nz
+        p[0, v] += w_v * lx
+        p[1, v] += w_v * ly
+        p[2, v] += w_v * lz
+        p[0, a] -= w_a * lx
+        p[1, a] -= w_a * ly
+        p[2, a] -= w_a * lz
+        p[0, b] -= w_b * lx
+        p[1, b] -= w_b * ly
+        p[2, b] -= w_b * lz
+        p[0, c] -= w_c * lx
+        p[1, c] -= w_c * ly
+        p[2, c] -= w_c * lz
 
 
 @numba.njit(cache=True, fastmath=True, error_model="numpy")
@@ -735,6 +749,8 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
     reach = thickness + margin
     slack = 0.25  # candidates may project this far outside a triangle (barycentric)
     residual = np.empty((attach_map.shape[0], 3))
+    pairs = np.empty((cand.size, 5), dtype=np.uint64)
+    n_pairs = 0
     n_steps = grasp_targets.shape[0]
     force[:, :] = 0.0  # the drag adds to it; the update of the velocities reads it and clears it
     inv_h = 1.0 / h
@@ -755,6 +771,8 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
                 if need == 0:
                     break
                 cell_items = np.zeros(2 * need, dtype=np.int64)
+        if contact != 0 and s % contact_every == 0:
+            n_pairs = _contact_pairs(tris, tri_layer, layer, cand, n_cand, pairs)
         for i in range(n):
             # no branch on the held vertices (their velocity gains exactly 0; it is recomputed at
             # the end of the step anyway), so that LLVM vectorises the loop
@@ -842,7 +860,7 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
                     p[1, vi] += s_k * ly
                     p[2, vi] += s_k * lz
         if contact != 0:
-            _cloth_contact(p, x, inv_mass, tris, tri_layer, layer, cand, n_cand, thickness, reach)
+            _cloth_contact(p, x, inv_mass, pairs, n_pairs, thickness, reach)
         # Table contact with Coulomb friction (position level, Macklin et al. 2014), and the step's
         # velocities (the held vertices' again below, once the jaws have moved them).
         for i in range(n):
