@@ -254,7 +254,7 @@ def _drag(x, v, tris, tri_inv_mass, partner, shield, together, apart, half_rho_c
     longer than the processor could overlap with the next triangle's (~80 cycles a triangle): gather
     each triangle's normal, mean velocity and centroid into rows; the layers' shield once per pair;
     the forces from the rows alone (a loop LLVM vectorises); the forces onto the vertices, in triangle
-    order as before."""
+    order."""
     n_tri = tris.shape[0]
     for t in range(n_tri):
         a, b, c = tris[t, 0], tris[t, 1], tris[t, 2]
@@ -802,13 +802,13 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
                     continue
                 length = math.sqrt(length2)
                 # 1 / |d|^2 rather than 1 / |d|: the division then runs beside the square root
-                # instead of after it, on the sweep's critical path (~10 % of the edges' time).
+                # instead of after it, on the sweep's critical path (~30 % of the edges' time).
                 inv_len2 = 1.0 / length2
                 # Damping term: the constraint's rate over the step, grad C . (p - x)
                 # = |d| - d . (x_i - x_j) / |d|; the step along d is dlam / |d|, so with
                 # dlam = (rest - A - |d| - gamma * rate) * den (A = alpha~ lambda, multi-sweep only):
                 # dlam / |d| = ((rest - A) |d| + gamma d . (x_i - x_j)) / |d|^2 - (1 + gamma), times den.
-                moved = (dx * (x[0, i] - x[0, j]) + dy * (x[1, i] - x[1, j]) + dz * (x[2, i] - x[2, j]))
+                moved = dx * (x[0, i] - x[0, j]) + dy * (x[1, i] - x[1, j]) + dz * (x[2, i] - x[2, j])
                 target = edge_rest[e]
                 if multi_sweep:
                     target -= edge_alpha[e] * lam_e[e]
