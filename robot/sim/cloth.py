@@ -531,26 +531,25 @@ def _layer_candidates(x, inv_mass, tris, near_start, near_tris, reach, slack, ca
         if inv_mass[v] == 0.0:
             continue
         px, py, pz = x[0, v], x[1, v], x[2, v]
+        m = 0
         for slot in range(near_start[v], near_start[v + 1]):
             t = near_tris[slot]
-            if frame[t, 16] == 0.0:
-                continue
             rx = px - frame[t, 0]
             ry = py - frame[t, 1]
             rz = pz - frame[t, 2]
             dist = rx * frame[t, 3] + ry * frame[t, 4] + rz * frame[t, 5]
-            if not (abs(dist) <= reach):
-                continue
             d20 = rx * frame[t, 6] + ry * frame[t, 7] + rz * frame[t, 8]
             d21 = rx * frame[t, 9] + ry * frame[t, 10] + rz * frame[t, 11]
             wb = (frame[t, 14] * d20 - frame[t, 13] * d21) * frame[t, 15]
             wc = (frame[t, 12] * d21 - frame[t, 13] * d20) * frame[t, 15]
-            if wb < -slack or wc < -slack or 1.0 - wb - wc < -slack:
-                continue
-            cand[v, n_cand[v]] = t
-            n_cand[v] += 1
-            if n_cand[v] == k_max:
+            # Written always and counted when kept (most are not, in no order a branch predictor
+            # learns); a degenerate triangle's frame is all zeros but its flag.
+            cand[v, m] = t
+            m += (frame[t, 16] != 0.0) & (abs(dist) <= reach) & (wb >= -slack) & (wc >= -slack) & (
+                1.0 - wb - wc >= -slack)
+            if m == k_max:
                 break
+        n_cand[v] = m
 
 
 @numba.njit(cache=True, fastmath=True, error_model="numpy")
