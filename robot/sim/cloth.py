@@ -729,17 +729,18 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
             wsum += inv_mass[hinges[b, k]] * hinge_k[b, k] ** 2
         if wsum > 0.0:
             hinge_den[b] = 1.0 / ((1.0 + gamma_b) * wsum + hinge_alpha[b])
-    # Per hinge: the four Bergou weights, then each vertex's inverse mass times its weight; and the
-    # factors of C and of sum_k K_k x_k in the multiplier step, (1 + gamma_b) / den and gamma_b / den.
+    # The multiplier step is dlam = d_c u with d_c = (1 + gamma_b) den and
+    # u = gamma_b / (1 + gamma_b) sum_k K_k x_k - C (- alpha~ / (1 + gamma_b) lambda, multi-sweep only);
+    # per hinge: the four Bergou weights, then each vertex's inverse mass times its weight times d_c,
+    # so that a vertex moves by its factor times u and a sweep loads no per-hinge factor of its own.
+    damp_b = gamma_b / (1.0 + gamma_b)
     hinge_kw = np.empty((n_hinges, 8))
-    hinge_dc = np.empty(n_hinges)
-    hinge_dx = np.empty(n_hinges)
+    hinge_dc = (1.0 + gamma_b) * hinge_den
+    hinge_a = hinge_alpha * (1.0 / (1.0 + gamma_b))
     for b in range(n_hinges):
         for k in range(4):
             hinge_kw[b, k] = hinge_k[b, k]
-            hinge_kw[b, 4 + k] = inv_mass[hinges[b, k]] * hinge_k[b, k]
-        hinge_dc[b] = (1.0 + gamma_b) * hinge_den[b]
-        hinge_dx[b] = gamma_b * hinge_den[b]
+            hinge_kw[b, 4 + k] = inv_mass[hinges[b, k]] * hinge_k[b, k] * hinge_dc[b]
     n_tri = tris.shape[0]
     grid = np.zeros(64 * n_tri + 1, dtype=np.int64)
     cell_items = np.zeros(16 * n_tri, dtype=np.int64)
@@ -839,19 +840,18 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
                     ox += kk * x[0, vi]
                     oy += kk * x[1, vi]
                     oz += kk * x[2, vi]
-                d_c = hinge_dc[b]
-                d_x = hinge_dx[b]
-                lx = d_x * ox - d_c * cx
-                ly = d_x * oy - d_c * cy
-                lz = d_x * oz - d_c * cz
+                lx = damp_b * ox - cx
+                ly = damp_b * oy - cy
+                lz = damp_b * oz - cz
                 if multi_sweep:
-                    a_d = hinge_alpha[b] * hinge_den[b]
-                    lx -= a_d * lam_h[b, 0]
-                    ly -= a_d * lam_h[b, 1]
-                    lz -= a_d * lam_h[b, 2]
-                    lam_h[b, 0] += lx
-                    lam_h[b, 1] += ly
-                    lam_h[b, 2] += lz
+                    a_b = hinge_a[b]
+                    lx -= a_b * lam_h[b, 0]
+                    ly -= a_b * lam_h[b, 1]
+                    lz -= a_b * lam_h[b, 2]
+                    d_c = hinge_dc[b]
+                    lam_h[b, 0] += d_c * lx
+                    lam_h[b, 1] += d_c * ly
+                    lam_h[b, 2] += d_c * lz
                 for k in range(4):
                     vi = hinges[b, k]
                     s_k = hinge_kw[b, 4 + k]
