@@ -717,10 +717,12 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
         wsum = inv_mass[edges[e, 0]] + inv_mass[edges[e, 1]]
         if wsum > 0.0:
             edge_den[e] = 1.0 / (one_gamma * wsum + edge_alpha[e])
-    edge_w = np.empty((n_edges, 2))  # the two vertices' inverse masses, in sweep order
+    # the two vertices' inverse masses times den, in sweep order (0 for an edge whose ends are both
+    # held: it moves nothing)
+    edge_w = np.empty((n_edges, 2))
     for e in range(n_edges):
-        edge_w[e, 0] = inv_mass[edges[e, 0]]
-        edge_w[e, 1] = inv_mass[edges[e, 1]]
+        edge_w[e, 0] = inv_mass[edges[e, 0]] * edge_den[e]
+        edge_w[e, 1] = inv_mass[edges[e, 1]] * edge_den[e]
     hinge_alpha = hinge_compl * inv_h2
     hinge_den = np.zeros(n_hinges)
     for b in range(n_hinges):
@@ -798,7 +800,7 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
                 j = edges[e, 1]
                 dx, dy, dz = _difference(p, i, j)
                 length2 = dx * dx + dy * dy + dz * dz
-                if length2 < 1e-24 or edge_den[e] == 0.0:
+                if length2 < 1e-24:
                     continue
                 length = math.sqrt(length2)
                 # 1 / |d|^2 rather than 1 / |d|: the division then runs beside the square root
@@ -807,14 +809,15 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
                 # Damping term: the constraint's rate over the step, grad C . (p - x)
                 # = |d| - d . (x_i - x_j) / |d|; the step along d is dlam / |d|, so with
                 # dlam = (rest - A - |d| - gamma * rate) * den (A = alpha~ lambda, multi-sweep only):
-                # dlam / |d| = ((rest - A) |d| + gamma d . (x_i - x_j)) / |d|^2 - (1 + gamma), times den.
+                # dlam / |d| = ((rest - A) |d| + gamma d . (x_i - x_j)) / |d|^2 - (1 + gamma), times den
+                # (which edge_w holds).
                 moved = dx * (x[0, i] - x[0, j]) + dy * (x[1, i] - x[1, j]) + dz * (x[2, i] - x[2, j])
                 target = edge_rest[e]
                 if multi_sweep:
                     target -= edge_alpha[e] * lam_e[e]
-                step_len = ((target * length + gamma * moved) * inv_len2 - one_gamma) * edge_den[e]
+                step_len = (target * length + gamma * moved) * inv_len2 - one_gamma
                 if multi_sweep:
-                    lam_e[e] += step_len * length
+                    lam_e[e] += step_len * length * edge_den[e]
                 s_i = edge_w[e, 0] * step_len
                 s_j = edge_w[e, 1] * step_len
                 p[0, i] += s_i * dx
