@@ -590,8 +590,9 @@ def _cloth_contact(p, x, inv_mass, pairs, n_pairs, thickness, reach):
         dist_n = rx * nx + ry * ny + rz * nz  # |n| times the distance
         dist_n2 = dist_n * dist_n
         before_n = bx * nx + by * ny + bz * nz
-        if (before_n * before_n > 1e-18 * (bx * bx + by * by + bz * bz) * nn
-                and (dist_n > 0.0) == (before_n > 0.0) and dist_n2 > far_thick2 * nn):
+        # (one branch on the three tests, & rather than and: each of them alone is unpredictable)
+        if ((before_n * before_n > 1e-18 * (bx * bx + by * by + bz * bz) * nn)
+                & ((dist_n > 0.0) == (before_n > 0.0)) & (dist_n2 > far_thick2 * nn)):
             continue  # more than a thickness away on the side it came from
         inv = 1.0 / math.sqrt(nn)
         nx *= inv
