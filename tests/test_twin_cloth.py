@@ -197,3 +197,32 @@ def test_sweeps_keep_up_with_the_stretch_wave_on_finer_meshes():
         sweep_speed = cloth.sweeps_per_step * float(np.mean(cloth.topology.edge_rest_m)) / cloth.config.dt_s
         assert sweep_speed >= cloth.config.wave_margin * wave
     assert Cloth(*_sheet(0.2, 0.2, 0.04), TOWEL).sweeps_per_step == 1
+
+
+@pytest.mark.parametrize("category", ["towel", "tshirt", "longsleeve", "dress", "sweatpants", "jeans"])
+def test_a_cantilever_on_each_garment_mesh_droops_to_its_bending_length(category):
+    """Peirce's cantilever (ASTM D1388): a strip clamped flat with an overhang of twice its bending
+    length c = (B / w)^(1/3) droops until the chord to its tip is 41.5 deg below the horizontal, so
+    c = l (cos(theta / 2) / (8 tan theta))^(1/3) measures the bending a mesh really has.  On each
+    category's own mesh spacing the twin's cloth has its B's c within 10 % (a fabric of c = 7.5 cm, so
+    that the 15 cm overhang spans several rows; the discrete bending scales with B / w alone).  (Finer
+    meshes are softer: at 2.5 cm the same strip gives 0.83 c, at 2.33 cm, the towel's 1.5x mesh, 0.72 c.)"""
+    from robot.sim.garments import _CATS
+
+    spacing, overhang, c_m = _CATS[category].spacing_m, 0.15, 0.075
+    rest, tris = _sheet(0.2, overhang + 1.1 * spacing, spacing)
+    rest = rest - [0.0, 1.1 * spacing, 0.0]  # the clamped rows (at least two, which fix the slope) at v <= 0
+    w = 0.139 * 9.81
+    cloth = Cloth.held_at_vertices(rest, tris, ClothMaterial(0.139, 60.0, w * c_m**3),
+                                   np.flatnonzero(rest[:, 1] <= 1e-9), ClothConfig(contact="off"))
+    x = rest.copy()
+    x[:, 2] += 0.5
+    cloth.set_state(x)
+    cloth.hold(round(4.0 / cloth.config.dt_s))
+    x = cloth.x_m
+    tip = (rest[:, 1] >= rest[:, 1].max() - 1e-9) & (np.abs(rest[:, 0]) < 0.06)  # away from the free sides
+    edge = rest[:, 1] == rest[rest[:, 1] <= 1e-9, 1].max()  # the last clamped row
+    theta = math.atan2(x[edge, 2].mean() - x[tip, 2].mean(), x[tip, 1].mean() - x[edge, 1].mean())
+    length = float(rest[tip, 1].mean() - rest[edge, 1].mean())
+    c_sim = length * (math.cos(theta / 2) / (8 * math.tan(theta))) ** (1 / 3)
+    assert c_sim == pytest.approx(c_m, rel=0.10), (length, math.degrees(theta))

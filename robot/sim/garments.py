@@ -347,14 +347,25 @@ _CATS = {
     # - towel: cotton terry, 400 g/m^2, c 3.0 cm [2.5-4]: B 1.06e-4 N m
     # - tshirt: cotton single jersey, 160 g/m^2, c 3.0 cm [1.5-3]: B 4.2e-5 N m
     # - longsleeve: cotton jersey, 180 g/m^2, c 3.0 cm [1.5-3]: B 4.8e-5 N m
-    # - dress: light woven (viscose / cotton lawn), 130 g/m^2, c 3.0 cm [2-3.5]: B 3.4e-5 N m
+    # - dress: medium-weight woven (cotton twill / chambray / light denim, 7-8 oz; dressmakers'
+    #   weight guides put "medium weight" at 200-270 g/m^2), 260 g/m^2, c 3.8 cm [3.5-4.5]:
+    #   B 1.4e-4 N m; stretch 120 N/m, the towel's at a like mass, so that it hangs with the strain it
+    #   had.  Why not a light woven (130 g/m^2, c 3.0 cm, the previous choice; the paper names no
+    #   fabric): such a dress is drag-dominated in the fling and never whipped over the jaws (0 of 32
+    #   trials landed with the hem 25 cm ahead of the grasp, T-shirt 28 of 32; with no air drag 25 of
+    #   32), so it was always laid down behind the jaws, where the pull back to P4 folds a 0.96 m
+    #   garment into ~0.5 m (best arm 0.52-0.57, Table 1 79 %).  Twice the mass at the same stiffness
+    #   whipped over in 23 of 32 but landed limp (0.41); the medium weight at its own c landed
+    #   0.49 -> 0.56 mean, best arm 0.52 -> 0.62 (seeds 5000-5007, 16 arms, stretch unchanged; with
+    #   120 N/m on 5004-5007 0.515 -> 0.552; 2026-12-22).  Those explorations had seams and hems as
+    #   stiff ribs (branch s9-twin, not landed); this entry's own judgement is in its commit message.
     # - sweatpants: cotton-polyester fleece, 280 g/m^2, c 3.5 cm [2.5-4]: B 1.2e-4 N m
     # - jeans: 12 oz denim, 400 g/m^2, c 4.0 cm [3.5-6]: B 2.5e-4 N m
     # Spacing: 300-500 vertices (a long sleeve at the T-shirt's 4.5 cm had 426-606; at 4.7 cm 398-536).
     "towel": _Category(0.40, 120.0, 0.030, 0.035, ((0.85, 0.2, 0.2), (0.2, 0.45, 0.85), (0.95, 0.8, 0.2))),
     "tshirt": _Category(0.16, 70.0, 0.030, 0.045, ((0.15, 0.3, 0.8), (0.2, 0.65, 0.3), (0.85, 0.35, 0.1))),
     "longsleeve": _Category(0.18, 70.0, 0.030, 0.047, ((0.55, 0.1, 0.5), (0.1, 0.55, 0.6), (0.7, 0.6, 0.1))),
-    "dress": _Category(0.13, 60.0, 0.030, 0.05, ((0.8, 0.15, 0.45), (0.3, 0.2, 0.7), (0.2, 0.6, 0.5))),
+    "dress": _Category(0.26, 120.0, 0.038, 0.05, ((0.8, 0.15, 0.45), (0.3, 0.2, 0.7), (0.2, 0.6, 0.5))),
     "sweatpants": _Category(0.28, 80.0, 0.035, 0.05, ((0.45, 0.45, 0.5), (0.1, 0.15, 0.4), (0.5, 0.1, 0.1))),
     "jeans": _Category(0.40, 150.0, 0.040, 0.05, ((0.15, 0.25, 0.55), (0.25, 0.35, 0.6), (0.1, 0.1, 0.2))),
 }
