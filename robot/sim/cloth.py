@@ -345,6 +345,14 @@ def _difference(x, i, j):
 
 
 @numba.njit(inline="always", fastmath=True, error_model="numpy")
+def _move(p, i, s, dx, dy, dz):
+    """Move position i of ``p`` (3, N) by ``s`` times (dx, dy, dz): a projection's correction."""
+    p[0, i] += s * dx
+    p[1, i] += s * dy
+    p[2, i] += s * dz
+
+
+@numba.njit(inline="always", fastmath=True, error_model="numpy")
 def _triangle_edges(x, a, b, c):
     """Triangle (a, b, c) of positions ``x`` (3, N): its edges a->b, a->c (e1, e2), their cross
     product (the normal scaled by twice the area) and its squared length, and the Gram entries
@@ -626,18 +634,10 @@ def _cloth_contact(p, x, inv_mass, pairs, n_pairs, thickness, reach):
         lx = lam * nx
         ly = lam * ny
         lz = lam * nz
-        p[0, v] += w_v * lx
-        p[1, v] += w_v * ly
-        p[2, v] += w_v * lz
-        p[0, a] -= w_a * lx
-        p[1, a] -= w_a * ly
-        p[2, a] -= w_a * lz
-        p[0, b] -= w_b * lx
-        p[1, b] -= w_b * ly
-        p[2, b] -= w_b * lz
-        p[0, c] -= w_c * lx
-        p[1, c] -= w_c * ly
-        p[2, c] -= w_c * lz
+        _move(p, v, w_v, lx, ly, lz)
+        _move(p, a, -w_a, lx, ly, lz)
+        _move(p, b, -w_b, lx, ly, lz)
+        _move(p, c, -w_c, lx, ly, lz)
 
 
 @numba.njit(cache=True, fastmath=True, error_model="numpy")
@@ -821,12 +821,8 @@ def simulate(x_m, v_m_s, inv_mass, edges, edge_rest, edge_compl, hinges, hinge_k
                     lam_e[e] += step_len * length * edge_den[e]
                 s_i = edge_w[e, 0] * step_len
                 s_j = edge_w[e, 1] * step_len
-                p[0, i] += s_i * dx
-                p[1, i] += s_i * dy
-                p[2, i] += s_i * dz
-                p[0, j] -= s_j * dx
-                p[1, j] -= s_j * dy
-                p[2, j] -= s_j * dz
+                _move(p, i, s_i, dx, dy, dz)
+                _move(p, j, -s_j, dx, dy, dz)
             for b in range(n_hinges):
                 # C = sum_k K_k p_k and its damping term gamma_b * (C - sum_k K_k x_k)
                 cx = 0.0
